@@ -1,0 +1,30 @@
+"""Build script for the lfo_learner ament_python package (colcon and pip alike)."""
+
+from setuptools import find_packages, setup
+
+PACKAGE = "lfo_learner"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "tests"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="lfo developers",
+    maintainer_email="lfo@example.com",
+    description="Learning from observation: MCAP traces, LfODBN/IOHMM by EM, baselines, and the recorder, player and learner nodes.",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    entry_points={
+        "console_scripts": [
+            'recorder = lfo_learner.recorder_node:main',
+            'player = lfo_learner.player_node:main',
+            'learner = lfo_learner.learner_node:main',
+            'lfo = lfo_learner.cli:main'
+        ],
+    },
+)

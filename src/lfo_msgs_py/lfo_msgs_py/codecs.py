@@ -1,0 +1,213 @@
+"""Conversions between /lfo messages and plain Python values.
+
+Decoders are duck-typed: they read attributes only, so they accept rclpy messages and the dataclasses that
+``rosbags`` deserialises into alike. Encoders build rclpy message objects (imported lazily, so importing this
+module costs nothing and needs no ROS environment).
+
+JSON payloads (``std_msgs/String``):
+
+* ``/lfo/episode``: ``{"id": str, "index": int, "map": str, "map_text": str, "expert": str, "seed": int,
+  "steps": int, "step_period": float, "start": [x, y], "vacuum_size": int, "start_stamp_ns": int}``
+* ``/lfo/expert/state``: ``{"stamp_ns": int, "step": int, "episode": str, "expert": str, "state": {...},
+  "probs": [p_up, p_down, p_left, p_right, p_stand], "action": int}``
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any, Sequence
+
+from lfo_msgs_py.contract import ACTION_DELTAS, ACTIONS, FRAME_BASE, FRAME_MAP, STAND
+
+NS = 1_000_000_000
+
+
+class CodecError(ValueError):
+    """A message that does not follow the /lfo contract."""
+
+
+# --- time --------------------------------------------------------------------------------------------------
+def stamp_to_ns(stamp: Any) -> int:
+    """``builtin_interfaces/Time`` (or anything with sec/nanosec) to integer nanoseconds."""
+    return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int):
+    """Integer nanoseconds to a ``builtin_interfaces.msg.Time``."""
+    from builtin_interfaces.msg import Time
+
+    return Time(sec=int(ns // NS), nanosec=int(ns % NS))
+
+
+def step_stamp_ns(global_step: int, step_period: float) -> int:
+    """Sim time of a step: steps are numbered from 1 across a whole session, so stamps never repeat."""
+    return int(round(global_step * step_period * NS))
+
+
+# --- scan --------------------------------------------------------------------------------------------------
+def encode_scan(distances: Sequence[float], dirt: Sequence[bool], stamp_ns: int, range_max: float):
+    """The 4-beam ``LaserScan`` of one step (beam order right, up, left, down; ranges in cells)."""
+    from sensor_msgs.msg import LaserScan
+
+    msg = LaserScan()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = FRAME_BASE
+    msg.angle_min = 0.0
+    msg.angle_increment = math.pi / 2
+    msg.angle_max = 3 * math.pi / 2
+    msg.time_increment = 0.0
+    msg.scan_time = 0.0
+    msg.range_min = 1.0
+    msg.range_max = float(range_max)
+    msg.ranges = [float(d) for d in distances]
+    msg.intensities = [1.0 if d else 0.0 for d in dirt]
+    return msg
+
+
+def decode_scan(msg: Any) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
+    """(stamp_ns, ranges, intensities) of a scan; raises :class:`CodecError` if it is not a 4-beam scan."""
+    ranges = tuple(float(r) for r in msg.ranges)
+    intens = tuple(float(i) for i in msg.intensities)
+    if len(ranges) != 4 or len(intens) != 4:
+        raise CodecError(f"scan has {len(ranges)} ranges and {len(intens)} intensities; the contract has 4 beams")
+    return stamp_to_ns(msg.header.stamp), ranges, intens
+
+
+def scan_features(ranges: Sequence[float], intensities: Sequence[float]) -> tuple[int, ...]:
+    """The paper's 8 binary features: per beam (right, up, left, down), sees-dirt then is-adjacent."""
+    out: list[int] = []
+    for r, i in zip(ranges, intensities):
+        out.append(1 if i >= 0.5 else 0)
+        out.append(1 if r <= 1.5 else 0)
+    return tuple(out)
+
+
+# --- action ------------------------------------------------------------------------------------------------
+def encode_action(action: int, stamp_ns: int):
+    """``TwistStamped`` of an action id: linear.x = +1 right / -1 left, linear.y = +1 up / -1 down."""
+    from geometry_msgs.msg import TwistStamped
+
+    if not 0 <= int(action) < len(ACTIONS):
+        raise CodecError(f"action {action!r} is not one of 0..{len(ACTIONS) - 1} ({', '.join(ACTIONS)})")
+    dx, dy = ACTION_DELTAS[int(action)]
+    msg = TwistStamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = FRAME_BASE
+    msg.twist.linear.x = float(dx)
+    msg.twist.linear.y = float(dy)
+    return msg
+
+
+def action_from_velocity(vx: float, vy: float) -> int:
+    """The action id of a planar velocity; the dominant axis wins, |v| < 0.5 on both axes is stand."""
+    if abs(vx) < 0.5 and abs(vy) < 0.5:
+        return STAND
+    if abs(vx) >= abs(vy):
+        return ACTION_DELTAS.index((1 if vx > 0 else -1, 0))
+    return ACTION_DELTAS.index((0, 1 if vy > 0 else -1))
+
+
+def decode_action(msg: Any) -> tuple[int, int]:
+    """(stamp_ns, action id) of a ``TwistStamped``."""
+    lin = msg.twist.linear
+    return stamp_to_ns(msg.header.stamp), action_from_velocity(float(lin.x), float(lin.y))
+
+
+# --- JSON strings ------------------------------------------------------------------------------------------
+def encode_json(obj: Any):
+    """A ``std_msgs/String`` holding compact JSON."""
+    from std_msgs.msg import String
+
+    return String(data=json.dumps(obj, separators=(",", ":"), sort_keys=True))
+
+
+def decode_json(msg: Any) -> dict:
+    """The JSON object in a ``std_msgs/String``; :class:`CodecError` if it is not a JSON object."""
+    try:
+        obj = json.loads(msg.data)
+    except (TypeError, ValueError) as exc:
+        raise CodecError(f"not a JSON string message: {exc}") from None
+    if not isinstance(obj, dict):
+        raise CodecError("JSON payload is not an object")
+    return obj
+
+
+# --- world visuals -----------------------------------------------------------------------------------------
+def encode_pose(x: float, y: float, stamp_ns: int):
+    """``PoseStamped`` (frame map) of the vacuum's centre, in cells (1 cell = 1 m)."""
+    from geometry_msgs.msg import PoseStamped
+
+    msg = PoseStamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = FRAME_MAP
+    msg.pose.position.x = float(x)
+    msg.pose.position.y = float(y)
+    msg.pose.orientation.w = 1.0
+    return msg
+
+
+def encode_occupancy(width: int, height: int, occupied_rows_bottom_up: Sequence[Sequence[bool]], stamp_ns: int):
+    """``OccupancyGrid`` (frame map, 1 m cells, origin at the map's lower-left corner; row 0 = bottom)."""
+    from nav_msgs.msg import OccupancyGrid
+
+    msg = OccupancyGrid()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = FRAME_MAP
+    msg.info.map_load_time = ns_to_stamp(stamp_ns)
+    msg.info.resolution = 1.0
+    msg.info.width = int(width)
+    msg.info.height = int(height)
+    msg.info.origin.orientation.w = 1.0
+    msg.data = [100 if occ else 0 for row in occupied_rows_bottom_up for occ in row]
+    return msg
+
+
+def encode_dirt_markers(cells: Sequence[tuple[int, int]], stamp_ns: int):
+    """``MarkerArray`` of the remaining dirt: one cube list (DELETEALL first, so removed dirt disappears)."""
+    from geometry_msgs.msg import Point
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    clear = Marker(action=Marker.DELETEALL)
+    cubes = Marker()
+    cubes.header.stamp = ns_to_stamp(stamp_ns)
+    cubes.header.frame_id = FRAME_MAP
+    cubes.ns = "dirt"
+    cubes.id = 0
+    cubes.type = Marker.CUBE_LIST
+    cubes.action = Marker.ADD
+    cubes.pose.orientation.w = 1.0
+    cubes.scale.x = cubes.scale.y = 0.8
+    cubes.scale.z = 0.1
+    cubes.color.r, cubes.color.g, cubes.color.b, cubes.color.a = 0.55, 0.35, 0.1, 1.0
+    cubes.points = [Point(x=cx + 0.5, y=cy + 0.5, z=0.0) for cx, cy in cells]
+    return MarkerArray(markers=[clear, cubes])
+
+
+# --- learner outputs ---------------------------------------------------------------------------------------
+def encode_distribution(name: str, labels: Sequence[str], probs: Sequence[float], stamp_ns: int, message: str = ""):
+    """A ``diagnostic_msgs/DiagnosticStatus`` whose key/value pairs are label -> probability.
+
+    ``hardware_id`` carries the stamp (ns) of the step it belongs to, so the pairs can be joined with
+    the scan; ``message`` names the argmax (readable in ``ros2 topic echo``).
+    """
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    st = DiagnosticStatus()
+    st.level = DiagnosticStatus.OK
+    st.name = name
+    st.hardware_id = str(int(stamp_ns))
+    st.message = message
+    st.values = [KeyValue(key=str(k), value=f"{float(p):.6f}") for k, p in zip(labels, probs)]
+    return st
+
+
+def decode_distribution(msg: Any) -> tuple[int, list[str], list[float]]:
+    """(stamp_ns, labels, probabilities) of a distribution encoded by :func:`encode_distribution`."""
+    try:
+        stamp = int(msg.hardware_id)
+        labels = [kv.key for kv in msg.values]
+        probs = [float(kv.value) for kv in msg.values]
+    except (TypeError, ValueError) as exc:
+        raise CodecError(f"not an lfo distribution: {exc}") from None
+    return stamp, labels, probs

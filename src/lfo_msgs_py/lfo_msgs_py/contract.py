@@ -1,0 +1,141 @@
+"""Topic names, message types and QoS specifications of the /lfo contract.
+
+No rclpy import here: the bag reader and other pure cores need the names and type strings too. QoS is
+given as plain :class:`QosSpec` values; :func:`lfo_msgs_py.qos.qos_profile` turns them into rclpy profiles,
+and :meth:`QosSpec.to_rosbag2` into rosbag2's ``offered_qos_profiles`` form.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# --- actions -----------------------------------------------------------------------------------------------
+#: The five actions of the vacuum world, in the paper's order. Index = action id everywhere in lfo.
+ACTIONS: tuple[str, ...] = ("up", "down", "left", "right", "stand")
+UP, DOWN, LEFT, RIGHT, STAND = range(5)
+N_ACTIONS = len(ACTIONS)
+#: Displacement (dx, dy) in ROS map coordinates (x right, y up, REP 103) of each action, in cells.
+ACTION_DELTAS: tuple[tuple[int, int], ...] = ((0, 1), (0, -1), (-1, 0), (1, 0), (0, 0))
+
+# --- perception --------------------------------------------------------------------------------------------
+#: Beam order of ``/lfo/scan``: angle_min = 0, increment = pi/2, so beam 0 = +x = right, 1 = +y = up, ...
+BEAMS: tuple[str, ...] = ("right", "up", "left", "down")
+#: The action that moves along each beam.
+BEAM_ACTION: tuple[int, ...] = (RIGHT, UP, LEFT, DOWN)
+#: The paper's 8 binary perception features, in this order: per beam, "sees dirt", then "is adjacent".
+FEATURE_NAMES: tuple[str, ...] = tuple(f"{b}_{k}" for b in BEAMS for k in ("dirt", "near"))
+
+# --- topics ------------------------------------------------------------------------------------------------
+TOPIC_CLOCK = "/clock"
+TOPIC_SCAN = "/lfo/scan"
+TOPIC_CMD_VEL = "/lfo/cmd_vel"
+TOPIC_POSE = "/lfo/pose"
+TOPIC_MAP = "/lfo/map"
+TOPIC_DIRT = "/lfo/dirt"
+TOPIC_EPISODE = "/lfo/episode"
+TOPIC_EXPERT_STATE = "/lfo/expert/state"
+TOPIC_PREDICTED_CMD_VEL = "/lfo/predicted/cmd_vel"
+TOPIC_PREDICTED_ACTION_PROBS = "/lfo/predicted/action_probs"
+TOPIC_PREDICTED_BELIEF = "/lfo/predicted/belief"
+TOPIC_LEARNER_STATUS = "/lfo/learner/status"
+
+#: Frames.
+FRAME_BASE = "base_link"
+FRAME_MAP = "map"
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """A QoS profile as plain data (so cores can reason about it without rclpy)."""
+
+    reliability: str = "reliable"  # "reliable" | "best_effort"
+    durability: str = "volatile"  # "volatile" | "transient_local"
+    history: str = "keep_last"  # "keep_last" | "keep_all"
+    depth: int = 100
+
+    def to_rosbag2(self) -> dict:
+        """The dict rosbag2 writes into ``offered_qos_profiles`` (integer enums as rosbag2 does)."""
+        rel = {"reliable": 1, "best_effort": 2}[self.reliability]
+        dur = {"transient_local": 1, "volatile": 2}[self.durability]
+        hist = {"keep_last": 1, "keep_all": 2}[self.history]
+        never = {"sec": 9223372036, "nsec": 854775807}
+        return {
+            "history": hist,
+            "depth": self.depth,
+            "reliability": rel,
+            "durability": dur,
+            "deadline": dict(never),
+            "lifespan": dict(never),
+            "liveliness": 1,
+            "liveliness_lease_duration": dict(never),
+            "avoid_ros_namespace_conventions": False,
+        }
+
+
+#: Lock-step data: reliable, deep enough that a slow subscriber never loses a step.
+QOS_STREAM = QosSpec(depth=1000)
+#: Latched descriptions (map, episode): late joiners get the last value.
+QOS_LATCHED = QosSpec(durability="transient_local", depth=1)
+#: Episode descriptions: latched, but deep enough that a recorder joining late sees every episode so far.
+QOS_EPISODE = QosSpec(durability="transient_local", depth=100)
+#: Visual / monitoring data.
+QOS_MONITOR = QosSpec(depth=10)
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the contract."""
+
+    name: str
+    type: str  # ROS type string, "pkg/msg/Name"
+    qos: QosSpec
+    doc: str
+
+
+TOPICS: dict[str, Topic] = {
+    t.name: t
+    for t in (
+        Topic(TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", QOS_STREAM, "simulation time"),
+        Topic(TOPIC_SCAN, "sensor_msgs/msg/LaserScan", QOS_STREAM, "perception of step t (4 beams)"),
+        Topic(TOPIC_CMD_VEL, "geometry_msgs/msg/TwistStamped", QOS_STREAM, "action of step t"),
+        Topic(TOPIC_POSE, "geometry_msgs/msg/PoseStamped", QOS_STREAM, "vacuum position (frame map)"),
+        Topic(TOPIC_MAP, "nav_msgs/msg/OccupancyGrid", QOS_LATCHED, "static map"),
+        Topic(TOPIC_DIRT, "visualization_msgs/msg/MarkerArray", QOS_LATCHED, "remaining dirt spots"),
+        Topic(TOPIC_EPISODE, "std_msgs/msg/String", QOS_EPISODE, "JSON description of the episode that starts"),
+        Topic(TOPIC_EXPERT_STATE, "std_msgs/msg/String", QOS_STREAM, "JSON: expert's true state (analysis only)"),
+        Topic(TOPIC_PREDICTED_CMD_VEL, "geometry_msgs/msg/TwistStamped", QOS_STREAM, "learner's predicted action"),
+        Topic(
+            TOPIC_PREDICTED_ACTION_PROBS,
+            "diagnostic_msgs/msg/DiagnosticStatus",
+            QOS_STREAM,
+            "learner's predicted action distribution (key = action name, value = probability)",
+        ),
+        Topic(
+            TOPIC_PREDICTED_BELIEF,
+            "diagnostic_msgs/msg/DiagnosticStatus",
+            QOS_STREAM,
+            "learner's belief over the hidden state C_t (key = c0, c1, ..., value = probability)",
+        ),
+        Topic(TOPIC_LEARNER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", QOS_MONITOR, "learner status"),
+    )
+}
+
+#: Topics recorded by default (the demonstration: world + expert + analysis state).
+RECORDED_TOPICS: tuple[str, ...] = (
+    TOPIC_CLOCK,
+    TOPIC_SCAN,
+    TOPIC_CMD_VEL,
+    TOPIC_POSE,
+    TOPIC_MAP,
+    TOPIC_DIRT,
+    TOPIC_EPISODE,
+    TOPIC_EXPERT_STATE,
+)
+
+
+def topic(name: str) -> Topic:
+    """Look a contract topic up by name, with a clear error for names outside the contract."""
+    try:
+        return TOPICS[name]
+    except KeyError:
+        raise KeyError(f"{name!r} is not an /lfo contract topic; known: {', '.join(sorted(TOPICS))}") from None
