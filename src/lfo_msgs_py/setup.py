@@ -19,9 +19,4 @@ setup(
     description="The lfo ROS 2 contract: topic names, message types, QoS profiles and codecs.",
     license="Apache-2.0",
     python_requires=">=3.10",
-    entry_points={
-        "console_scripts": [
-            
-        ],
-    },
 )

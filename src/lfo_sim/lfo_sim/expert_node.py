@@ -1,0 +1,199 @@
+"""The expert node: answers every ``/lfo/scan`` with the expert's action on ``/lfo/cmd_vel``.
+
+The expert is an agent inside the world, so it may know more than the learner: it keeps a shadow
+:class:`~lfo_sim.world.World` built from the episode description (``map_text`` and start) and advances it
+with its own actions, which gives it its position (SmartExplorer needs it). Each received scan is checked
+against the shadow's perception; a difference (another node drove the vacuum, a step was missed) is logged
+and counted, and the received scan wins for what the expert perceives.
+
+Before each ``cmd_vel`` it publishes ``/lfo/expert/state``: the step's stamp, its true internal state and
+its full action distribution (for the Oracle and analysis; the learner never reads it).
+
+Scans are matched to episodes by stamp, not by arrival order: a scan that arrives before its episode
+description waits (bounded) until the description does.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import deque
+from typing import Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from lfo_msgs_py import codecs
+from lfo_msgs_py import contract as C
+from lfo_msgs_py.node_support import (
+    EXIT_BAD_INPUT,
+    EXIT_OK,
+    Param,
+    ParameterError,
+    StopFlag,
+    declare_all,
+    init_rclpy,
+    print_help,
+    wants_help,
+)
+from lfo_msgs_py.qos import qos_profile
+from lfo_sim.experts.registry import expert_names, make_expert
+from lfo_sim.maps import MapError, parse_map
+from lfo_sim.world import World
+
+PARAMS: tuple[Param, ...] = (
+    Param("expert", "zz", "expert to run: rnd, str, zz, seq, exp (case-insensitive) or a registered plug-in"),
+    Param("seed", 0, "seed of the expert's random choices (per episode: [seed, episode index])",
+          int_range=(0, 2**31 - 1)),
+    Param("sequence_length", 15, "SEQ: length of the fixed action sequence", int_range=(1, 10_000)),
+    Param("start_direction", "right", "ZZ: first horizontal direction", choices=("right", "left")),
+    Param("max_pending", 10_000, "scans kept while waiting for their episode description", int_range=(1, 10**7)),
+)
+
+SUMMARY = "Expert driver: answers each /lfo/scan with an action on /lfo/cmd_vel, publishes /lfo/expert/state."
+
+
+class ExpertNode(Node):
+    """Thin rclpy shell over an :class:`lfo_sim.experts.base.Expert` and a shadow world."""
+
+    def __init__(self, stop: StopFlag) -> None:
+        super().__init__("expert")
+        self.stop = stop
+        self.p = declare_all(self, PARAMS)
+        name = self.p["expert"].lower()
+        extra = {}
+        if name == "seq":
+            extra["sequence_length"] = self.p["sequence_length"]
+        if name == "zz":
+            extra["start_direction"] = self.p["start_direction"]
+        try:
+            self.expert = make_expert(name, seed=self.p["seed"], **extra)
+        except (ValueError, TypeError) as exc:
+            raise ParameterError(f"parameter 'expert': {exc}") from None
+        from geometry_msgs.msg import TwistStamped
+        from sensor_msgs.msg import LaserScan
+        from std_msgs.msg import String
+
+        self.pub_cmd = self.create_publisher(TwistStamped, C.TOPIC_CMD_VEL, qos_profile(C.TOPIC_CMD_VEL))
+        self.pub_state = self.create_publisher(String, C.TOPIC_EXPERT_STATE, qos_profile(C.TOPIC_EXPERT_STATE))
+        self.create_subscription(String, C.TOPIC_EPISODE, self._on_episode, qos_profile(C.TOPIC_EPISODE))
+        self.create_subscription(LaserScan, C.TOPIC_SCAN, self._on_scan, qos_profile(C.TOPIC_SCAN))
+        self.episodes: dict[int, dict] = {}  # start stamp -> description
+        self.current: dict | None = None
+        self.world: World | None = None
+        self.next_t = 0
+        self.pending: deque = deque()
+        self.counts = {"steps": 0, "mismatch": 0, "late": 0, "missed": 0, "orphan_dropped": 0, "bad_episode": 0}
+        self.get_logger().info(f"expert {self.expert.name} (seed {self.p['seed']}) ready")
+
+    # --- episodes ------------------------------------------------------------------------------------------
+    def _on_episode(self, msg) -> None:
+        try:
+            desc = codecs.decode_json(msg)
+            start = int(desc["start_stamp_ns"])
+            int(desc["steps"]), float(desc["step_period"]), parse_map(desc["map_text"], desc.get("map", "?"))
+        except (codecs.CodecError, KeyError, TypeError, ValueError, MapError) as exc:
+            self.counts["bad_episode"] += 1
+            self.get_logger().error(f"ignoring a malformed episode description: {exc}")
+            return
+        self.episodes[start] = desc
+        pending, self.pending = self.pending, deque()
+        for scan in pending:
+            self._on_scan(scan)
+
+    def _episode_of(self, stamp: int) -> dict | None:
+        for start, desc in self.episodes.items():
+            period_ns = float(desc["step_period"]) * codecs.NS
+            if start <= stamp < start + int(desc["steps"]) * period_ns - period_ns / 2 + 1:
+                return desc
+        return None
+
+    def _begin(self, desc: dict) -> None:
+        spec = parse_map(desc["map_text"], desc.get("map", "?"))
+        spec = _with_start(spec, desc.get("start"))
+        self.world = World(spec)
+        self.world.reset()
+        self.expert.reset(spec, int(desc.get("index", 0)))
+        self.current, self.next_t = desc, 0
+        self.get_logger().info(f"episode {desc.get('id')}: {self.expert.name} on {spec.name}")
+
+    # --- steps ---------------------------------------------------------------------------------------------
+    def _on_scan(self, msg) -> None:
+        try:
+            stamp, ranges, intens = codecs.decode_scan(msg)
+        except codecs.CodecError as exc:
+            self.get_logger().error(f"ignoring scan: {exc}")
+            return
+        desc = self._episode_of(stamp)
+        if desc is None:
+            if len(self.pending) >= self.p["max_pending"]:
+                self.pending.popleft()
+                self.counts["orphan_dropped"] += 1
+            self.pending.append(msg)
+            return
+        if desc is not self.current:
+            self._begin(desc)
+        t = round((stamp - int(desc["start_stamp_ns"])) / (float(desc["step_period"]) * codecs.NS))
+        if t < self.next_t:
+            self.counts["late"] += 1
+            self.get_logger().warning(f"ignoring a repeated or late scan of step {t} (next is {self.next_t})")
+            return
+        if t > self.next_t:
+            self.counts["missed"] += t - self.next_t
+            self.get_logger().error(f"missed {t - self.next_t} scan(s) before step {t}: shadow world may drift")
+            self.next_t = t
+        assert self.world is not None
+        obs = self.world.observation()
+        per = obs.perception
+        seen = (tuple(float(d) for d in per.distances), tuple(1.0 if d else 0.0 for d in per.dirt))
+        if seen != (ranges, intens):
+            self.counts["mismatch"] += 1
+            if self.counts["mismatch"] <= 5:
+                self.get_logger().warning(f"step {t}: scan differs from the shadow world {seen} vs {(ranges, intens)}")
+        state = self.expert.state()  # the state the distribution is drawn from (before the update)
+        action, probs = self.expert.act(obs)
+        self.pub_state.publish(codecs.encode_json({
+            "stamp_ns": stamp, "step": t, "episode": desc.get("id"), "expert": self.expert.name,
+            "state": state, "probs": [float(p) for p in probs], "action": int(action),
+        }))
+        self.pub_cmd.publish(codecs.encode_action(action, stamp))
+        self.world.step(action)
+        self.next_t = t + 1
+        self.counts["steps"] += 1
+
+
+def _with_start(spec, start):
+    import dataclasses
+
+    if start is None:
+        return spec
+    return dataclasses.replace(spec, start=(int(start[0]), int(start[1])))
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run lfo_sim expert`` and of the venv's ``expert`` script."""
+    if wants_help(args):
+        print_help("expert", SUMMARY + "\n\nexperts: " + ", ".join(expert_names()), PARAMS)
+        return EXIT_OK
+    stop = init_rclpy(args)
+    node = None
+    code = EXIT_OK
+    try:
+        node = ExpertNode(stop)
+        while not stop.is_set():
+            rclpy.spin_once(node, timeout_sec=0.1)
+        node.get_logger().info(f"stopping ({stop.signal_name}): {node.counts}")
+    except ParameterError as exc:
+        print(f"expert: {exc}", file=sys.stderr)
+        code = EXIT_BAD_INPUT
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = EXIT_OK
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,248 @@
+"""The vacuum-world simulator node: publishes perception, waits for the action, steps the world (lock-step).
+
+Step t of an episode, in this order (the same order as :func:`lfo_sim.episode.run_episode`):
+
+1. publish ``/clock`` (stamp of step t), ``/lfo/pose`` and ``/lfo/scan`` with that stamp;
+2. wait for a ``/lfo/cmd_vel`` carrying the same stamp (any node may send it: the expert, or the learner);
+3. apply the action to the world (a blocked move leaves the vacuum in place), republish the dirt if it changed.
+
+Missing reply policy: if no matching ``cmd_vel`` arrives within ``step_timeout`` seconds (wall clock), the
+step is counted and logged as a timeout and ``timeout_policy`` decides: ``stand`` applies the stand action and
+goes on, ``abort`` ends the session with exit code 1. ``max_timeouts`` consecutive timeouts always abort (the
+driver is gone). A ``cmd_vel`` with another stamp (late, early, or a second one for the same step) is
+ignored and counted; nothing is skipped silently. Counts are logged at the end of every episode.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from typing import Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from lfo_msgs_py import codecs
+from lfo_msgs_py import contract as C
+from lfo_msgs_py.node_support import (
+    EXIT_BAD_INPUT,
+    EXIT_ERROR,
+    EXIT_OK,
+    Param,
+    ParameterError,
+    StopFlag,
+    declare_all,
+    init_rclpy,
+    print_help,
+    wants_help,
+)
+from lfo_msgs_py.qos import qos_profile
+from lfo_sim.maps import MapError, map_names
+from lfo_sim.session import EpisodePlan, parse_map_list, plan_session
+from lfo_sim.world import World
+
+PARAMS: tuple[Param, ...] = (
+    Param("map", "8x8", "map name or path; a comma-separated list cycles over episodes (names: see --help)"),
+    Param("episodes", 1, "number of episodes to run, then exit", int_range=(1, 1_000_000)),
+    Param("steps", 1000, "steps per episode", int_range=(1, 100_000_000)),
+    Param("seed", 0, "session seed (episode ids; start cells with random_start)", int_range=(0, 2**31 - 1)),
+    Param("step_period", 0.1, "sim-time seconds per step (stamps on /clock and every message)",
+          float_range=(1e-6, 3600.0)),
+    Param("step_timeout", 5.0, "wall-clock seconds to wait for the cmd_vel of a step", float_range=(0.001, 3600.0)),
+    Param("timeout_policy", "stand", "what a timed-out step does: stand (apply stand, go on) or abort",
+          choices=("stand", "abort")),
+    Param("max_timeouts", 10, "consecutive timeouts that end the session (driver gone)", int_range=(1, 1_000_000)),
+    Param("wait_for_driver", 60.0, "seconds to wait at start for a cmd_vel publisher and scan subscribers",
+          float_range=(0.0, 86400.0)),
+    Param("min_subscribers", 1, "scan subscribers (expert, recorder, learner...) to wait for before starting",
+          int_range=(0, 100)),
+    Param("expert", "unknown", "label of the driving expert, written into the episode description"),
+    Param("random_start", False, "draw each episode's start cell (seeded) instead of the map's start"),
+    Param("realtime", False, "pace steps at step_period of wall-clock time (for watching in a viewer)"),
+)
+
+SUMMARY = "Lock-step vacuum-world simulator: publishes /lfo/scan, waits for /lfo/cmd_vel, steps the world."
+
+
+class SimulatorNode(Node):
+    """Thin rclpy shell over :class:`lfo_sim.world.World` and :func:`lfo_sim.session.plan_session`."""
+
+    def __init__(self, stop: StopFlag) -> None:
+        super().__init__("simulator")
+        self.stop = stop
+        self.p = declare_all(self, PARAMS)
+        try:
+            self.plans: list[EpisodePlan] = plan_session(
+                parse_map_list(self.p["map"]),
+                episodes=self.p["episodes"],
+                steps=self.p["steps"],
+                seed=self.p["seed"],
+                step_period=self.p["step_period"],
+                expert=self.p["expert"].lower(),
+                random_start=self.p["random_start"],
+            )
+        except (MapError, ValueError, OSError) as exc:
+            raise ParameterError(f"parameter 'map': {exc}") from None
+        self.pub_clock = self._pub(C.TOPIC_CLOCK, "rosgraph_msgs.msg", "Clock")
+        self.pub_scan = self._pub(C.TOPIC_SCAN, "sensor_msgs.msg", "LaserScan")
+        self.pub_pose = self._pub(C.TOPIC_POSE, "geometry_msgs.msg", "PoseStamped")
+        self.pub_map = self._pub(C.TOPIC_MAP, "nav_msgs.msg", "OccupancyGrid")
+        self.pub_dirt = self._pub(C.TOPIC_DIRT, "visualization_msgs.msg", "MarkerArray")
+        self.pub_episode = self._pub(C.TOPIC_EPISODE, "std_msgs.msg", "String")
+        from geometry_msgs.msg import TwistStamped
+
+        self.sub_cmd = self.create_subscription(
+            TwistStamped, C.TOPIC_CMD_VEL, self._on_cmd, qos_profile(C.TOPIC_CMD_VEL)
+        )
+        self.executor_ = SingleThreadedExecutor()
+        self.executor_.add_node(self)
+        self._waiting_stamp: int | None = None
+        self._action: int | None = None
+        self.counts = {"steps": 0, "timeouts": 0, "stale": 0, "duplicates": 0}
+        self.summaries: list[dict] = []
+
+    def _pub(self, topic: str, module: str, name: str):
+        msg_type = getattr(__import__(module, fromlist=[name]), name)
+        return self.create_publisher(msg_type, topic, qos_profile(topic))
+
+    # --- subscriptions -------------------------------------------------------------------------------------
+    def _on_cmd(self, msg) -> None:
+        stamp, action = codecs.decode_action(msg)
+        if self._waiting_stamp is None or stamp != self._waiting_stamp:
+            self.counts["stale"] += 1
+            self.get_logger().debug(f"ignored cmd_vel with stamp {stamp} (waiting for {self._waiting_stamp})")
+        elif self._action is not None:
+            self.counts["duplicates"] += 1
+        else:
+            self._action = action
+
+    # --- the lock-step loop --------------------------------------------------------------------------------
+    def wait_for_driver(self) -> bool:
+        """Wait until a cmd_vel publisher and ``min_subscribers`` scan subscribers are matched."""
+        deadline = time.monotonic() + self.p["wait_for_driver"]
+        need = self.p["min_subscribers"]
+        logged = False
+        while not self.stop.is_set():
+            if self.sub_cmd.get_publisher_count() >= 1 and self.pub_scan.get_subscription_count() >= need:
+                return True
+            if self.p["wait_for_driver"] and time.monotonic() > deadline:
+                self.get_logger().error(
+                    f"no driver after {self.p['wait_for_driver']} s: {self.sub_cmd.get_publisher_count()} cmd_vel "
+                    f"publishers, {self.pub_scan.get_subscription_count()}/{need} scan subscribers"
+                )
+                return False
+            if not logged:
+                self.get_logger().info(f"waiting for a cmd_vel publisher and {need} scan subscriber(s)")
+                logged = True
+            self.executor_.spin_once(timeout_sec=0.05)
+        return False
+
+    def _wait_action(self, stamp: int) -> int | None:
+        self._waiting_stamp, self._action = stamp, None
+        deadline = time.monotonic() + self.p["step_timeout"]
+        while self._action is None and not self.stop.is_set():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            self.executor_.spin_once(timeout_sec=min(remaining, 0.1))
+        self._waiting_stamp = None
+        return self._action
+
+    def run(self) -> int:
+        """Run every planned episode; the exit code (0 done or stopped by a signal, 1 aborted)."""
+        if not self.wait_for_driver():
+            return EXIT_OK if self.stop.is_set() else EXIT_ERROR
+        for plan in self.plans:
+            code = self._run_episode(plan)
+            if code is not None:
+                return code
+        self.get_logger().info(f"session done: {len(self.plans)} episode(s), {self.counts}")
+        return EXIT_OK
+
+    def _run_episode(self, plan: EpisodePlan) -> int | None:
+        world = World(plan.spec)
+        world.reset()
+        stamp0 = plan.stamp_ns(0)
+        self.pub_map.publish(
+            codecs.encode_occupancy(plan.spec.width, plan.spec.height, world.occupied_rows_bottom_up(), stamp0)
+        )
+        self.pub_dirt.publish(codecs.encode_dirt_markers(sorted(world.dirt), stamp0))
+        self.pub_episode.publish(codecs.encode_json(plan.description))
+        self.get_logger().info(f"episode {plan.index}: {plan.description['id']} ({plan.steps} steps)")
+        dirt0, moves, consecutive = len(world.dirt), 0, 0
+        half = plan.spec.vacuum_size / 2.0
+        tick = started = time.monotonic()
+        for t in range(plan.steps):
+            if self.stop.is_set():
+                self.get_logger().info(f"stopped by {self.stop.signal_name or 'request'} at step {t}")
+                return EXIT_OK
+            stamp = plan.stamp_ns(t)
+            per = world.perceive()
+            x, y = world.position
+            self.pub_clock.publish(_clock(stamp))
+            self.pub_pose.publish(codecs.encode_pose(x + half, y + half, stamp))
+            self.pub_scan.publish(codecs.encode_scan(per.distances, per.dirt, stamp, world.range_max))
+            action = self._wait_action(stamp)
+            if action is None:
+                if self.stop.is_set():
+                    continue
+                self.counts["timeouts"] += 1
+                consecutive += 1
+                self.get_logger().warning(f"step {t}: no cmd_vel within {self.p['step_timeout']} s (timeout)")
+                if self.p["timeout_policy"] == "abort" or consecutive >= self.p["max_timeouts"]:
+                    self.get_logger().error(f"aborting: {consecutive} consecutive timeout(s)")
+                    return EXIT_ERROR
+                action = C.STAND
+            else:
+                consecutive = 0
+            result = world.step(action)
+            moves += int(result.moved)
+            self.counts["steps"] += 1
+            if result.cleaned:
+                self.pub_dirt.publish(codecs.encode_dirt_markers(sorted(world.dirt), stamp))
+            if self.p["realtime"]:
+                tick += plan.step_period
+                self.stop.wait(max(0.0, tick - time.monotonic()))
+        # One last clock tick closes the episode's time span for recorders and players.
+        self.pub_clock.publish(_clock(plan.stamp_ns(plan.steps)))
+        summary = {"episode": plan.description["id"], "steps": plan.steps, "dirt_cleaned": dirt0 - len(world.dirt),
+                   "dirt_total": dirt0, "path_length": moves,
+                   "steps_per_s": round(plan.steps / max(time.monotonic() - started, 1e-9), 1)}
+        self.summaries.append(summary)
+        self.get_logger().info(f"episode {plan.index} done: {json.dumps(summary)} counts {json.dumps(self.counts)}")
+        return None
+
+
+def _clock(stamp_ns: int):
+    from rosgraph_msgs.msg import Clock
+
+    return Clock(clock=codecs.ns_to_stamp(stamp_ns))
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run lfo_sim simulator`` and of the venv's ``simulator`` script."""
+    if wants_help(args):
+        print_help("simulator", SUMMARY + "\n\nmaps: " + ", ".join(map_names()), PARAMS)
+        return EXIT_OK
+    stop = init_rclpy(args)
+    node = None
+    code = EXIT_OK
+    try:
+        node = SimulatorNode(stop)
+        code = node.run()
+    except ParameterError as exc:
+        print(f"simulator: {exc}", file=sys.stderr)
+        code = EXIT_BAD_INPUT
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = EXIT_OK
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
