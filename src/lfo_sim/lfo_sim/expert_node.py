@@ -47,6 +47,10 @@ PARAMS: tuple[Param, ...] = (
           int_range=(0, 2**31 - 1)),
     Param("sequence_length", 15, "SEQ: length of the fixed action sequence", int_range=(1, 10_000)),
     Param("start_direction", "right", "ZZ: first horizontal direction", choices=("right", "left")),
+    Param("min_subscribers", 1, "matched /lfo/cmd_vel subscribers (simulator, recorder, learner...) to wait for "
+          "before the first action, so that none of them misses a step", int_range=(0, 100)),
+    Param("min_state_subscribers", 0, "matched /lfo/expert/state subscribers to wait for before the first action",
+          int_range=(0, 100)),
     Param("max_pending", 10_000, "scans kept while waiting for their episode description", int_range=(1, 10**7)),
 )
 
@@ -83,6 +87,8 @@ class ExpertNode(Node):
         self.world: World | None = None
         self.next_t = 0
         self.pending: deque = deque()
+        self.ready = False
+        self.create_timer(0.02, self._retry_pending)
         self.counts = {"steps": 0, "mismatch": 0, "late": 0, "missed": 0, "orphan_dropped": 0, "bad_episode": 0}
         self.get_logger().info(f"expert {self.expert.name} (seed {self.p['seed']}) ready")
 
@@ -100,6 +106,19 @@ class ExpertNode(Node):
         pending, self.pending = self.pending, deque()
         for scan in pending:
             self._on_scan(scan)
+
+    def _subscribers_ready(self) -> bool:
+        """True once the wanted subscribers are matched (then for good: a late leaver must not stall a run)."""
+        if not self.ready:
+            self.ready = (self.pub_cmd.get_subscription_count() >= self.p["min_subscribers"]
+                          and self.pub_state.get_subscription_count() >= self.p["min_state_subscribers"])
+        return self.ready
+
+    def _retry_pending(self) -> None:
+        if self.pending and self._subscribers_ready():
+            pending, self.pending = self.pending, deque()
+            for scan in pending:
+                self._on_scan(scan)
 
     def _episode_of(self, stamp: int) -> dict | None:
         for start, desc in self.episodes.items():
@@ -125,7 +144,7 @@ class ExpertNode(Node):
             self.get_logger().error(f"ignoring scan: {exc}")
             return
         desc = self._episode_of(stamp)
-        if desc is None:
+        if desc is None or not self._subscribers_ready():
             if len(self.pending) >= self.p["max_pending"]:
                 self.pending.popleft()
                 self.counts["orphan_dropped"] += 1

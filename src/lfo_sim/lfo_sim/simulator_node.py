@@ -39,6 +39,7 @@ from lfo_msgs_py.node_support import (
     wants_help,
 )
 from lfo_msgs_py.qos import qos_profile
+from lfo_sim.episode import summarize
 from lfo_sim.maps import MapError, map_names
 from lfo_sim.session import EpisodePlan, parse_map_list, plan_session
 from lfo_sim.world import World
@@ -126,6 +127,7 @@ class SimulatorNode(Node):
         logged = False
         while not self.stop.is_set():
             if self.sub_cmd.get_publisher_count() >= 1 and self.pub_scan.get_subscription_count() >= need:
+                self._settle_other_topics()
                 return True
             if self.p["wait_for_driver"] and time.monotonic() > deadline:
                 self.get_logger().error(
@@ -138,6 +140,15 @@ class SimulatorNode(Node):
                 logged = True
             self.executor_.spin_once(timeout_sec=0.05)
         return False
+
+    def _settle_other_topics(self, timeout: float = 2.0) -> None:
+        """Give pose/clock/map readers already on the graph a moment to match too (so step 0 reaches them)."""
+        deadline = time.monotonic() + timeout
+        pubs = ((self.pub_pose, C.TOPIC_POSE), (self.pub_clock, C.TOPIC_CLOCK))
+        while time.monotonic() < deadline and not self.stop.is_set():
+            if all(p.get_subscription_count() >= self.count_subscribers(t) for p, t in pubs):
+                return
+            self.executor_.spin_once(timeout_sec=0.02)
 
     def _wait_action(self, stamp: int) -> int | None:
         self._waiting_stamp, self._action = stamp, None
@@ -171,7 +182,8 @@ class SimulatorNode(Node):
         self.pub_dirt.publish(codecs.encode_dirt_markers(sorted(world.dirt), stamp0))
         self.pub_episode.publish(codecs.encode_json(plan.description))
         self.get_logger().info(f"episode {plan.index}: {plan.description['id']} ({plan.steps} steps)")
-        dirt0, moves, consecutive = len(world.dirt), 0, 0
+        consecutive = 0
+        path = [world.position]
         half = plan.spec.vacuum_size / 2.0
         tick = started = time.monotonic()
         for t in range(plan.steps):
@@ -198,7 +210,7 @@ class SimulatorNode(Node):
             else:
                 consecutive = 0
             result = world.step(action)
-            moves += int(result.moved)
+            path.append(world.position)
             self.counts["steps"] += 1
             if result.cleaned:
                 self.pub_dirt.publish(codecs.encode_dirt_markers(sorted(world.dirt), stamp))
@@ -207,8 +219,8 @@ class SimulatorNode(Node):
                 self.stop.wait(max(0.0, tick - time.monotonic()))
         # One last clock tick closes the episode's time span for recorders and players.
         self.pub_clock.publish(_clock(plan.stamp_ns(plan.steps)))
-        summary = {"episode": plan.description["id"], "steps": plan.steps, "dirt_cleaned": dirt0 - len(world.dirt),
-                   "dirt_total": dirt0, "path_length": moves,
+        summary = {"episode": plan.description["id"], "map": plan.spec.name,
+                   **summarize(plan.spec, path).to_dict(),
                    "steps_per_s": round(plan.steps / max(time.monotonic() - started, 1e-9), 1)}
         self.summaries.append(summary)
         self.get_logger().info(f"episode {plan.index} done: {json.dumps(summary)} counts {json.dumps(self.counts)}")

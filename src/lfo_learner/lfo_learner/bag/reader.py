@@ -1,0 +1,994 @@
+"""Read bags: MCAP files (ours, rosbag2's, rosbags') and rosbag2 directories (metadata.yaml + files).
+
+Why our own MCAP record parser instead of ``mcap.reader``: a damaged file must end in one typed
+:mod:`~lfo_learner.bag.errors` error (never ``struct.error``, ``KeyError`` or a multi-GiB allocation from a
+flipped length byte), recovery needs exact byte offsets of the last intact record, and reading only
+the records the dataset needs is faster. The parser checks every length against the file, chunk CRCs,
+the summary CRC, decompressed sizes, and that each chunk's messages lie in its declared time range.
+
+Messages come out in log-time order across chunks and files (k-way merge over chunks sorted by start
+time; ties keep file order), as ``rosbag2`` plays them. rosbag2 directories stored as sqlite3, or with
+file/message compression, are read through ``rosbags.rosbag2.Reader``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import operator
+import os
+import struct
+import zlib
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any, BinaryIO, NamedTuple
+
+import yaml
+
+from lfo_learner.bag.errors import (
+    BagError,
+    BagFormatError,
+    MissingSchemaError,
+    TruncatedBagError,
+    WrongProfileError,
+)
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
+OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
+FOOTER_SIZE = 1 + 8 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc
+#: Refuse chunks that claim to decompress to more than this (a flipped size byte must not allocate GiBs).
+MAX_CHUNK_BYTES = 1 << 30
+EPISODE_TOPIC = "/lfo/episode"
+
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_first = operator.itemgetter(0)
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_OPLEN = struct.Struct("<BQ")
+_MSG_HEAD = struct.Struct("<HIQQ")
+_CHUNK_HEAD = struct.Struct("<QQQI")
+
+
+# --- plain data --------------------------------------------------------------------------------------------
+class BagMessage(NamedTuple):
+    """One raw message: ``data`` is the CDR bytes; times in ns (log = receive, publish = source)."""
+
+    topic: str
+    type: str
+    data: bytes
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int = 0
+
+
+@dataclass(frozen=True)
+class SchemaRec:
+    id: int
+    name: str
+    encoding: str
+    data: bytes
+
+
+@dataclass(frozen=True)
+class ChannelRec:
+    id: int
+    schema_id: int
+    topic: str
+    message_encoding: str
+    metadata: dict[str, str]
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """What a bag says about one topic."""
+
+    name: str
+    type: str
+    count: int
+    message_encoding: str = "cdr"
+    qos_profiles: list[dict] = field(default_factory=list)
+    type_hash: str = ""
+    schema_encoding: str = ""
+    definition: str = ""
+
+
+@dataclass
+class _ChunkRef:
+    offset: int
+    start_ns: int
+    end_ns: int
+    usize: int
+    crc: int
+    compression: str
+    data_offset: int
+    data_len: int
+
+
+# --- byte cursors ------------------------------------------------------------------------------------------
+class _Cur:
+    """Bounds-checked little-endian reader over one record body."""
+
+    __slots__ = ("b", "p", "end", "what")
+
+    def __init__(self, b: bytes | memoryview, start: int = 0, end: int | None = None, what: str = "record") -> None:
+        self.b, self.p, self.end, self.what = b, start, len(b) if end is None else end, what
+
+    def _need(self, n: int) -> int:
+        p = self.p
+        if n < 0 or p + n > self.end:
+            raise BagFormatError(f"corrupt {self.what}: field runs past the end of the record")
+        self.p = p + n
+        return p
+
+    def u16(self) -> int:
+        return _U16.unpack_from(self.b, self._need(2))[0]
+
+    def u32(self) -> int:
+        return _U32.unpack_from(self.b, self._need(4))[0]
+
+    def u64(self) -> int:
+        return _U64.unpack_from(self.b, self._need(8))[0]
+
+    def raw(self, n: int) -> bytes:
+        p = self._need(n)
+        return bytes(self.b[p : p + n])
+
+    def str(self) -> str:
+        n = self.u32()
+        try:
+            return self.raw(n).decode("utf-8")
+        except UnicodeDecodeError:
+            raise BagFormatError(f"corrupt {self.what}: string is not UTF-8") from None
+
+    def bytes32(self) -> bytes:
+        return self.raw(self.u32())
+
+    def strmap(self) -> dict[str, str]:
+        n = self.u32()
+        end = self.p + n
+        if end > self.end:
+            raise BagFormatError(f"corrupt {self.what}: map runs past the end of the record")
+        out: dict[str, str] = {}
+        while self.p < end:
+            k = self.str()
+            out[k] = self.str()
+        if self.p != end:
+            raise BagFormatError(f"corrupt {self.what}: map length does not match its entries")
+        return out
+
+
+def parse_schema(body: bytes | memoryview) -> SchemaRec:
+    c = _Cur(body, what="schema record")
+    return SchemaRec(c.u16(), c.str(), c.str(), c.bytes32())
+
+
+def parse_channel(body: bytes | memoryview) -> ChannelRec:
+    c = _Cur(body, what="channel record")
+    return ChannelRec(c.u16(), c.u16(), c.str(), c.str(), c.strmap())
+
+
+def parse_metadata(body: bytes | memoryview) -> tuple[str, dict[str, str]]:
+    c = _Cur(body, what="metadata record")
+    return c.str(), c.strmap()
+
+
+def decompress_chunk(compression: str, data: bytes, usize: int, crc: int) -> bytes:
+    """Decompressed chunk records; BagFormatError on unknown compression, size or CRC mismatch."""
+    if usize > MAX_CHUNK_BYTES:
+        raise BagFormatError(f"corrupt chunk: claims {usize} uncompressed bytes")
+    try:
+        if compression == "":
+            raw = data
+        elif compression == "zstd":
+            import zstandard
+
+            declared = zstandard.frame_content_size(data)
+            if declared not in (-1, usize):
+                raise BagFormatError(f"corrupt chunk: zstd frame holds {declared} bytes, chunk says {usize}")
+            raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
+        elif compression == "lz4":
+            import lz4.frame
+
+            raw = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=usize)
+        else:
+            raise BagFormatError(f"unsupported chunk compression {compression!r}")
+    except BagFormatError:
+        raise
+    except Exception as exc:  # zstd/lz4 raise their own error types on garbage
+        raise BagFormatError(f"corrupt chunk: {compression} decompression failed ({exc})") from None
+    if len(raw) != usize:
+        raise BagFormatError(f"corrupt chunk: decompressed to {len(raw)} bytes, expected {usize}")
+    if crc and zlib.crc32(raw) != crc:
+        raise BagFormatError("corrupt chunk: CRC mismatch")
+    return raw
+
+
+def iter_chunk_records(raw: bytes) -> Iterator[tuple[int, int, int]]:
+    """(opcode, body start, body end) of each record inside decompressed chunk data."""
+    pos, n = 0, len(raw)
+    while pos < n:
+        if pos + 9 > n:
+            raise BagFormatError("corrupt chunk: record header runs past the chunk end")
+        op, ln = _OPLEN.unpack_from(raw, pos)
+        pos += 9
+        end = pos + ln
+        if end > n:
+            raise BagFormatError("corrupt chunk: record runs past the chunk end")
+        yield op, pos, end
+        pos = end
+
+
+def decode_string_cdr(data: bytes) -> str:
+    """The ``data`` of a serialized ``std_msgs/String`` (either CDR endianness)."""
+    if len(data) < 8 or data[0] != 0:
+        raise BagFormatError("not a CDR std_msgs/String")
+    little = bool(data[1] & 1)
+    (n,) = struct.unpack_from("<I" if little else ">I", data, 4)
+    if n == 0 or 8 + n > len(data):
+        raise BagFormatError("corrupt std_msgs/String: length runs past the message")
+    try:
+        return bytes(data[8 : 8 + n - 1]).decode("utf-8")
+    except UnicodeDecodeError:
+        raise BagFormatError("corrupt std_msgs/String: not UTF-8") from None
+
+
+# --- one MCAP file -----------------------------------------------------------------------------------------
+class McapFile:
+    """Index of one MCAP file: header, summary, chunk list, metadata, standalone records.
+
+    ``tolerant=False`` (reading) raises TruncatedBagError for a file without footer and BagFormatError
+    for anything corrupt; ``tolerant=True`` (recovery) stops at the first bad record and remembers why.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, tolerant: bool = False) -> None:
+        self.path = Path(path)
+        self.tolerant = tolerant
+        self.schemas: dict[int, SchemaRec] = {}
+        self.channels: dict[int, ChannelRec] = {}
+        self.chunks: list[_ChunkRef] = []
+        self.loose: list[tuple[int, int, bytes]] = []  # (offset, opcode, body) of records outside chunks
+        self.metadata: list[tuple[str, dict[str, str]]] = []
+        self.statistics: dict[str, Any] | None = None
+        self.profile = ""
+        self.library = ""
+        self.has_footer = False
+        self.good_end = 0  # end offset of the last intact data-section record
+        self.data_end = 0
+        self.stop_reason = ""
+        self.reached_data_end = False  # the walk ended at a DataEnd record (data section complete)
+        try:
+            self._f: BinaryIO = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        except IsADirectoryError:
+            raise BagFormatError(f"{self.path} is a directory, not an MCAP file") from None
+        try:
+            self.size = os.fstat(self._f.fileno()).st_size
+            self._open()
+        except BaseException:
+            self._f.close()
+            raise
+
+    def close(self) -> None:
+        self._f.close()
+
+    # low-level I/O
+    def _read_at(self, off: int, n: int) -> bytes:
+        self._f.seek(off)
+        b = self._f.read(n)
+        if len(b) != n:
+            raise BagFormatError(f"unexpected end of file at offset {off}")
+        return b
+
+    def _open(self) -> None:
+        head = self._f.read(8 + 9)
+        if len(head) < 8:
+            if MAGIC.startswith(head):
+                self._truncated_head(f"only {len(head)} bytes")
+                return
+            raise BagFormatError(f"{self.path} is not an MCAP file (bad magic)")
+        if head[:8] != MAGIC:
+            raise BagFormatError(f"{self.path} is not an MCAP file (bad magic)")
+        if len(head) < 17:
+            self._truncated_head("no complete header record")
+            return
+        op, ln = _OPLEN.unpack_from(head, 8)
+        if op != OP_HEADER:
+            raise BagFormatError(f"{self.path}: first record is not an MCAP header (opcode {op:#x})")
+        if 17 + ln > self.size:
+            self._truncated_head("header record incomplete")
+            return
+        c = _Cur(self._read_at(17, ln), what="header record")
+        self.profile, self.library = c.str(), c.str()
+        if self.profile != "ros2":
+            raise WrongProfileError(f"{self.path} has MCAP profile {self.profile!r}, expected 'ros2' (ROS 2 CDR)")
+        self.data_start = 17 + ln
+        footer = self._footer()
+        if footer is None:
+            if not self.tolerant:
+                raise TruncatedBagError(str(self.path), "no footer")
+            data_end = self.size
+        else:
+            self.has_footer = True
+            summary_start, summary_offset_start, summary_crc = footer
+            footer_pos = self.size - 8 - FOOTER_SIZE
+            if summary_start:
+                if not self.data_start <= summary_start <= footer_pos:
+                    self._bad("footer points outside the file")
+                    summary_start = 0
+                else:
+                    self._summary(summary_start, summary_offset_start, summary_crc, footer_pos)
+            data_end = summary_start or footer_pos
+        self.data_end = data_end
+        self._walk(self.data_start, data_end)
+
+    def _truncated_head(self, detail: str) -> None:
+        """A file cut before its header ended: nothing to read (recovery yields an empty bag)."""
+        if not self.tolerant:
+            raise TruncatedBagError(str(self.path), detail)
+        self.data_start = self.good_end = self.data_end = self.size
+        self.stop_reason = detail
+
+    def _bad(self, msg: str) -> None:
+        if not self.tolerant:
+            raise BagFormatError(f"{self.path}: {msg}")
+
+    def _footer(self) -> tuple[int, int, int] | None:
+        if self.size < 8 + 9 + FOOTER_SIZE + 8:
+            return None
+        tail = self._read_at(self.size - 8 - FOOTER_SIZE, FOOTER_SIZE + 8)
+        if tail[-8:] != MAGIC:
+            return None
+        op, ln = _OPLEN.unpack_from(tail, 0)
+        if op != OP_FOOTER or ln != 20:
+            return None
+        return struct.unpack_from("<QQI", tail, 9)
+
+    def _summary(self, start: int, offset_start: int, crc: int, footer_pos: int) -> None:
+        blob = self._read_at(start, footer_pos - start)
+        if crc:
+            tail = self._read_at(footer_pos, 1 + 8 + 16)
+            if zlib.crc32(tail, zlib.crc32(blob)) != crc:
+                self._bad("summary CRC mismatch")
+                return
+        pos, n = 0, len(blob)
+        try:
+            while pos < n:
+                if pos + 9 > n:
+                    raise BagFormatError("summary record header runs past the summary")
+                op, ln = _OPLEN.unpack_from(blob, pos)
+                body_start, body_end = pos + 9, pos + 9 + ln
+                if body_end > n:
+                    raise BagFormatError("summary record runs past the summary")
+                body = memoryview(blob)[body_start:body_end]
+                if op == OP_SCHEMA:
+                    s = parse_schema(body)
+                    self.schemas[s.id] = s
+                elif op == OP_CHANNEL:
+                    ch = parse_channel(body)
+                    self.channels[ch.id] = ch
+                elif op == OP_STATISTICS:
+                    c = _Cur(body, what="statistics record")
+                    stats = {
+                        "message_count": c.u64(),
+                        "schema_count": c.u16(),
+                        "channel_count": c.u32(),
+                        "attachment_count": c.u32(),
+                        "metadata_count": c.u32(),
+                        "chunk_count": c.u32(),
+                        "message_start_time": c.u64(),
+                        "message_end_time": c.u64(),
+                    }
+                    m = c.u32()
+                    if m % 10:
+                        raise BagFormatError("corrupt statistics record")
+                    counts = {}
+                    for _ in range(m // 10):
+                        cid = c.u16()
+                        counts[cid] = c.u64()
+                    stats["channel_message_counts"] = counts
+                    self.statistics = stats
+                pos = body_end
+        except BagFormatError as exc:
+            self._bad(str(exc))
+            self.statistics = None
+
+    def _walk(self, start: int, end: int) -> None:
+        """Index the data section: chunk headers, loose records; stop at DataEnd, footer or damage."""
+        pos = start
+        self.good_end = start
+        f = self._f
+        while pos < end:
+            if pos + 9 > end:
+                self._stop(pos, "truncated record header")
+                return
+            f.seek(pos)
+            hdr = f.read(9)
+            if len(hdr) != 9:
+                self._stop(pos, "truncated record header")
+                return
+            op, ln = _OPLEN.unpack_from(hdr, 0)
+            body_start = pos + 9
+            body_end = body_start + ln
+            if body_end > end:
+                self._stop(pos, f"record (opcode {op:#x}) runs past the end of the data")
+                return
+            if op == OP_DATA_END:
+                self.good_end = body_end
+                self.reached_data_end = True
+                self.stop_reason = "end of data section"
+                return
+            if op == OP_FOOTER:
+                self.stop_reason = "footer"
+                return
+            try:
+                if op == OP_CHUNK:
+                    self._index_chunk(pos, body_start, ln)
+                elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_METADATA):
+                    body = self._read_at(body_start, ln)
+                    if op == OP_SCHEMA:
+                        s = parse_schema(body)
+                        self.schemas.setdefault(s.id, s)
+                    elif op == OP_CHANNEL:
+                        ch = parse_channel(body)
+                        self.channels.setdefault(ch.id, ch)
+                    elif op == OP_METADATA:
+                        self.metadata.append(parse_metadata(body))
+                    else:
+                        if ln < _MSG_HEAD.size:
+                            raise BagFormatError("corrupt message record: too short")
+                    self.loose.append((pos, op, body))
+                elif op in (OP_MESSAGE_INDEX, OP_ATTACHMENT, OP_HEADER) or op >= 0x80:
+                    pass  # indexes are rebuilt, attachments unused, 0x80+ are private records
+                else:
+                    raise BagFormatError(f"unexpected record opcode {op:#x} in the data section")
+            except BagFormatError as exc:
+                if not self.tolerant:
+                    raise BagFormatError(f"{self.path} at offset {pos}: {exc}") from None
+                self._stop(pos, str(exc))
+                return
+            pos = body_end
+            self.good_end = pos
+        self.stop_reason = self.stop_reason or "end of file"
+
+    def _stop(self, pos: int, reason: str) -> None:
+        if not self.tolerant:
+            raise BagFormatError(f"{self.path} at offset {pos}: {reason}")
+        self.stop_reason = f"{reason} at offset {pos}"
+
+    def _index_chunk(self, pos: int, body_start: int, ln: int) -> None:
+        if ln < _CHUNK_HEAD.size + 4 + 8:
+            raise BagFormatError("corrupt chunk record: too short")
+        head = self._read_at(body_start, min(ln, _CHUNK_HEAD.size + 4 + 256))
+        start_ns, end_ns, usize, crc = _CHUNK_HEAD.unpack_from(head, 0)
+        c = _Cur(head, _CHUNK_HEAD.size, what="chunk record")
+        clen = c.u32()
+        if clen > 64:
+            raise BagFormatError("corrupt chunk record: compression name too long")
+        try:
+            compression = c.raw(clen).decode("ascii")
+        except UnicodeDecodeError:
+            raise BagFormatError("corrupt chunk record: bad compression name") from None
+        data_len_off = body_start + _CHUNK_HEAD.size + 4 + clen
+        (data_len,) = _U64.unpack(self._read_at(data_len_off, 8))
+        data_offset = data_len_off + 8
+        if data_offset + data_len > body_start + ln:
+            raise BagFormatError("corrupt chunk record: data runs past the record")
+        if end_ns < start_ns:
+            raise BagFormatError("corrupt chunk record: end time before start time")
+        ref = _ChunkRef(pos, start_ns, end_ns, usize, crc, compression, data_offset, data_len)
+        if self.tolerant:  # recovery keeps only chunks that decode; find out now
+            self.chunk_records(ref)
+        self.chunks.append(ref)
+
+    # chunk content
+    def chunk_raw(self, ref: _ChunkRef) -> bytes:
+        return decompress_chunk(ref.compression, self._read_at(ref.data_offset, ref.data_len), ref.usize, ref.crc)
+
+    def chunk_records(self, ref: _ChunkRef) -> list[tuple[int, bytes, int, int]]:
+        """(opcode, raw, body start, body end) of a chunk's records; registers schemas and channels it holds."""
+        raw = self.chunk_raw(ref)
+        out = []
+        for op, s, e in iter_chunk_records(raw):
+            if op == OP_SCHEMA:
+                sc = parse_schema(memoryview(raw)[s:e])
+                self.schemas.setdefault(sc.id, sc)
+            elif op == OP_CHANNEL:
+                ch = parse_channel(memoryview(raw)[s:e])
+                self.channels.setdefault(ch.id, ch)
+            elif op == OP_MESSAGE and e - s < _MSG_HEAD.size:
+                raise BagFormatError("corrupt message record in chunk: too short")
+            out.append((op, raw, s, e))
+        return out
+
+    def chunk_messages(self, ref: _ChunkRef, channel_ids: set[int] | None) -> list[tuple[int, int, int, int, bytes]]:
+        """(log_time, channel_id, publish_time, sequence, data) of a chunk's messages, sorted by log time.
+
+        The hot loop of reading: inlined record walk, one unpack per record header and per message header.
+        """
+        raw = self.chunk_raw(ref)
+        out = []
+        append = out.append
+        unpack_oplen, unpack_msg = _OPLEN.unpack_from, _MSG_HEAD.unpack_from
+        lo, hi = ref.start_ns, ref.end_ns
+        pos, n = 0, len(raw)
+        while pos < n:
+            if pos + 9 > n:
+                raise BagFormatError(f"{self.path}: corrupt chunk at {ref.offset}: record header past the chunk end")
+            op, ln = unpack_oplen(raw, pos)
+            s = pos + 9
+            pos = s + ln
+            if pos > n:
+                raise BagFormatError(f"{self.path}: corrupt chunk at {ref.offset}: record past the chunk end")
+            if op == OP_MESSAGE:
+                if ln < 22:
+                    raise BagFormatError(f"{self.path}: corrupt message record in chunk at {ref.offset}")
+                cid, seq, lt, pt = unpack_msg(raw, s)
+                if lt < lo or lt > hi:
+                    raise BagFormatError(
+                        f"{self.path}: corrupt chunk at {ref.offset}: message time outside the chunk's range"
+                    )
+                if channel_ids is None or cid in channel_ids:
+                    append((lt, cid, pt, seq, raw[s + 22 : pos]))
+            elif op == OP_SCHEMA:
+                sc = parse_schema(memoryview(raw)[s:pos])
+                self.schemas.setdefault(sc.id, sc)
+            elif op == OP_CHANNEL:
+                ch = parse_channel(memoryview(raw)[s:pos])
+                self.channels.setdefault(ch.id, ch)
+        out.sort(key=_first)
+        return out
+
+    def ensure_channels(self) -> None:
+        """Make sure every channel and schema is known (files without summary keep them in chunks)."""
+        if self.statistics is not None and self.channels:
+            return
+        counts: dict[int, int] = {}
+        start, end = None, None
+        for ref in self.chunks:
+            for lt, cid, _pt, _seq, _d in self.chunk_messages(ref, None):
+                counts[cid] = counts.get(cid, 0) + 1
+                start = lt if start is None else min(start, lt)
+                end = lt if end is None else max(end, lt)
+        for _pos, op, body in self.loose:
+            if op == OP_MESSAGE:
+                cid, _seq, lt, _pt = _MSG_HEAD.unpack_from(body, 0)
+                counts[cid] = counts.get(cid, 0) + 1
+                start = lt if start is None else min(start, lt)
+                end = lt if end is None else max(end, lt)
+        self.statistics = {
+            "message_count": sum(counts.values()),
+            "message_start_time": start or 0,
+            "message_end_time": end or 0,
+            "channel_message_counts": counts,
+        }
+
+    def sources(self, channel_ids: set[int] | None) -> list[_Source]:
+        """Message sources (chunks and loose messages) for the merge, in file order."""
+        out: list[_Source] = []
+        for ref in self.chunks:
+            out.append(_Source(ref.start_ns, ref.end_ns, self, ref, None))
+        for _pos, op, body in self.loose:
+            if op == OP_MESSAGE:
+                cid, seq, lt, pt = _MSG_HEAD.unpack_from(body, 0)
+                if channel_ids is None or cid in channel_ids:
+                    out.append(_Source(lt, lt, self, None, [(lt, cid, pt, seq, body[22:])]))
+        return out
+
+
+class _Source:
+    __slots__ = ("start", "end", "file", "ref", "msgs")
+
+    def __init__(self, start: int, end: int, file: McapFile, ref: _ChunkRef | None, msgs: list | None) -> None:
+        self.start, self.end, self.file, self.ref, self.msgs = start, end, file, ref, msgs
+
+    def load(self, channel_ids: set[int] | None) -> list:
+        if self.msgs is None:
+            assert self.ref is not None
+            self.msgs = self.file.chunk_messages(self.ref, channel_ids)
+        return self.msgs
+
+
+def merge_sources(
+    sources: list[tuple[int, _Source]], channel_ids: dict[int, set[int] | None]
+) -> Iterator[tuple[int, _Source, tuple]]:
+    """k-way merge of (file index, source) by log time; yields (file index, source, message tuple)."""
+    order = sorted(range(len(sources)), key=lambda i: (sources[i][1].start, i))
+    heap: list[tuple[int, int, int]] = []  # (log_time, source order, position)
+    loaded: dict[int, list] = {}
+    nxt = 0
+    while heap or nxt < len(order):
+        if not heap:
+            i = order[nxt]
+            nxt += 1
+            msgs = sources[i][1].load(channel_ids[sources[i][0]])
+            if msgs:
+                loaded[i] = msgs
+                heapq.heappush(heap, (msgs[0][0], i, 0))
+            continue
+        top_time = heap[0][0]
+        if nxt < len(order) and sources[order[nxt]][1].start <= top_time:
+            i = order[nxt]
+            nxt += 1
+            msgs = sources[i][1].load(channel_ids[sources[i][0]])
+            if msgs:
+                loaded[i] = msgs
+                heapq.heappush(heap, (msgs[0][0], i, 0))
+            continue
+        if len(heap) == 1:  # fast path: one active source that ends before the next one starts
+            _t, i, p = heap[0]
+            msgs = loaded[i]
+            limit = sources[order[nxt]][1].start if nxt < len(order) else None
+            if limit is None or msgs[-1][0] < limit:
+                heap.clear()
+                fi, src = sources[i]
+                for k in range(p, len(msgs)):
+                    yield fi, src, msgs[k]
+                del loaded[i]
+                continue
+        _t, i, p = heapq.heappop(heap)
+        msgs = loaded[i]
+        fi, src = sources[i]
+        yield fi, src, msgs[p]
+        if p + 1 < len(msgs):
+            heapq.heappush(heap, (msgs[p + 1][0], i, p + 1))
+        else:
+            del loaded[i]
+
+
+# --- the public reader -------------------------------------------------------------------------------------
+class BagReader:
+    """A bag: one ``.mcap`` file or a rosbag2 directory. Use as a context manager.
+
+    ``messages(topics)`` yields :class:`BagMessage` in log-time order. ``topics``, ``metadata`` (records
+    by name), ``rosbag2_info`` (the parsed ``rosbag2_bagfile_information``), ``lfo_info`` and ``episodes``
+    describe the bag.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self._files: list[McapFile] = []
+        self._rosbags: Any = None
+        self.metadata_records: list[tuple[str, dict[str, str]]] = []
+        self._rosbag2_info: dict[str, Any] | None = None
+        self._rosbag2_parsed = False
+        self.storage_identifier = "mcap"
+        self._topics: dict[str, TopicInfo] = {}
+        self._channel_topic: list[dict[int, tuple[str, str]]] = []
+        self._episodes: list[dict] | None = None
+        try:
+            self._open()
+        except BaseException:
+            self.close()
+            raise
+
+    # opening
+    def _open(self) -> None:
+        if not self.path.exists():
+            raise FileNotFoundError(f"no such bag: {self.path}")
+        if self.path.is_dir():
+            self._open_dir()
+        else:
+            self._open_files([self.path])
+
+    def _open_dir(self) -> None:
+        meta_path = self.path / "metadata.yaml"
+        if not meta_path.is_file():
+            raise BagFormatError(f"{self.path} is a directory without metadata.yaml (not a rosbag2 bag)")
+        try:
+            doc = yaml.load(meta_path.read_text(encoding="utf-8"), Loader=_YAML_LOADER)
+            info = doc["rosbag2_bagfile_information"]
+            storage = info["storage_identifier"]
+            rel = [self.path / Path(p).name for p in info["relative_file_paths"]]
+            compression = (info.get("compression_mode") or "").lower()
+        except (yaml.YAMLError, KeyError, TypeError, OSError, UnicodeDecodeError) as exc:
+            raise BagFormatError(f"{meta_path}: not rosbag2 metadata ({exc})") from None
+        self._rosbag2_info, self._rosbag2_parsed = info, True
+        self.storage_identifier = str(storage)
+        missing = [str(p) for p in rel if not p.exists()]
+        if missing:
+            raise BagFormatError(f"{self.path}: files listed in metadata.yaml are missing: {', '.join(missing)}")
+        if storage == "mcap" and compression in ("", "none"):
+            self._open_files(rel)
+        elif storage in ("mcap", "sqlite3"):
+            self._open_rosbags()
+        else:
+            raise BagFormatError(f"{self.path}: storage {storage!r} is not supported (mcap, sqlite3)")
+
+    def _open_files(self, paths: list[Path]) -> None:
+        counts: dict[str, int] = {}
+        for p in paths:
+            mf = McapFile(p)
+            self._files.append(mf)
+            mf.ensure_channels()
+            self.metadata_records.extend(mf.metadata)
+            cmap: dict[int, tuple[str, str]] = {}
+            per_channel = (mf.statistics or {}).get("channel_message_counts", {})
+            for cid, ch in mf.channels.items():
+                schema = mf.schemas.get(ch.schema_id)
+                if schema is None:
+                    raise MissingSchemaError(
+                        f"{p}: channel {ch.topic!r} refers to schema {ch.schema_id}, which is not in the file"
+                    )
+                cmap[cid] = (ch.topic, schema.name)
+                counts[ch.topic] = counts.get(ch.topic, 0) + int(per_channel.get(cid, 0))
+                if ch.topic not in self._topics:
+                    try:
+                        qos = _parse_qos(ch.metadata.get("offered_qos_profiles", ""))
+                    except ValueError as exc:
+                        raise BagFormatError(f"{p}: channel {ch.topic!r} has bad offered_qos_profiles: {exc}") from None
+                    self._topics[ch.topic] = TopicInfo(
+                        ch.topic,
+                        schema.name,
+                        0,
+                        ch.message_encoding,
+                        qos,
+                        ch.metadata.get("topic_type_hash", ""),
+                        schema.encoding,
+                        _text(schema.data),
+                    )
+            self._channel_topic.append(cmap)
+        for name, t in list(self._topics.items()):
+            self._topics[name] = _replace_count(t, counts.get(name, 0))
+
+    def _open_rosbags(self) -> None:
+        from rosbags.rosbag2 import Reader
+
+        try:
+            self._rosbags = Reader(self.path)
+            self._rosbags.open()
+            for conn in self._rosbags.connections:
+                if conn.topic in self._topics:
+                    continue
+                self._topics[conn.topic] = TopicInfo(
+                    conn.topic,
+                    conn.msgtype,
+                    int(self._rosbags.topics[conn.topic].msgcount),
+                    getattr(conn.ext, "serialization_format", "cdr"),
+                    [_qos_to_dict(q) for q in getattr(conn.ext, "offered_qos_profiles", [])],
+                    conn.digest or "",
+                    {1: "ros2msg", 2: "ros2idl"}.get(int(conn.msgdef.format.value), ""),
+                    conn.msgdef.data or "",
+                )
+        except BagError:
+            raise
+        except Exception as exc:  # rosbags' ReaderError, sqlite3 errors, ...
+            raise BagFormatError(f"{self.path}: rosbags could not read it ({exc})") from None
+
+    def close(self) -> None:
+        for f in self._files:
+            f.close()
+        self._files = []
+        if self._rosbags is not None:
+            try:
+                self._rosbags.close()
+            except Exception:  # noqa: BLE001 - closing a half-opened reader
+                pass
+            self._rosbags = None
+
+    def __enter__(self) -> BagReader:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    # description
+    @property
+    def files(self) -> list[Path]:
+        if self._rosbags is not None:
+            return [Path(p) for p in getattr(self._rosbags.storage, "paths", [])] or [self.path]
+        return [f.path for f in self._files]
+
+    @property
+    def profile(self) -> str:
+        return self._files[0].profile if self._files else "ros2"
+
+    @property
+    def library(self) -> str:
+        return self._files[0].library if self._files else "rosbags"
+
+    @property
+    def topics(self) -> dict[str, TopicInfo]:
+        """Topic name -> :class:`TopicInfo`, in first-seen order."""
+        return dict(self._topics)
+
+    @property
+    def size_bytes(self) -> int:
+        if self.path.is_dir():
+            return sum(p.stat().st_size for p in self.path.iterdir() if p.is_file())
+        return self.path.stat().st_size
+
+    @property
+    def message_count(self) -> int:
+        return sum(t.count for t in self._topics.values())
+
+    @property
+    def start_ns(self) -> int | None:
+        if self._rosbags is not None:
+            return int(self._rosbags.start_time) if self._rosbags.message_count else None
+        starts = [
+            f.statistics["message_start_time"]
+            for f in self._files
+            if f.statistics and f.statistics.get("message_count")
+        ]
+        return min(starts) if starts else None
+
+    @property
+    def end_ns(self) -> int | None:
+        if self._rosbags is not None:
+            return int(self._rosbags.end_time) - 1 if self._rosbags.message_count else None
+        ends = [
+            f.statistics["message_end_time"] for f in self._files if f.statistics and f.statistics.get("message_count")
+        ]
+        return max(ends) if ends else None
+
+    @property
+    def duration_ns(self) -> int:
+        s, e = self.start_ns, self.end_ns
+        return 0 if s is None or e is None else e - s
+
+    @property
+    def rosbag2_info(self) -> dict[str, Any] | None:
+        """``rosbag2_bagfile_information``: from metadata.yaml, or the file's ``rosbag2`` metadata record."""
+        if not self._rosbag2_parsed:
+            self._rosbag2_parsed = True
+            rec = self.metadata.get("rosbag2", {})
+            if "serialized_metadata" in rec:
+                try:
+                    doc = yaml.load(rec["serialized_metadata"], Loader=_YAML_LOADER)
+                except yaml.YAMLError as exc:
+                    raise BagFormatError(f"{self.path}: rosbag2 metadata record is not YAML ({exc})") from None
+                if isinstance(doc, dict):
+                    self._rosbag2_info = doc.get("rosbag2_bagfile_information", doc)
+        return self._rosbag2_info
+
+    @property
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records by name (the last one wins when a name repeats)."""
+        return {name: dict(data) for name, data in self.metadata_records}
+
+    @property
+    def lfo_info(self) -> dict[str, Any] | None:
+        """The ``lfo`` metadata record, JSON-decoded (``episodes`` list, ``writer`` info), if present."""
+        rec = self.metadata.get("lfo")
+        if rec is None:
+            return None
+        out: dict[str, Any] = {}
+        for k, v in rec.items():
+            try:
+                out[k] = json.loads(v)
+            except ValueError:
+                raise BagFormatError(f"{self.path}: lfo metadata field {k!r} is not JSON") from None
+        return out
+
+    @property
+    def definitions(self) -> dict[str, tuple[str, str]]:
+        """Type -> (schema encoding, definition text) as stored in the bag."""
+        return {t.type: (t.schema_encoding, t.definition) for t in self._topics.values() if t.definition}
+
+    @property
+    def episodes(self) -> list[dict]:
+        """Episode descriptions: the /lfo/episode messages, completed by the ``lfo`` metadata record."""
+        if self._episodes is None:
+            from_msgs = []
+            if EPISODE_TOPIC in self._topics:
+                from_msgs = [_episode_json(m.data, self.path) for m in self.messages([EPISODE_TOPIC])]
+            self._episodes = merge_episodes(from_msgs, self.lfo_info)
+        return [dict(e) for e in self._episodes]
+
+    # messages
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+        """Messages of the given topics (all if None) in log-time order."""
+        wanted = None if topics is None else set(topics)
+        if self._rosbags is not None:
+            yield from self._messages_rosbags(wanted)
+            return
+        sources: list[tuple[int, _Source]] = []
+        ids: dict[int, set[int] | None] = {}
+        for fi, f in enumerate(self._files):
+            cmap = self._channel_topic[fi]
+            ids[fi] = None if wanted is None else {cid for cid, (t, _ty) in cmap.items() if t in wanted}
+            if ids[fi] == set():
+                continue
+            for src in f.sources(ids[fi]):
+                sources.append((fi, src))
+        for fi, _src, (lt, cid, pt, seq, data) in merge_sources(sources, ids):
+            tt = self._channel_topic[fi].get(cid)
+            if tt is None:
+                ch = self._files[fi].channels.get(cid)
+                if ch is None:
+                    raise BagFormatError(f"{self._files[fi].path}: message on unknown channel {cid}")
+                sc = self._files[fi].schemas.get(ch.schema_id)
+                if sc is None:
+                    raise MissingSchemaError(f"{self._files[fi].path}: channel {ch.topic!r} has no schema")
+                tt = (ch.topic, sc.name)
+                self._channel_topic[fi][cid] = tt
+                if wanted is not None and tt[0] not in wanted:
+                    continue
+            yield BagMessage(tt[0], tt[1], data, lt, pt, seq)
+
+    def _messages_rosbags(self, wanted: set[str] | None) -> Iterator[BagMessage]:
+        conns = [c for c in self._rosbags.connections if wanted is None or c.topic in wanted]
+        if not conns:
+            return
+        try:
+            for conn, ts, data in self._rosbags.messages(connections=conns):
+                yield BagMessage(conn.topic, conn.msgtype, bytes(data), int(ts), int(ts), 0)
+        except Exception as exc:  # noqa: BLE001 - any rosbags/sqlite failure is a damaged bag
+            raise BagFormatError(f"{self.path}: rosbags failed while reading messages ({exc})") from None
+
+
+# --- helpers -----------------------------------------------------------------------------------------------
+def _text(b: bytes) -> str:
+    try:
+        return b.decode("utf-8")
+    except UnicodeDecodeError:
+        raise BagFormatError("message definition is not UTF-8") from None
+
+
+def _parse_qos(text: str) -> list[dict]:
+    if not text:
+        return []
+    try:
+        doc = yaml.load(text, Loader=_YAML_LOADER)
+    except yaml.YAMLError as exc:
+        raise ValueError(str(exc)) from None
+    if doc is None:
+        return []
+    if not isinstance(doc, list):
+        raise ValueError("not a YAML list")
+    return [d for d in doc if isinstance(d, dict)]
+
+
+def _qos_to_dict(q: Any) -> dict:
+    return {
+        "history": q.history.name.lower(),
+        "depth": int(q.depth),
+        "reliability": q.reliability.name.lower(),
+        "durability": q.durability.name.lower(),
+    }
+
+
+def _replace_count(t: TopicInfo, count: int) -> TopicInfo:
+    return TopicInfo(
+        t.name, t.type, count, t.message_encoding, t.qos_profiles, t.type_hash, t.schema_encoding, t.definition
+    )
+
+
+def _episode_json(data: bytes, path: Path) -> dict:
+    text = decode_string_cdr(data)
+    try:
+        ep = json.loads(text)
+    except ValueError:
+        raise BagFormatError(f"{path}: an /lfo/episode message is not JSON") from None
+    if not isinstance(ep, dict):
+        raise BagFormatError(f"{path}: an /lfo/episode message is not a JSON object")
+    return ep
+
+
+def merge_episodes(from_messages: Iterable[dict], lfo_info: dict[str, Any] | None) -> list[dict]:
+    """Episode descriptions from the /lfo/episode messages and the ``lfo`` record, one per id, by start stamp."""
+    eps: list[dict] = []
+    seen: set[str] = set()
+    extra = (lfo_info or {}).get("episodes", [])
+    for ep in [*from_messages, *(extra if isinstance(extra, list) else [])]:
+        if not isinstance(ep, dict):
+            continue
+        key = str(ep.get("id", json.dumps(ep, sort_keys=True, default=str)))
+        if key not in seen:
+            seen.add(key)
+            eps.append(ep)
+    eps.sort(key=lambda e: (_as_int(e.get("start_stamp_ns")), _as_int(e.get("index"))))
+    return eps
+
+
+def _as_int(v: Any) -> int:
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        return 0

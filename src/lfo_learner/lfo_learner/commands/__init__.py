@@ -1,0 +1,1 @@
+"""Subcommands of the ``lfo`` command line; each module has ``register(subparsers)``."""

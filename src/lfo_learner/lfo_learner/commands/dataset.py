@@ -1,0 +1,65 @@
+"""``lfo dataset record``: record the paper's data set with the real pipeline.
+
+For each expert: one simulator session over the maps (one 1000-step episode per map), the expert node and
+the recorder, all real processes over DDS; the recorder writes one bag per episode,
+``<expert>-<map>-<seed>.mcap``. The same seeds give the same steps (perceptions, actions, expert states);
+only receive times differ.
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+import sys
+import time
+from pathlib import Path
+
+PAPER_EXPERTS = ("rnd", "str", "zz", "seq", "exp")
+PAPER_MAPS = ("8x8", "8x8-2", "8x8-3", "8x8-4", "8x8-5", "32x32", "32x32-2")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dataset", help="record demonstration data sets")
+    dsub = p.add_subparsers(dest="dataset_command", metavar="ACTION")
+    dsub.required = True
+    r = dsub.add_parser("record", help="record experts x maps with simulator + expert + recorder",
+                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("--out", default="bags", help="output directory (default bags/)")
+    r.add_argument("--experts", default=",".join(PAPER_EXPERTS))
+    r.add_argument("--maps", default=",".join(PAPER_MAPS))
+    r.add_argument("--steps", type=int, default=1000)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--force", action="store_true", help="replace existing bags of the same names")
+    r.set_defaults(func=record)
+
+
+def record(args: argparse.Namespace) -> int:
+    from lfo_learner.launch import run_session
+    from lfo_learner.processes import ros_env
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    experts = [e.strip().lower() for e in args.experts.split(",") if e.strip()]
+    maps = [m.strip() for m in args.maps.split(",") if m.strip()]
+    names = [out / f"{e}-{m}-{args.seed}.mcap" for e in experts for m in maps]
+    existing = [p for p in names if p.exists()]
+    if existing and not args.force:
+        print(f"lfo dataset record: {len(existing)} bag(s) exist already (e.g. {existing[0]}); use --force",
+              file=sys.stderr)
+        return 2
+    for p in existing:
+        p.unlink()
+    logs = out / ".logs"
+    env = ros_env(domain_id=random.SystemRandom().randint(100, 232), log_dir=logs / "roslog")
+    t0 = time.monotonic()
+    for e in experts:
+        t1 = time.monotonic()
+        res = run_session(env=env, log_dir=logs, maps=maps, steps=args.steps, seed=args.seed, expert=e,
+                          record_dir=out, tag=e)
+        if not res.ok:
+            print(f"lfo dataset record: {e} failed ({res.code}, {res.codes}); logs in {logs}", file=sys.stderr)
+            return 1
+        rate = len(maps) * args.steps / max(time.monotonic() - t1, 1e-9)
+        print(f"{e}: {len(res.files)} bag(s), {len(maps) * args.steps} steps at {rate:.0f} steps/s")
+    print(f"recorded {len(experts) * len(maps)} traces into {out}/ in {time.monotonic() - t0:.1f} s")
+    return 0

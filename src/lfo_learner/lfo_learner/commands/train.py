@@ -1,0 +1,64 @@
+"""``lfo train BAG... -o MODEL``: fit a model on recorded bags and save it (JSON + npz, never pickle).
+
+Without model options it trains LfODBN with the recommended **best** setting (|C| chosen by held-out
+likelihood within the training traces, several restarts, smoothing priors).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train a model on bags", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("bags", nargs="+", metavar="BAG", help="bag files or rosbag2 directories")
+    p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.npz)")
+    p.add_argument("--model", default="lfodbn", help="lfodbn (default), iohmm, bn, bnk, nn, nnk, gru")
+    p.add_argument("--states", default=None, help="hidden states |C| (a number, or 'auto')")
+    p.add_argument("--iterations", type=int, default=None, help="EM iterations")
+    p.add_argument("--restarts", type=int, default=None, help="EM random restarts (the best is kept)")
+    p.add_argument("--k", type=int, default=None, help="window length for bnk / nnk")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--setting", choices=("best", "paper"), default="best",
+                   help="base configuration: best (default) or the paper's")
+    p.add_argument("--feature-spec", default=None, help="feature spec file (default: the paper's 8 features)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from lfo_learner.bag.errors import BagError
+    from lfo_learner.errors import LfoLearnerError
+    from lfo_learner.progress import progress_bar
+    from lfo_learner.training import model_config, train_from_bags
+
+    overrides: dict = {}
+    if args.states is not None:
+        overrides["n_states"] = args.states if args.states == "auto" else int(args.states)
+    if args.iterations is not None:
+        overrides["n_iter"] = args.iterations
+    if args.restarts is not None:
+        overrides["n_restarts"] = args.restarts
+    if args.k is not None:
+        overrides["k"] = args.k
+    if args.seed is not None:
+        overrides["random_state"] = args.seed
+    config = model_config(args.model, overrides, setting=args.setting)
+    try:
+        with progress_bar(f"train {args.model}", enabled=not args.json) as bar:
+            model, meta = train_from_bags(args.bags, args.output, kind=args.model, config=config,
+                                          spec=args.feature_spec, progress=bar)
+    except (BagError, LfoLearnerError, ValueError, OSError) as exc:
+        print(f"lfo train: {exc}", file=sys.stderr)
+        return 2
+    meta["output"] = args.output
+    meta["n_states"] = getattr(model, "n_states_", None)
+    if args.json:
+        print(json.dumps(meta))
+    else:
+        print(f"trained {args.model} on {meta['traces']} trace(s), {meta['steps']} steps in {meta['fit_seconds']} s"
+              + (f", |C| = {meta['n_states']}" if meta["n_states"] else "") + f" -> {args.output}")
+    return 0

@@ -1,0 +1,177 @@
+"""The paper's Table 1 protocol: leave-one-map-out accuracy per expert, for every model, in two settings.
+
+Pure Python (no rclpy). For each expert, the 7 traces (one per map) give 7 folds: train on 6, predict every
+action of the 7th given x_t and the past (the argmax of the model's filter), and pool the correct
+predictions over the 7 000 test steps. Settings:
+
+* ``paper``: the paper's own — |C| = 4, 20 EM iterations, one random start, no smoothing priors;
+* ``best``: our recommended defaults (:data:`lfo_learner.training.DEFAULTS`), the same for all experts,
+  chosen on training folds only (|C| is picked by held-out likelihood *inside* the 6 training traces).
+
+The Oracle column predicts with the expert's own recorded distribution (its true internal state): the
+ceiling of this metric. Folds run in parallel processes (``workers``).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from lfo_learner.traces import Trace
+
+ROWS = ("RND", "STR", "ZZ", "SEQ", "EXP")
+#: Column name -> model kind.
+COLUMNS: dict[str, str] = {"NN": "nn", "BN": "bn", "NNk2": "nnk", "BNk2": "bnk", "IOHMM": "iohmm",
+                           "LfODBN": "lfodbn", "Oracle": "oracle", "GRU": "gru"}
+#: The paper's Table 1, for the side-by-side.
+PAPER_TABLE1: dict[str, dict[str, float]] = {
+    "RND": {"NN": 32.0, "BN": 30.9, "NNk2": 32.0, "BNk2": 31.0, "IOHMM": 31.0, "LfODBN": 31.1},
+    "STR": {"NN": 40.0, "BN": 40.7, "NNk2": 85.1, "BNk2": 84.8, "IOHMM": 77.2, "LfODBN": 84.3},
+    "ZZ": {"NN": 41.3, "BN": 40.9, "NNk2": 73.7, "BNk2": 91.6, "IOHMM": 65.2, "LfODBN": 83.4},
+    "SEQ": {"NN": 43.2, "BN": 36.2, "NNk2": 66.4, "BNk2": 51.9, "IOHMM": 85.8, "LfODBN": 88.2},
+    "EXP": {"NN": 48.4, "BN": 49.3, "NNk2": 79.1, "BNk2": 77.6, "IOHMM": 65.3, "LfODBN": 79.3},
+    "Avg": {"NN": 41.0, "BN": 39.6, "NNk2": 67.26, "BNk2": 67.38, "IOHMM": 64.9, "LfODBN": 72.3},
+}
+
+
+@dataclass
+class FoldResult:
+    setting: str
+    expert: str
+    column: str
+    test_map: str
+    correct: int
+    steps: int
+    seconds: float
+    log_likelihood: float
+    n_states: int | None = None
+    loglik_history: list[float] | None = None
+
+
+def setting_config(setting: str, kind: str, seed: int = 0) -> dict[str, Any]:
+    """Model configuration of a column in a setting (see the module docstring)."""
+    from lfo_learner.training import model_config
+
+    cfg = model_config(kind, setting=setting)
+    if kind in ("nn", "nnk", "gru", "lfodbn", "iohmm"):
+        cfg.setdefault("random_state", seed)
+    return cfg
+
+
+def _fold_job(args: tuple) -> FoldResult:
+    setting, expert, column, kind, train, test, seed = args
+    from lfo_learner.models.base import evaluate
+    from lfo_learner.models.registry import make_model
+
+    t0 = time.perf_counter()
+    model = make_model(kind, **setting_config(setting, kind, seed))
+    if kind != "oracle":
+        model.fit(train)
+    res = evaluate(model, [test])
+    hist = getattr(model, "loglik_history_", None)
+    return FoldResult(setting, expert, column, str(test.meta.get("map", "?")), int(np.trace(res.confusion)),
+                      res.steps, time.perf_counter() - t0, res.log_likelihood, getattr(model, "n_states_", None),
+                      [float(v) for v in hist] if hist is not None else None)
+
+
+def expert_of(trace: Trace) -> str:
+    return str(trace.meta.get("expert", "?")).upper()
+
+
+def group_by_expert(traces: Sequence[Trace]) -> dict[str, list[Trace]]:
+    """Traces per expert row (RND, STR, ...), each list sorted by map name."""
+    groups: dict[str, list[Trace]] = {}
+    for tr in traces:
+        groups.setdefault(expert_of(tr), []).append(tr)
+    for g in groups.values():
+        g.sort(key=lambda t: str(t.meta.get("map", "")))
+    return groups
+
+
+def run_table1(by_expert: Mapping[str, Sequence[Trace]], *, settings: Sequence[str] = ("paper", "best"),
+               columns: Sequence[str] = tuple(c for c in COLUMNS if c != "GRU"), seed: int = 0,
+               workers: int | None = None,
+               progress: Callable[[str, float], None] | None = None) -> tuple[dict, list[FoldResult]]:
+    """Run every (setting, expert, column, fold); returns ({setting: TABLE}, fold results).
+
+    TABLE maps each row (experts present, then ``Avg``) to {column: accuracy %} pooled over that row's folds.
+    """
+    jobs = []
+    for setting in settings:
+        for expert, traces in by_expert.items():
+            for column in columns:
+                kind = COLUMNS[column]
+                for i, test in enumerate(traces):
+                    train = [t for j, t in enumerate(traces) if j != i]
+                    jobs.append((setting, expert, column, kind, train, test, seed))
+    # Heaviest first, so the pool's tail is short.
+    weight = {"lfodbn": 4, "iohmm": 3, "gru": 5, "nnk": 2, "nn": 2}
+    jobs.sort(key=lambda j: -weight.get(j[3], 1))
+    results: list[FoldResult] = []
+    workers = workers or min(os.cpu_count() or 1, 2)
+    if workers <= 1:
+        for k, job in enumerate(jobs):
+            results.append(_fold_job(job))
+            if progress:
+                progress(f"{job[0]} {job[1]} {job[2]}", (k + 1) / len(jobs))
+    else:
+        with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
+            for k, res in enumerate(pool.map(_fold_job, jobs, chunksize=1)):
+                results.append(res)
+                if progress:
+                    progress(f"{res.setting} {res.expert} {res.column}", (k + 1) / len(jobs))
+    return tables_from_folds(results, settings, columns), results
+
+
+def _worker_init() -> None:
+    # One BLAS thread per worker: the pool already uses the cores.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except ImportError:
+        pass
+
+
+def tables_from_folds(results: Sequence[FoldResult], settings: Sequence[str], columns: Sequence[str]) -> dict:
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for setting in settings:
+        table: dict[str, dict[str, float]] = {}
+        rows = [r for r in ROWS if any(f.expert == r and f.setting == setting for f in results)]
+        rows += sorted({f.expert for f in results if f.setting == setting} - set(rows))
+        for row in rows:
+            table[row] = {}
+            for col in columns:
+                fs = [f for f in results if f.setting == setting and f.expert == row and f.column == col]
+                if fs:
+                    table[row][col] = 100.0 * sum(f.correct for f in fs) / max(sum(f.steps for f in fs), 1)
+        table["Avg"] = {col: float(np.mean([table[r][col] for r in rows if col in table[r]]))
+                        for col in columns if any(col in table[r] for r in rows)}
+        out[setting] = table
+    return out
+
+
+def markdown_table(table: Mapping[str, Mapping[str, float]], paper: Mapping[str, Mapping[str, float]] | None = None,
+                   title: str = "") -> str:
+    """A markdown table; with ``paper``, each cell reads ``ours (paper)``."""
+    cols = list(next(iter(table.values())).keys())
+    lines = [f"**{title}**", ""] if title else []
+    lines.append("| | " + " | ".join(cols) + " |")
+    lines.append("|---|" + "---:|" * len(cols))
+    for row, vals in table.items():
+        cells = []
+        for c in cols:
+            v = vals.get(c)
+            s = "" if v is None else f"{v:.1f}"
+            p = (paper or {}).get(row, {}).get(c)
+            if p is not None and s:
+                s += f" ({p:.1f})"
+            cells.append(s)
+        lines.append(f"| {row} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,105 @@
+"""Launch recipes: the process line-ups that ``lfo demo`` and ``lfo dataset record`` run.
+
+Pure Python (no rclpy): every node is a separate process started by its executable name (the learner never
+imports the simulator). Each recipe waits for the simulator to finish its episodes, then stops the others in
+order (SIGTERM, which every lfo node handles: the recorder drains and finishes its files).
+
+Who waits for whom, so that no subscriber misses a step: the simulator starts stepping once
+``min_subscribers`` readers match its scan writer; the expert sends its first action once its ``cmd_vel``
+writer (and its state writer) match ``min_subscribers`` readers. Nothing sleeps for a fixed time.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
+
+from lfo_learner.processes import NodeProcess, node_command, stop_all
+
+
+@dataclass
+class RunResult:
+    """What one simulator session did."""
+
+    code: int
+    codes: dict[str, int]
+    episodes: list[dict] = field(default_factory=list)  # the simulator's per-episode summaries
+    files: list[Path] = field(default_factory=list)  # bags written by the recorder, if any
+    logs: dict[str, Path] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.code == 0 and all(c == 0 for c in self.codes.values())
+
+
+def episode_summaries(sim_log: str) -> list[dict]:
+    """The JSON summaries the simulator logs at the end of every episode."""
+    return [json.loads(m) for m in re.findall(r"episode \d+ done: (\{.*?\}) counts", sim_log)]
+
+
+def _wait_session(sim: NodeProcess, others: list[NodeProcess], timeout: float) -> int:
+    """The simulator's exit code; 1 at once if a partner process dies first (no point waiting it out)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        code = sim.poll()
+        if code is not None:
+            return code
+        dead = [p for p in others if p.poll() is not None]
+        if dead:
+            return 1
+        time.sleep(0.05)
+    return 1
+
+
+def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps: int, seed: int,
+                expert: str | None, label: str | None = None, record_dir: Path | None = None,
+                learner: Mapping[str, object] | None = None, expert_params: Mapping[str, object] | None = None,
+                timeout: float = 1800.0, tag: str = "") -> RunResult:
+    """Simulator (+ expert) (+ recorder) (+ learner) for ``len(maps)`` episodes, one per map.
+
+    ``expert`` None means the learner drives (``learner`` must then be in control mode).
+    """
+    log_dir.mkdir(parents=True, exist_ok=True)
+    sfx = f"-{tag}" if tag else ""
+    procs: list[NodeProcess] = []
+    readers = 0  # scan readers the simulator waits for
+    cmd_readers = 1  # cmd_vel readers the expert waits for (the simulator itself, then the others)
+    before: set[Path] = set()
+    if record_dir is not None:
+        record_dir.mkdir(parents=True, exist_ok=True)
+        before = set(record_dir.glob("*.mcap"))
+        procs.append(NodeProcess(node_command("lfo_learner", "recorder", {"output_dir": str(record_dir)}),
+                                 name="recorder", env=env, log_path=log_dir / f"recorder{sfx}.log"))
+        readers += 1
+        cmd_readers += 1
+    if learner is not None:
+        procs.append(NodeProcess(node_command("lfo_learner", "learner", dict(learner)), name="learner", env=env,
+                                 log_path=log_dir / f"learner{sfx}.log"))
+        readers += 1
+        if learner.get("mode", "predict") == "predict":
+            cmd_readers += 1
+    if expert is not None:
+        readers += 1
+        params = {"expert": expert, "seed": seed, "min_subscribers": cmd_readers,
+                  "min_state_subscribers": 1 if record_dir is not None else 0, **dict(expert_params or {})}
+        procs.append(NodeProcess(node_command("lfo_sim", "expert", params), name="expert", env=env,
+                                 log_path=log_dir / f"expert{sfx}.log"))
+    sim = NodeProcess(node_command("lfo_sim", "simulator", {
+        "map": ",".join(maps), "episodes": len(maps), "steps": steps, "seed": seed,
+        "expert": label or expert or "learner", "min_subscribers": readers,
+    }), name="simulator", env=env, log_path=log_dir / f"simulator{sfx}.log")
+    procs.append(sim)
+    code = 1
+    try:
+        for p in procs:
+            p.start()
+        code = _wait_session(sim, [p for p in procs if p is not sim], timeout)
+    finally:
+        codes = stop_all(procs)
+    files = sorted(set(record_dir.glob("*.mcap")) - before) if record_dir is not None else []
+    return RunResult(code=code, codes=codes, episodes=episode_summaries(sim.output()), files=files,
+                     logs={p.name: p.log_path for p in procs if p.log_path is not None})

@@ -1,0 +1,810 @@
+"""LfODBN and IOHMM (the paper's assumption 3): a discrete hidden internal state C_t, learned by MAP-EM.
+
+Model, per step t of an episode (X perception, C hidden state with ``n_states`` values, Y action)::
+
+    p(C_1)                                   start_
+    p(C_t | C_{t-1}, X_t, Y_{t-1})           LfODBN  (IOHMM: p(C_t | C_{t-1}, X_t), no action feedback)
+    p(Y_t | C_t, X_t)
+
+X is used as its joint value (:meth:`Trace.x_index`), but tables are kept only for the contexts the
+training traces contain (a context is x for the emission, (x, y_{t-1}) for the LfODBN transition): the
+paper's 8 bits give 256 perception values, of which an expert shows 20-50. Every other context uses the
+*back-off* distribution, p(Y | C) resp. p(C' | C, Y_{t-1}) (IOHMM: p(C' | C)), so unseen perceptions online
+give a sensible prediction instead of 0/0.
+
+Prior and objective (why the EM trace is monotone). Each context table theta_{c,x} = p(. | c, x) gets a
+penalty pulling it toward the back-off phi_c, which is itself a parameter learned jointly::
+
+    J(theta, phi) = log p(y | x; theta) - alpha * sum_{c, x in S} KL(phi_c || theta_{c,x})
+                    + eps * sum_{all rows} sum_k log theta_k
+
+S is the set of contexts present in the training traces (fixed: X and Y are observed), alpha is
+``emit_prior`` / ``trans_prior``, eps ``pseudo_count`` (a fixed symmetric Dirichlet(1 + eps) on every row,
+including p(C_1)). exp(alpha * sum_k phi_k log theta_k) is the Dirichlet(1 + alpha phi) kernel, so this is
+MAP with a Dirichlet prior whose mean phi is fitted too (a hierarchical prior; the -KL form adds an entropy
+term on phi that keeps the maximisation closed-form). EM maximises J exactly by block coordinates:
+
+* E-step: expected counts n under the current parameters (exact forward-backward).
+* theta-step: theta_{c,x} proportional to n_{c,x} + alpha phi_c + eps (the exact maximiser given phi).
+* phi-step: phi_c proportional to exp(mean_{x in S} log theta_{c,x}) (the exact maximiser given theta).
+
+Each step cannot decrease Q(theta | theta_old) + penalty, hence (generalised EM) J never decreases: the
+recorded ``loglik_history_`` is J per iteration, and the tests check it is monotone. With alpha = eps = 0
+this is plain maximum-likelihood EM (the paper's setting); the back-off is then the pooled ML estimate,
+which only serves contexts absent from training and so does not enter J.
+
+Why restarts and the init: EM started from uniform CPTs stays there (every state is the same), so each
+restart draws random transition rows per back-off group and per context, and random emission rows mixed
+with the empirical p(Y | X); the restart with the highest final J is kept (``restart_histories_`` holds
+every curve). ``n_states="auto"`` picks |C| from ``state_candidates`` by held-out log-likelihood within the
+training traces (a third of the traces held out, or the last quarter of a single trace).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from lfo_learner.errors import ModelConfigError, TraceMismatchError
+from lfo_learner.models import forward_backward as fb
+from lfo_learner.models.base import Filter, Model
+from lfo_learner.models.window import TraceModelMixin, check_positive_float, check_positive_int
+from lfo_learner.traces import Trace, encode_x
+
+__all__ = ["DBNModel", "IOHMM", "DBNFilter", "paper_config"]
+
+Progress = Callable[[str, float], None] | None
+
+#: Hyper-parameters of the paper's runs (|C| = 4, 20 EM iterations, one start, plain ML CPTs).
+PAPER_CONFIG: dict[str, Any] = {
+    "n_states": 4,
+    "n_iter": 20,
+    "tol": 0.0,
+    "n_restarts": 1,
+    "emit_prior": 0.0,
+    "trans_prior": 0.0,
+    "pseudo_count": 0.0,
+}
+
+
+def paper_config() -> dict[str, Any]:
+    """Keyword arguments reproducing the paper's setting (for ``DBNModel(**paper_config())``)."""
+    return dict(PAPER_CONFIG)
+
+
+@dataclass
+class _Data:
+    """Traces flattened for the kernels: per step the joint x, y and the two context keys."""
+
+    offsets: np.ndarray  # (n_traces + 1,)
+    y: np.ndarray  # (N,)
+    tkey: np.ndarray  # (N,) transition context key x * A' + y_{t-1}; -1 at trace starts
+    ekey: np.ndarray  # (N,) emission context key = joint x
+    n_fb: int  # A' = number of back-off groups of the transition (n_actions, or 1 for IOHMM)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.offsets[-1])
+
+
+def _flatten(traces: Sequence[Trace], n_fb: int) -> _Data:
+    lengths = np.array([len(tr) for tr in traces], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    if len(traces):
+        x = np.concatenate([tr.x_index() for tr in traces]).astype(np.int64)
+        y = np.concatenate([tr.y for tr in traces]).astype(np.int64)
+    else:
+        x = y = np.zeros(0, dtype=np.int64)
+    yprev = np.empty_like(y)
+    if len(y):
+        yprev[1:] = y[:-1]
+    first = offsets[:-1][lengths > 0]
+    yprev[first] = 0
+    tkey = x * n_fb + (yprev if n_fb > 1 else 0)
+    tkey[first] = -1
+    return _Data(offsets=offsets, y=y, tkey=tkey, ekey=x.copy(), n_fb=n_fb)
+
+
+def _normalize(a: np.ndarray, axis: int) -> np.ndarray:
+    return a / a.sum(axis=axis, keepdims=True)
+
+
+def _geo_mean_dist(log_theta: np.ndarray, axis_ctx: int, axis_dist: int) -> np.ndarray:
+    """Normalised geometric mean over contexts: the exact phi-step (see the module docstring)."""
+    m = log_theta.mean(axis=axis_ctx)
+    dist_axis = axis_dist - 1 if axis_dist > axis_ctx else axis_dist
+    m = m - m.max(axis=dist_axis, keepdims=True)
+    return _normalize(np.exp(m), dist_axis)
+
+
+def _sub_progress(progress: Progress, lo: float, hi: float, prefix: str = "") -> Progress:
+    if progress is None:
+        return None
+    return lambda msg, frac: progress(prefix + msg, lo + (hi - lo) * float(min(max(frac, 0.0), 1.0)))
+
+
+class DBNFilter(Filter):
+    """Online belief over C_t: ``predict(x_t)`` -> p(Y_t | x_t, o_<t), ``update(y_t)`` conditions on y_t.
+
+    Per step: one context lookup (dict), one K x K vector-matrix product, one A x K product: a few µs of
+    numpy, the same arithmetic as the forward pass (:meth:`DBNModel.predict_proba_trace` equals it).
+    Contexts absent from training get the model's unseen-context tables, computed once and cached.
+    ``belief`` is p(C_t | x_t, o_<t) after :meth:`predict` and p(C_t | o_<=t) after :meth:`update`.
+    """
+
+    def __init__(self, model: DBNModel) -> None:
+        self._m = model
+        self._n_fb = int(model.trans_backoff_.shape[0])
+        self._trans = {int(k): model.trans_table_[i] for i, k in enumerate(model.trans_keys_)}
+        self._emit = {int(k): model.emit_table_[i] for i, k in enumerate(model.emit_keys_)}
+        self.reset()
+
+    def reset(self) -> None:
+        self._post: np.ndarray | None = None
+        self._prior: np.ndarray | None = None
+        self._E: np.ndarray | None = None
+        self._yprev = 0
+        self._belief: np.ndarray | None = None
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        m = self._m
+        xi = int(encode_x(m._check_x(x), m.x_cards_))
+        if self._post is None:
+            prior = m.start_
+        else:
+            key = xi * self._n_fb + (self._yprev if self._n_fb > 1 else 0)
+            T = self._trans.get(key)
+            if T is None:
+                T = self._trans[key] = m.unseen_trans(key)
+            prior = self._post @ T
+        E = self._emit.get(xi)
+        if E is None:
+            E = self._emit[xi] = m.unseen_emit(xi)
+        p = E @ prior
+        s = p.sum()
+        p = p / s if s > 0 else np.full(len(p), 1.0 / len(p))
+        self._prior, self._E, self._belief = prior, E, prior
+        return p
+
+    def update(self, y: int) -> None:
+        if self._E is None or self._prior is None:
+            raise RuntimeError("update() called before predict() for this step")
+        y = int(y)
+        if not 0 <= y < self._m.n_actions_:
+            raise TraceMismatchError(f"action {y} outside 0..{self._m.n_actions_ - 1}")
+        post = self._prior * self._E[y]
+        s = post.sum()
+        self._post = post / s if s > 0 else self._prior  # impossible action: keep the predicted belief
+        self._yprev = y
+        self._E = None
+        self._belief = self._post
+
+    @property
+    def belief(self) -> np.ndarray | None:
+        return None if self._belief is None else self._belief.copy()
+
+
+class DBNModel(TraceModelMixin, Model):
+    """LfODBN (``action_feedback=True``) or IOHMM (False) learned by MAP-EM with back-off smoothing.
+
+    Parameters
+    ----------
+    n_states:
+        |C|, or ``"auto"`` to choose from ``state_candidates`` by held-out log-likelihood.
+    action_feedback:
+        Whether C_t depends on Y_{t-1} (LfODBN) or not (IOHMM).
+    n_iter, tol:
+        EM iterations per restart; stop early when J improves by less than ``tol`` nats per step.
+    n_restarts:
+        Random starts; the one with the highest final penalised log-likelihood J is kept.
+    random_state:
+        Seed of every random choice (inits, the held-out split of ``"auto"``).
+    emit_prior, trans_prior:
+        Back-off strengths alpha (pseudo-counts toward p(Y | C), resp. p(C' | C, Y_{t-1})); 0 = none.
+    pseudo_count:
+        eps, a symmetric Dirichlet pseudo-count on every CPT row (keeps all probabilities > 0).
+    init:
+        ``"random"`` (see the module docstring) -- the only scheme; uniform starts are never used.
+    state_candidates:
+        Values tried by ``n_states="auto"``.
+
+    Fitted: ``n_states_``, ``start_`` (K,), ``trans_keys_`` / ``trans_table_`` (n_ctx, K, K) with
+    ``trans_table_[n, i, j] = p(C_t=j | C_{t-1}=i, ctx n)``, ``trans_backoff_`` (A', K, K), ``emit_keys_`` /
+    ``emit_table_`` (n_x_seen, A, K) with ``emit_table_[n, a, c] = p(Y=a | C=c, x n)``, ``emit_backoff_``
+    (A, K), ``loglik_history_`` (J per iteration of the kept restart, last entry = the returned
+    parameters), ``data_loglik_history_`` (log p(y | x) alone), ``restart_histories_``, ``restart_scores_``,
+    ``best_restart_``, ``state_scores_`` ({K: held-out log-likelihood per step}, only for ``"auto"``).
+    """
+
+    kind = "lfodbn"
+
+    def __init__(
+        self,
+        n_states: int | str = 16,
+        action_feedback: bool = True,
+        n_iter: int = 50,
+        tol: float = 1e-5,
+        n_restarts: int = 3,
+        random_state: int = 0,
+        emit_prior: float = 1.0,
+        trans_prior: float = 1.0,
+        pseudo_count: float = 0.01,
+        init: str = "history",
+        history_depths: Sequence[int] = (1, 2, 3),
+        unseen: str = "nearest",
+        state_candidates: Sequence[int] = (2, 4, 8, 12, 16),
+    ) -> None:
+        self.n_states = n_states
+        self.action_feedback = action_feedback
+        self.n_iter = n_iter
+        self.tol = tol
+        self.n_restarts = n_restarts
+        self.random_state = random_state
+        self.emit_prior = emit_prior
+        self.trans_prior = trans_prior
+        self.pseudo_count = pseudo_count
+        self.init = init
+        self.history_depths = history_depths
+        self.unseen = unseen
+        self.state_candidates = state_candidates
+
+    # --- config --------------------------------------------------------------------------------------------
+    def _validate(self) -> None:
+        if self.n_states != "auto":
+            check_positive_int("n_states", self.n_states)
+        cands = list(self.state_candidates)
+        if not cands:
+            raise ModelConfigError("state_candidates must not be empty")
+        for c in cands:
+            check_positive_int("state_candidates[i]", c)
+        if not isinstance(self.action_feedback, (bool, np.bool_)):
+            raise ModelConfigError(f"action_feedback must be a bool, got {self.action_feedback!r}")
+        check_positive_int("n_iter", self.n_iter, minimum=0)
+        check_positive_int("n_restarts", self.n_restarts)
+        check_positive_int("random_state", self.random_state, minimum=0)
+        check_positive_float("tol", self.tol, allow_zero=True)
+        check_positive_float("emit_prior", self.emit_prior, allow_zero=True)
+        check_positive_float("trans_prior", self.trans_prior, allow_zero=True)
+        check_positive_float("pseudo_count", self.pseudo_count, allow_zero=True)
+        if self.init not in ("history", "random"):
+            raise ModelConfigError(f"init must be 'history' or 'random', got {self.init!r}")
+        if not list(self.history_depths):
+            raise ModelConfigError("history_depths must not be empty")
+        for d in self.history_depths:
+            check_positive_int("history_depths[i]", d, minimum=0)
+        if self.unseen not in ("nearest", "backoff"):
+            raise ModelConfigError(f"unseen must be 'nearest' or 'backoff', got {self.unseen!r}")
+
+    def get_config(self) -> dict:
+        return {
+            "n_states": self.n_states if self.n_states == "auto" else int(self.n_states),
+            "action_feedback": bool(self.action_feedback),
+            "n_iter": int(self.n_iter),
+            "tol": float(self.tol),
+            "n_restarts": int(self.n_restarts),
+            "random_state": int(self.random_state),
+            "emit_prior": float(self.emit_prior),
+            "trans_prior": float(self.trans_prior),
+            "pseudo_count": float(self.pseudo_count),
+            "init": str(self.init),
+            "history_depths": [int(d) for d in self.history_depths],
+            "unseen": str(self.unseen),
+            "state_candidates": [int(c) for c in self.state_candidates],
+        }
+
+    def _clone(self, **changes: Any) -> DBNModel:
+        cfg = self.get_config()
+        cfg.update(changes)
+        return type(self)(**cfg)
+
+    @property
+    def _n_fb(self) -> int:
+        return int(self.n_actions_) if self.action_feedback else 1
+
+    # --- fit -----------------------------------------------------------------------------------------------
+    def fit(self, traces: Sequence[Trace], progress: Progress = None) -> DBNModel:
+        t0 = time.perf_counter()
+        self._validate()
+        traces = list(traces)
+        self._record_traces(traces)
+        if sum(len(tr) for tr in traces) == 0:
+            raise ValueError("the traces hold no steps")
+        self.state_scores_: dict[int, float] = {}
+        fit_progress = progress
+        if self.n_states == "auto":
+            K = self._select_n_states(traces, _sub_progress(progress, 0.0, 0.5, "select |C|: "))
+            fit_progress = _sub_progress(progress, 0.5, 1.0)
+        else:
+            K = int(self.n_states)
+        data = _flatten(traces, self._n_fb)
+        self._fit_em(data, K, fit_progress)
+        self.fit_stats_ = {
+            "n_traces": len(traces),
+            "n_steps": data.n_steps,
+            "n_states": int(self.n_states_),
+            "n_trans_contexts": int(len(self.trans_keys_)),
+            "n_emit_contexts": int(len(self.emit_keys_)),
+            "iterations": int(len(self.loglik_history_) - 1),
+            "penalised_loglik": float(self.loglik_history_[-1]),
+            "loglik": float(self.data_loglik_history_[-1]),
+            "state_scores": {str(k): v for k, v in self.state_scores_.items()},
+            "fit_seconds": time.perf_counter() - t0,
+        }
+        if progress is not None:
+            progress(f"done: |C|={self.n_states_}, loglik/step {self.data_loglik_history_[-1] / data.n_steps:.4f}", 1.0)
+        return self
+
+    def _select_n_states(self, traces: list[Trace], progress: Progress) -> int:
+        """|C| with the best held-out log-likelihood per step (ties: the smaller |C|)."""
+        rng = np.random.default_rng([int(self.random_state), 1])
+        if len(traces) >= 2:
+            order = rng.permutation(len(traces))
+            n_hold = max(1, len(traces) // 3)
+            held = [traces[i] for i in order[:n_hold]]
+            train = [traces[i] for i in order[n_hold:]]
+        else:
+            tr = traces[0]
+            cut = max(1, int(round(0.75 * len(tr))))
+            train, held = [_slice(tr, 0, cut)], [_slice(tr, cut, len(tr))]
+        n_held = max(1, sum(len(t) for t in held))
+        cands = sorted({int(c) for c in self.state_candidates})
+        best_k, best_score = cands[0], -np.inf
+        for n, k in enumerate(cands):
+            sub = _sub_progress(progress, n / len(cands), (n + 1) / len(cands), f"|C|={k}: ")
+            m = self._clone(n_states=k).fit(train, progress=sub)
+            score = m.score(held) / n_held
+            self.state_scores_[k] = float(score)
+            if score > best_score + 1e-9:
+                best_k, best_score = k, score
+        return best_k
+
+    def _contexts(self, data: _Data) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Context keys present in the data and each step's context index (-1 at trace starts)."""
+        mask = data.tkey >= 0
+        tkeys, tinv = np.unique(data.tkey[mask], return_inverse=True)
+        tctx = np.full(len(data.tkey), -1, dtype=np.int64)
+        tctx[mask] = tinv.reshape(-1)
+        ekeys, einv = np.unique(data.ekey, return_inverse=True)
+        return tkeys, tctx, ekeys, einv.reshape(-1).astype(np.int64)
+
+    def _fit_em(self, data: _Data, K: int, progress: Progress) -> None:
+        A, G = int(self.n_actions_), self._n_fb
+        tkeys, tctx, ekeys, ectx = self._contexts(data)
+        tgroup = (tkeys % G).astype(np.int64)
+        # empirical p(Y | X) over the seen x values, used by the init
+        emp = np.ones((len(ekeys), A))
+        np.add.at(emp, (ectx, data.y), 1.0)
+        emp = _normalize(emp, 1)
+        n_steps = max(data.n_steps, 1)
+        seeds = np.random.SeedSequence([int(self.random_state), 0]).spawn(int(self.n_restarts))
+        best = None
+        self.restart_histories_: list[np.ndarray] = []
+        self.restart_scores_: list[float] = []
+        hist_keys: dict[int, np.ndarray] = {}
+        for r, seed in enumerate(seeds):
+            rng = np.random.default_rng(seed)
+            params = self._init_params(rng, K, A, G, tgroup, emp)
+            if self.init == "history":
+                depth = int(list(self.history_depths)[r % len(self.history_depths)])
+                if depth not in hist_keys:
+                    hist_keys[depth] = _history_keys(data, depth)
+                gam = _history_gamma(hist_keys[depth], K, rng)
+                cs0, ct0, ce0 = fb.soft_counts(gam, tctx, ectx, data.y, data.offsets, len(tkeys), len(ekeys), A)
+                self._m_step(params, cs0, ct0, ce0, tgroup)
+            hist, dhist = [], []
+            n_iter = int(self.n_iter)
+            pen = self._penalty(params, tgroup)
+            for it in range(n_iter):
+                ll, cs, ct, ce, _ = fb.batch_estep(
+                    params["start"], params["trans"], params["emit"], tctx, ectx, data.y, data.offsets
+                )
+                J = ll + pen
+                hist.append(J)
+                dhist.append(ll)
+                pen = self._m_step(params, cs, ct, ce, tgroup)
+                if progress is not None:
+                    frac = (r + (it + 1) / max(n_iter, 1)) / len(seeds)
+                    progress(f"restart {r + 1}/{len(seeds)}, iteration {it + 1}: J/step {J / n_steps:.4f}", frac)
+                if it > 0 and hist[-1] - hist[-2] < float(self.tol) * n_steps:
+                    break
+            # J of the parameters actually returned (one M-step after the last E-step)
+            ll = float(
+                fb.batch_loglik(
+                    params["start"], params["trans"], params["emit"], tctx, ectx, data.y, data.offsets
+                ).sum()
+            )
+            hist.append(ll + pen)
+            dhist.append(ll)
+            self.restart_histories_.append(np.asarray(hist))
+            self.restart_scores_.append(float(hist[-1]))
+            if best is None or hist[-1] > best[0]:
+                best = (hist[-1], r, params, hist, dhist)
+        _, r_best, params, hist, dhist = best
+        self.best_restart_ = int(r_best)
+        self.loglik_history_ = np.asarray(hist)
+        self.data_loglik_history_ = np.asarray(dhist)
+        self.n_states_ = int(K)
+        self.start_ = params["start"]
+        self.trans_keys_, self.emit_keys_ = tkeys.astype(np.int64), ekeys.astype(np.int64)
+        self.trans_table_, self.trans_backoff_ = params["trans"], params["phiT"]
+        self.emit_table_, self.emit_backoff_ = params["emit"], params["phiE"]
+
+    def _init_params(
+        self, rng: np.random.Generator, K: int, A: int, G: int, tgroup: np.ndarray, emp: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """Random, never-uniform starting CPTs (see the module docstring)."""
+        n_t, n_e = len(tgroup), len(emp)
+        start = 0.5 / K + 0.5 * rng.dirichlet(np.ones(K))
+        phiT = rng.dirichlet(np.ones(K), size=(G, K))
+        trans = 0.5 * phiT[tgroup] + 0.5 * rng.dirichlet(np.ones(K), size=(n_t, K))
+        noise = rng.dirichlet(np.ones(A), size=(n_e, K)).transpose(0, 2, 1)  # (n_e, A, K)
+        emit = 0.5 * emp[:, :, None] + 0.5 * noise
+        params = {"start": start, "trans": trans, "emit": emit, "phiT": phiT, "phiE": rng.dirichlet(np.ones(A), K).T}
+        self._phi_step(params, tgroup)
+        return params
+
+    def _phi_step(self, params: dict[str, np.ndarray], tgroup: np.ndarray) -> None:
+        """phi = normalised geometric mean of the context tables (exact maximiser of J given theta)."""
+        with np.errstate(divide="ignore"):
+            log_e = np.log(params["emit"])
+            log_t = np.log(params["trans"])
+        if len(log_e):
+            params["phiE"] = _geo_mean_dist(np.maximum(log_e, -700.0), axis_ctx=0, axis_dist=1)
+        for g in range(params["phiT"].shape[0]):
+            sel = tgroup == g
+            if sel.any():
+                params["phiT"][g] = _geo_mean_dist(np.maximum(log_t[sel], -700.0), axis_ctx=0, axis_dist=2)
+
+    def _m_step(
+        self, params: dict[str, np.ndarray], cs: np.ndarray, ct: np.ndarray, ce: np.ndarray, tgroup: np.ndarray
+    ) -> float:
+        """MAP M-step in place (theta-step, then phi-step, per CPT); returns the log prior of the result."""
+        eps, a_e, a_t = float(self.pseudo_count), float(self.emit_prior), float(self.trans_prior)
+        K = len(cs)
+        s = cs + eps
+        params["start"] = s / s.sum() if s.sum() > 0 else np.full(K, 1.0 / K)
+        pen = eps * float(np.log(params["start"]).sum()) if eps > 0 else 0.0
+        # emission: distributions over actions; one back-off group
+        theta, phi, pe = fb.map_table(
+            ce.transpose(0, 2, 1), np.zeros(len(ce), dtype=np.int64), params["phiE"].T[None], a_e, eps
+        )
+        params["emit"] = np.ascontiguousarray(theta.transpose(0, 2, 1))
+        params["phiE"] = np.ascontiguousarray(phi[0].T)
+        theta, phi, pt = fb.map_table(ct, tgroup, params["phiT"], a_t, eps)
+        params["trans"], params["phiT"] = theta, phi
+        return pen + pe + pt
+
+    def _penalty(self, params: dict[str, np.ndarray], tgroup: np.ndarray) -> float:
+        """log prior part of J (see the module docstring); 0 for plain ML."""
+        eps, a_e, a_t = float(self.pseudo_count), float(self.emit_prior), float(self.trans_prior)
+        pen = 0.0
+        if eps > 0:
+            pen += eps * float(np.log(params["start"]).sum() + np.log(params["emit"]).sum())
+            pen += eps * float(np.log(params["trans"]).sum())
+        if a_e > 0:
+            phi = params["phiE"][None]  # (1, A, K)
+            pen -= a_e * float(np.sum(phi * (np.log(phi) - np.log(params["emit"]))))
+        if a_t > 0:
+            phi = params["phiT"][tgroup]
+            pen -= a_t * float(np.sum(phi * (np.log(phi) - np.log(params["trans"]))))
+        return pen
+
+    # --- inference on new traces -----------------------------------------------------------------------------
+    def _is_fitted(self) -> bool:
+        return hasattr(self, "emit_table_")
+
+    def _tables_for(self, data: _Data) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per-step context tables for arbitrary traces: the fitted table where seen, the back-off otherwise."""
+        mask = data.tkey >= 0
+        tk, tinv = np.unique(data.tkey[mask], return_inverse=True)
+        tctx = np.full(len(data.tkey), -1, dtype=np.int64)
+        tctx[mask] = tinv.reshape(-1)
+        trans = self.trans_backoff_[(tk % self._n_fb)] if len(tk) else self.trans_backoff_[:1].copy()
+        pos, found = _lookup(self.trans_keys_, tk)
+        trans[found] = self.trans_table_[pos[found]]
+        for n in np.nonzero(~found)[0]:
+            trans[n] = self.unseen_trans(int(tk[n]))
+        ek, einv = np.unique(data.ekey, return_inverse=True)
+        emit = np.repeat(self.emit_backoff_[None], len(ek), axis=0)
+        pos, found = _lookup(self.emit_keys_, ek)
+        emit[found] = self.emit_table_[pos[found]]
+        for n in np.nonzero(~found)[0]:
+            emit[n] = self.unseen_emit(int(ek[n]))
+        return trans, emit, tctx, einv.reshape(-1).astype(np.int64)
+
+    def _nearest(self, x: int, cand_x: np.ndarray) -> np.ndarray:
+        """Indices of the candidates whose perception differs from x in the fewest features."""
+        cards = self.x_cards_
+        fx = np.array(np.unravel_index(x, cards))
+        fc = np.array(np.unravel_index(cand_x, cards))
+        d = (fc != fx[:, None]).sum(axis=0)
+        return np.nonzero(d == d.min())[0]
+
+    def unseen_emit(self, x: int) -> np.ndarray:
+        """p(Y | C, x) (A, K) for a perception absent from training: see ``unseen`` in the class docstring."""
+        if self.unseen != "nearest" or not len(self.emit_keys_):
+            return self.emit_backoff_
+        idx = self._nearest(x, self.emit_keys_)
+        return self.emit_table_[idx].mean(axis=0)
+
+    def unseen_trans(self, key: int) -> np.ndarray:
+        """Transition matrix (K, K) for a context key x * A' + y_{t-1} absent from training."""
+        G = self._n_fb
+        x, yp = divmod(key, G)
+        sel = np.nonzero(self.trans_keys_ % G == yp)[0]
+        if self.unseen != "nearest" or not len(sel):
+            return self.trans_backoff_[yp]
+        idx = sel[self._nearest(x, self.trans_keys_[sel] // G)]
+        return self.trans_table_[idx].mean(axis=0)
+
+    def _prepared(self, traces: Sequence[Trace]) -> tuple[_Data, tuple]:
+        self._check_fitted()
+        for tr in traces:
+            self._check_trace(tr)
+        data = _flatten(list(traces), self._n_fb)
+        trans, emit, tctx, ectx = self._tables_for(data)
+        return data, (self.start_, trans, emit, tctx, ectx, data.y, data.offsets)
+
+    def score(self, traces: Sequence[Trace]) -> float:
+        """Total log p(y | x) of the traces = sum_t log p(y_t | x_t, o_<t) (the filter's log-likelihood)."""
+        if not len(traces):
+            return 0.0
+        _, args = self._prepared(traces)
+        return float(fb.batch_loglik(*args).sum())
+
+    def predict_proba_trace(self, trace: Trace) -> np.ndarray:
+        """p(Y_t | x_t, o_<t) for every step, by the compiled forward pass (equals stepping the filter)."""
+        _, args = self._prepared([trace])
+        return fb.batch_predict(*args)
+
+    def step_matrices(self, trace: Trace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The input-dependent HMM of one trace: (start (K,), A (T, K, K), B (T, K)); A[0] is unused."""
+        data, (start, trans, emit, tctx, ectx, y, _) = self._prepared([trace])
+        K = self.n_states_
+        A = np.empty((len(y), K, K))
+        A[0:1] = np.eye(K)
+        A[1:] = trans[tctx[1:]]
+        B = emit[ectx, y, :]
+        return start, A, B
+
+    def posterior(self, trace: Trace) -> np.ndarray:
+        """p(C_t | whole trace), (T, K) (smoothing, for analysis)."""
+        if len(trace) == 0:
+            return np.zeros((0, self.n_states_))
+        return fb.forward_backward(*self.step_matrices(trace))[1]
+
+    def decode(self, trace: Trace, method: str = "viterbi") -> np.ndarray:
+        """Hidden state per step: the most probable path (``"viterbi"``) or per-step argmax (``"posterior"``)."""
+        if method == "viterbi":
+            if len(trace) == 0:
+                return np.zeros(0, dtype=np.int64)
+            return fb.viterbi(*self.step_matrices(trace))[0]
+        if method == "posterior":
+            return np.argmax(self.posterior(trace), axis=1).astype(np.int64)
+        raise ValueError(f"method must be 'viterbi' or 'posterior', got {method!r}")
+
+    def make_filter(self) -> DBNFilter:
+        self._check_fitted()
+        return DBNFilter(self)
+
+    # --- known parameters (synthetic data, tests) -------------------------------------------------------------
+    @classmethod
+    def from_params(
+        cls, start: np.ndarray, trans: np.ndarray, emit: np.ndarray, x_cards: Sequence[int], **config: Any
+    ) -> DBNModel:
+        """A fitted model with given dense CPTs: ``trans`` (K, n_x, A', K) = p(C_t | C_{t-1}, x, y_{t-1})
+        (A' = 1 for IOHMM), ``emit`` (K, n_x, A) = p(Y | C, x). Every context counts as seen."""
+        trans = np.asarray(trans, dtype=np.float64)
+        emit = np.asarray(emit, dtype=np.float64)
+        K, n_x, G, _ = trans.shape
+        A = emit.shape[2]
+        config.setdefault("action_feedback", G > 1)
+        m = cls(n_states=K, **config)
+        if bool(m.action_feedback) != (G > 1) or (G > 1 and G != A):
+            raise ModelConfigError(f"trans has {G} action groups; expected {A} (LfODBN) or 1 (IOHMM)")
+        m.x_cards_ = tuple(int(c) for c in x_cards)
+        if int(np.prod(m.x_cards_)) != n_x:
+            raise ModelConfigError(f"x_cards {m.x_cards_} do not give {n_x} perception values")
+        m.n_actions_, m.feature_names_, m.action_names_ = int(A), (), ()
+        m.n_states_ = int(K)
+        m.start_ = np.asarray(start, dtype=np.float64)
+        m.trans_keys_ = np.arange(n_x * G, dtype=np.int64)
+        m.trans_table_ = np.ascontiguousarray(trans.transpose(1, 2, 0, 3).reshape(n_x * G, K, K))
+        m.trans_backoff_ = _normalize(trans.mean(axis=1).transpose(1, 0, 2), 2)
+        m.emit_keys_ = np.arange(n_x, dtype=np.int64)
+        m.emit_table_ = np.ascontiguousarray(emit.transpose(1, 2, 0))
+        m.emit_backoff_ = _normalize(emit.mean(axis=1).T, 0)
+        m.loglik_history_ = m.data_loglik_history_ = np.zeros(0)
+        m.restart_histories_, m.restart_scores_, m.best_restart_, m.state_scores_ = [], [], 0, {}
+        m.fit_stats_ = {"from_params": True}
+        return m
+
+    def dense_trans(self) -> np.ndarray:
+        """p(C_t | C_{t-1}, x, y_{t-1}) as a dense (K, n_x, A', K) array, back-off filled in."""
+        self._check_fitted()
+        K, G, n_x = self.n_states_, self._n_fb, int(np.prod(self.x_cards_))
+        out = np.broadcast_to(self.trans_backoff_[None], (n_x, G, K, K)).copy().reshape(n_x * G, K, K)
+        out[self.trans_keys_] = self.trans_table_
+        return out.reshape(n_x, G, K, K).transpose(2, 0, 1, 3).copy()
+
+    def dense_emit(self) -> np.ndarray:
+        """p(Y | C, x) as a dense (K, n_x, A) array, back-off filled in."""
+        self._check_fitted()
+        n_x = int(np.prod(self.x_cards_))
+        out = np.broadcast_to(self.emit_backoff_[None], (n_x,) + self.emit_backoff_.shape).copy()
+        out[self.emit_keys_] = self.emit_table_
+        return out.transpose(2, 0, 1).copy()
+
+    # --- persistence ---------------------------------------------------------------------------------------
+    def get_arrays(self) -> dict[str, np.ndarray]:
+        self._check_fitted()
+        hists = self.restart_histories_
+        width = max((len(h) for h in hists), default=0)
+        padded = np.full((len(hists), width), np.nan)
+        for i, h in enumerate(hists):
+            padded[i, : len(h)] = h
+        cands = np.array(sorted(self.state_scores_), dtype=np.int64)
+        return {
+            "x_cards": np.asarray(self.x_cards_, dtype=np.int64),
+            "n_actions": np.asarray(self.n_actions_, dtype=np.int64),
+            "n_states": np.asarray(self.n_states_, dtype=np.int64),
+            "start": self.start_,
+            "trans_keys": self.trans_keys_,
+            "trans_table": self.trans_table_,
+            "trans_backoff": self.trans_backoff_,
+            "emit_keys": self.emit_keys_,
+            "emit_table": self.emit_table_,
+            "emit_backoff": self.emit_backoff_,
+            "loglik_history": np.asarray(self.loglik_history_, dtype=np.float64),
+            "data_loglik_history": np.asarray(self.data_loglik_history_, dtype=np.float64),
+            "restart_histories": padded,
+            "restart_scores": np.asarray(self.restart_scores_, dtype=np.float64),
+            "best_restart": np.asarray(self.best_restart_, dtype=np.int64),
+            "state_candidates_scored": cands,
+            "state_scores": np.array([self.state_scores_[int(k)] for k in cands], dtype=np.float64),
+        }
+
+    def set_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        """Restore a fitted model; ``x_cards_`` / ``n_actions_`` come from the arrays when not already set."""
+        self._validate()
+        need = {"start", "trans_keys", "trans_table", "trans_backoff", "emit_keys", "emit_table", "emit_backoff"}
+        missing = need - set(arrays)
+        if missing:
+            raise ValueError(f"missing arrays {sorted(missing)} for {self.kind}")
+        if getattr(self, "x_cards_", None) is None:
+            if "x_cards" not in arrays or "n_actions" not in arrays:
+                raise ValueError("x_cards / n_actions are neither set on the model nor in the arrays")
+            self.x_cards_ = tuple(int(c) for c in np.asarray(arrays["x_cards"]).reshape(-1))
+            self.n_actions_ = int(np.asarray(arrays["n_actions"]))
+            self.feature_names_, self.action_names_ = (), ()
+        start = np.asarray(arrays["start"], dtype=np.float64)
+        K, A, G = len(start), int(self.n_actions_), self._n_fb
+        tk, tt = np.asarray(arrays["trans_keys"], dtype=np.int64), np.asarray(arrays["trans_table"], dtype=np.float64)
+        tb = np.asarray(arrays["trans_backoff"], dtype=np.float64)
+        ek, et = np.asarray(arrays["emit_keys"], dtype=np.int64), np.asarray(arrays["emit_table"], dtype=np.float64)
+        eb = np.asarray(arrays["emit_backoff"], dtype=np.float64)
+        if tt.shape != (len(tk), K, K) or tb.shape != (G, K, K) or et.shape != (len(ek), A, K) or eb.shape != (A, K):
+            raise ValueError(
+                f"inconsistent shapes: start {start.shape}, trans {tk.shape}/{tt.shape}/{tb.shape}, "
+                f"emit {ek.shape}/{et.shape}/{eb.shape} for {A} actions, {G} transition groups"
+            )
+        n_x = int(np.prod(self.x_cards_))
+        for name, keys, limit in (("trans_keys", tk, n_x * G), ("emit_keys", ek, n_x)):
+            if len(keys) and ((np.diff(keys) <= 0).any() or keys[0] < 0 or keys[-1] >= limit):
+                raise ValueError(f"{name} are not sorted, unique and in range")
+        for name, arr in (("start", start), ("trans_table", tt), ("trans_backoff", tb)):
+            if len(arr) and (not np.isfinite(arr).all() or (arr < 0).any()):
+                raise ValueError(f"{name} holds invalid probabilities")
+        self.n_states_ = K
+        self.start_ = start
+        self.trans_keys_, self.trans_table_, self.trans_backoff_ = tk, np.ascontiguousarray(tt), tb
+        self.emit_keys_, self.emit_table_, self.emit_backoff_ = ek, np.ascontiguousarray(et), eb
+        self.loglik_history_ = np.asarray(arrays.get("loglik_history", np.zeros(0)), dtype=np.float64)
+        self.data_loglik_history_ = np.asarray(arrays.get("data_loglik_history", np.zeros(0)), dtype=np.float64)
+        padded = np.asarray(arrays.get("restart_histories", np.zeros((0, 0))), dtype=np.float64)
+        self.restart_histories_ = [row[~np.isnan(row)] for row in padded.reshape(len(padded), -1)]
+        self.restart_scores_ = [float(v) for v in np.asarray(arrays.get("restart_scores", np.zeros(0)))]
+        self.best_restart_ = int(np.asarray(arrays.get("best_restart", 0)))
+        cands = np.asarray(arrays.get("state_candidates_scored", np.zeros(0, dtype=np.int64)))
+        scores = np.asarray(arrays.get("state_scores", np.zeros(0)))
+        self.state_scores_ = {int(k): float(v) for k, v in zip(cands, scores)}
+        if getattr(self, "fit_stats_", None) is None:
+            self.fit_stats_ = {}
+
+
+class IOHMM(DBNModel):
+    """The IOHMM simplification: p(C_t | C_{t-1}, X_t), no dependence on the previous action."""
+
+    kind = "iohmm"
+
+    def __init__(
+        self,
+        n_states: int | str = 16,
+        n_iter: int = 50,
+        tol: float = 1e-5,
+        n_restarts: int = 3,
+        random_state: int = 0,
+        emit_prior: float = 1.0,
+        trans_prior: float = 1.0,
+        pseudo_count: float = 0.01,
+        init: str = "history",
+        history_depths: Sequence[int] = (1, 2, 3),
+        unseen: str = "nearest",
+        state_candidates: Sequence[int] = (2, 4, 8, 12, 16),
+        action_feedback: bool = False,
+    ) -> None:
+        if action_feedback:
+            raise ModelConfigError("IOHMM has no action feedback; use DBNModel (lfodbn) for that")
+        super().__init__(
+            n_states=n_states,
+            action_feedback=False,
+            n_iter=n_iter,
+            tol=tol,
+            n_restarts=n_restarts,
+            random_state=random_state,
+            emit_prior=emit_prior,
+            trans_prior=trans_prior,
+            pseudo_count=pseudo_count,
+            init=init,
+            history_depths=history_depths,
+            unseen=unseen,
+            state_candidates=state_candidates,
+        )
+
+    def get_config(self) -> dict:
+        cfg = super().get_config()
+        cfg.pop("action_feedback")
+        return cfg
+
+
+#: The paper's name for the full model.
+LfODBN = DBNModel
+
+
+# --- helpers -----------------------------------------------------------------------------------------------
+def _lookup(keys: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions of ``query`` in sorted ``keys`` and whether each was found."""
+    if len(keys) == 0:
+        return np.zeros(len(query), dtype=np.int64), np.zeros(len(query), dtype=bool)
+    pos = np.searchsorted(keys, query)
+    posc = np.minimum(pos, len(keys) - 1)
+    return posc, keys[posc] == query
+
+
+def _slice(tr: Trace, a: int, b: int) -> Trace:
+    return Trace(x=tr.x[a:b], y=tr.y[a:b], x_cards=tr.x_cards, n_actions=tr.n_actions)
+
+
+
+def _history_keys(data: _Data, depth: int) -> np.ndarray:
+    """Per step, a key of the last ``depth`` distinct actions before it (repeats collapsed: "RRRDD" -> R, D)."""
+    keys = np.zeros(data.n_steps, dtype=np.int64)
+    base = int(data.y.max()) + 2 if data.n_steps else 2
+    y = data.y.tolist()
+    for k in range(len(data.offsets) - 1):
+        hist: list[int] = []
+        for t in range(int(data.offsets[k]), int(data.offsets[k + 1])):
+            key = 0
+            for a in hist[-depth:]:
+                key = key * base + a + 1
+            keys[t] = key
+            if not hist or hist[-1] != y[t]:
+                hist.append(y[t])
+    return keys
+
+
+def _history_gamma(keys: np.ndarray, K: int, rng: np.random.Generator, noise: float = 0.3) -> np.ndarray:
+    """Initial soft posteriors: the K most frequent history keys get a state each (random order), rarer
+    keys a random state; mixed with ``noise`` x a random distribution so no count is exactly zero."""
+    uk, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
+    order = np.argsort(-cnt, kind="stable")
+    state_of = np.empty(len(uk), dtype=np.int64)
+    n_top = min(K, len(uk))
+    state_of[order[:n_top]] = rng.permutation(K)[:n_top]
+    if len(uk) > K:
+        state_of[order[K:]] = rng.integers(0, K, len(uk) - K)
+    hard = state_of[inv.reshape(-1)]
+    return (1 - noise) * np.eye(K)[hard] + noise * rng.dirichlet(np.ones(K), size=len(keys))

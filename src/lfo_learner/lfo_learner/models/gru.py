@@ -1,0 +1,262 @@
+"""Behaviour cloning with a GRU: a modern recurrent baseline next to the paper's models (optional).
+
+Input at step t: the bits of x_t and the one-hot previous action y_{t-1} (zeros at the episode start);
+a GRU of ``hidden`` units; a linear softmax head gives p(y_t | x_1..t, y_1..t-1). Training uses PyTorch
+(CPU), Adam and truncated back-propagation through time over whole traces, for a fixed number of epochs
+so that a fit is reproducible (no wall-clock budget). PyTorch is optional: this module imports without
+it, :func:`gru_available` says whether it is there, and only ``fit`` needs it. The fitted weights are
+kept as numpy arrays and the filter steps the GRU in numpy, so a saved model predicts without torch.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Sequence
+
+import numpy as np
+
+from lfo_learner.errors import ModelUnavailableError, TraceMismatchError
+from lfo_learner.models.base import Filter, Model
+from lfo_learner.models.window import TraceModelMixin, check_positive_float, check_positive_int, feature_bits
+from lfo_learner.traces import Trace
+
+TORCH_REQUIREMENT = "torch==2.13.0"
+_WEIGHTS = ("weight_ih", "weight_hh", "bias_ih", "bias_hh", "out_weight", "out_bias")
+
+
+def gru_available() -> bool:
+    """Whether PyTorch imports here (needed to *train* a GRU, not to use a trained one)."""
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _import_torch():
+    try:
+        import torch
+    except ImportError as exc:
+        raise ModelUnavailableError(
+            "training the 'gru' model needs PyTorch, which is not installed: "
+            f"run `.venv/bin/pip install {TORCH_REQUIREMENT}` (CPU build), or pick another --model"
+        ) from exc
+    return torch
+
+
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-z))
+
+
+def _softmax(z: np.ndarray) -> np.ndarray:
+    z = z - z.max(axis=-1, keepdims=True)
+    e = np.exp(z)
+    return e / e.sum(axis=-1, keepdims=True)
+
+
+class GRUFilter(Filter):
+    """Online GRU in numpy: the hidden state advances when :meth:`update` confirms the step."""
+
+    def __init__(self, model: GRUModel) -> None:
+        self._m = model
+        self.reset()
+
+    def reset(self) -> None:
+        self._h = np.zeros(int(self._m.hidden))
+        self._prev_y: int | None = None
+        self._pending: np.ndarray | None = None
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        m = self._m
+        x = m._check_x(x)
+        prev = np.zeros(m.n_actions_)
+        if self._prev_y is not None:
+            prev[self._prev_y] = 1.0
+        inp = np.concatenate([feature_bits(x, m.x_cards_)[0], prev])
+        gi = m.weight_ih_ @ inp + m.bias_ih_
+        self._pending = m._cell(gi, self._h)
+        return _softmax(m.out_weight_ @ self._pending + m.out_bias_)
+
+    def update(self, y: int) -> None:
+        if self._pending is None:
+            raise RuntimeError("update() called before predict() for this step")
+        if not 0 <= int(y) < self._m.n_actions_:
+            raise TraceMismatchError(f"action {y} outside 0..{self._m.n_actions_ - 1}")
+        self._h, self._prev_y, self._pending = self._pending, int(y), None
+
+
+class GRUModel(TraceModelMixin, Model):
+    """GRU behaviour cloning.
+
+    Parameters
+    ----------
+    hidden: GRU units.
+    epochs: passes over the training traces (fixed budget: about 3 s for 6 x 1000 steps on 2 cores).
+    lr: Adam learning rate.  chunk: truncated-BPTT length in steps (one optimiser step per chunk).
+    clip: gradient-norm clipping.  seed: initialisation seed (fits are reproducible).
+
+    Fitted (numpy, PyTorch's layout and gate order r, z, n): ``weight_ih_`` (3H, D), ``weight_hh_`` (3H, H),
+    ``bias_ih_``, ``bias_hh_`` (3H,), ``out_weight_`` (A, H), ``out_bias_`` (A,).
+    """
+
+    kind = "gru"
+
+    def __init__(
+        self, hidden: int = 32, epochs: int = 60, lr: float = 0.01, chunk: int = 100, clip: float = 1.0, seed: int = 0
+    ) -> None:
+        self.hidden = hidden
+        self.epochs = epochs
+        self.lr = lr
+        self.chunk = chunk
+        self.clip = clip
+        self.seed = seed
+
+    def _validate(self) -> None:
+        check_positive_int("hidden", self.hidden)
+        check_positive_int("epochs", self.epochs)
+        check_positive_float("lr", self.lr)
+        check_positive_int("chunk", self.chunk)
+        check_positive_float("clip", self.clip)
+        check_positive_int("seed", self.seed, minimum=0)
+
+    def get_config(self) -> dict:
+        return {
+            "hidden": int(self.hidden),
+            "epochs": int(self.epochs),
+            "lr": float(self.lr),
+            "chunk": int(self.chunk),
+            "clip": float(self.clip),
+            "seed": int(self.seed),
+        }
+
+    def inputs(self, trace: Trace) -> np.ndarray:
+        """GRU inputs of every step (T, D): bits of x_t and one-hot y_{t-1}."""
+        bits = feature_bits(trace.x, self.x_cards_)
+        prev = np.zeros((len(trace), self.n_actions_))
+        if len(trace) > 1:
+            prev[np.arange(1, len(trace)), trace.y[:-1]] = 1.0
+        return np.concatenate([bits, prev], axis=1)
+
+    # --- fit -----------------------------------------------------------------------------------------------
+    def fit(self, traces: Sequence[Trace], progress: Any = None) -> GRUModel:
+        torch = _import_torch()
+        t0 = time.perf_counter()
+        self._validate()
+        _, A = self._record_traces(traces)
+        H = int(self.hidden)
+        feats = [self.inputs(tr) for tr in traces]
+        T = max(len(tr) for tr in traces)
+        D = feats[0].shape[1]
+        X = np.zeros((len(traces), T, D), dtype=np.float32)
+        Y = np.zeros((len(traces), T), dtype=np.int64)
+        M = np.zeros((len(traces), T), dtype=np.float32)
+        for i, (f, tr) in enumerate(zip(feats, traces)):
+            X[i, : len(tr)], Y[i, : len(tr)], M[i, : len(tr)] = f, tr.y, 1.0
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(self.seed))
+            gru = torch.nn.GRU(D, H, batch_first=True)
+            head = torch.nn.Linear(H, A)
+            params = list(gru.parameters()) + list(head.parameters())
+            opt = torch.optim.Adam(params, lr=float(self.lr))
+            xt, yt, mt = torch.from_numpy(X), torch.from_numpy(Y), torch.from_numpy(M)
+            n_valid = float(M.sum())
+            loss_sum = 0.0
+            for epoch in range(int(self.epochs)):
+                h = torch.zeros(1, len(traces), H)
+                loss_sum = 0.0
+                for c in range(0, T, int(self.chunk)):
+                    sl = slice(c, c + int(self.chunk))
+                    out, h = gru(xt[:, sl], h.detach())
+                    logits = head(out)
+                    nll = torch.nn.functional.cross_entropy(
+                        logits.reshape(-1, A), yt[:, sl].reshape(-1), reduction="none"
+                    )
+                    msum = mt[:, sl].sum()
+                    if msum.item() == 0:
+                        continue
+                    loss = (nll * mt[:, sl].reshape(-1)).sum() / msum
+                    opt.zero_grad()
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(params, float(self.clip))
+                    opt.step()
+                    loss_sum += loss.item() * msum.item()
+                if progress is not None:
+                    progress(
+                        f"epoch {epoch + 1}/{self.epochs}: loss {loss_sum / n_valid:.4f}", (epoch + 1) / self.epochs
+                    )
+        with torch.no_grad():
+            self.weight_ih_ = gru.weight_ih_l0.double().numpy().copy()
+            self.weight_hh_ = gru.weight_hh_l0.double().numpy().copy()
+            self.bias_ih_ = gru.bias_ih_l0.double().numpy().copy()
+            self.bias_hh_ = gru.bias_hh_l0.double().numpy().copy()
+            self.out_weight_ = head.weight.double().numpy().copy()
+            self.out_bias_ = head.bias.double().numpy().copy()
+        self.fit_stats_ = {
+            "n_traces": len(traces),
+            "n_steps": int(n_valid),
+            "final_loss": loss_sum / n_valid,
+            "epochs": int(self.epochs),
+            "torch_version": torch.__version__,
+            "fit_seconds": time.perf_counter() - t0,
+        }
+        return self
+
+    def _is_fitted(self) -> bool:
+        return hasattr(self, "out_bias_")
+
+    # --- prediction ----------------------------------------------------------------------------------------
+    def _cell(self, gi: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """One GRU step given the input projection gi = W_ih x + b_ih (PyTorch's equations)."""
+        H = int(self.hidden)
+        gh = self.weight_hh_ @ h + self.bias_hh_
+        r = _sigmoid(gi[:H] + gh[:H])
+        z = _sigmoid(gi[H : 2 * H] + gh[H : 2 * H])
+        n = np.tanh(gi[2 * H :] + r * gh[2 * H :])
+        return (1.0 - z) * n + z * h
+
+    def hidden_states(self, trace: Trace) -> np.ndarray:
+        """h_t after consuming step t, (T, hidden), in numpy."""
+        self._check_fitted()
+        self._check_trace(trace)
+        gi_all = self.inputs(trace) @ self.weight_ih_.T + self.bias_ih_
+        h = np.zeros(int(self.hidden))
+        out = np.empty((len(trace), int(self.hidden)))
+        for t in range(len(trace)):
+            h = self._cell(gi_all[t], h)
+            out[t] = h
+        return out
+
+    def predict_proba_trace(self, trace: Trace) -> np.ndarray:
+        """Whole-trace filtering (same numbers as stepping :meth:`make_filter`)."""
+        return _softmax(self.hidden_states(trace) @ self.out_weight_.T + self.out_bias_)
+
+    def make_filter(self) -> GRUFilter:
+        self._check_fitted()
+        return GRUFilter(self)
+
+    # --- persistence ---------------------------------------------------------------------------------------
+    def get_arrays(self) -> dict[str, np.ndarray]:
+        self._check_fitted()
+        return {name: getattr(self, name + "_") for name in _WEIGHTS}
+
+    def set_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        """Restore the weights; shapes are checked against hidden, the features and n_actions_."""
+        self._validate()
+        missing = set(_WEIGHTS) - set(arrays)
+        if missing:
+            raise ValueError(f"missing arrays {sorted(missing)}")
+        H, A = int(self.hidden), int(self.n_actions_)
+        D = feature_bits(np.zeros(len(self.x_cards_), dtype=np.int64), self.x_cards_).shape[1] + A
+        shapes = {
+            "weight_ih": (3 * H, D),
+            "weight_hh": (3 * H, H),
+            "bias_ih": (3 * H,),
+            "bias_hh": (3 * H,),
+            "out_weight": (A, H),
+            "out_bias": (A,),
+        }
+        for name, shape in shapes.items():
+            if np.shape(arrays[name]) != shape:
+                raise ValueError(f"{name} has shape {np.shape(arrays[name])}, expected {shape}")
+        for name in _WEIGHTS:
+            setattr(self, name + "_", np.asarray(arrays[name], dtype=np.float64))

@@ -1,0 +1,196 @@
+"""Live monitoring of predictions: predicted vs actual action, running accuracy, belief, latency.
+
+:class:`MonitorState` (pure) joins what arrives by stamp; :class:`MonitorNode` subscribes like any node and
+feeds it; :func:`render` draws a ``rich`` view. ``lfo monitor`` and ``lfo demo`` both use them.
+Latency here is what a subscriber sees: receive time of the prediction minus receive time of its scan.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from rclpy.node import Node
+
+from lfo_msgs_py import codecs
+from lfo_msgs_py import contract as C
+from lfo_msgs_py.qos import qos_profile
+
+
+@dataclass
+class StepRecord:
+    stamp_ns: int
+    scan_rx: float | None = None
+    pred_rx: float | None = None
+    predicted: int | None = None
+    actual: int | None = None
+    probs: list[float] | None = None
+    belief: list[float] | None = None
+    oracle: list[float] | None = None
+
+
+@dataclass
+class MonitorState:
+    """Per-stamp join of scans, predictions, actual actions, beliefs and the expert's recorded distribution."""
+
+    steps: dict[int, StepRecord] = field(default_factory=dict)
+    episodes: list[dict] = field(default_factory=list)
+    status: dict[str, str] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def _rec(self, stamp: int) -> StepRecord:
+        rec = self.steps.get(stamp)
+        if rec is None:
+            rec = self.steps[stamp] = StepRecord(stamp)
+        return rec
+
+    def on_scan(self, stamp: int) -> None:
+        with self.lock:
+            self._rec(stamp).scan_rx = time.perf_counter()
+
+    def on_predicted(self, stamp: int, action: int) -> None:
+        with self.lock:
+            rec = self._rec(stamp)
+            rec.pred_rx, rec.predicted = time.perf_counter(), action
+
+    def on_actual(self, stamp: int, action: int) -> None:
+        with self.lock:
+            self._rec(stamp).actual = action
+
+    def on_probs(self, stamp: int, probs: list[float]) -> None:
+        with self.lock:
+            self._rec(stamp).probs = probs
+
+    def on_belief(self, stamp: int, belief: list[float]) -> None:
+        with self.lock:
+            self._rec(stamp).belief = belief
+
+    def on_oracle(self, stamp: int, probs: list[float]) -> None:
+        with self.lock:
+            self._rec(stamp).oracle = probs
+
+    def ordered(self, episode_start: int | None = None) -> list[StepRecord]:
+        with self.lock:
+            recs = sorted(self.steps.values(), key=lambda r: r.stamp_ns)
+        if episode_start is not None:
+            recs = [r for r in recs if r.stamp_ns >= episode_start]
+        return recs
+
+    def stats(self) -> dict:
+        """Accuracy of the predictions and of the Oracle (expert's argmax) over steps with an actual action."""
+        recs = self.ordered()
+        judged = [r for r in recs if r.actual is not None and r.predicted is not None]
+        oracle = [r for r in recs if r.actual is not None and r.oracle is not None]
+        lat = [1e6 * (r.pred_rx - r.scan_rx) for r in recs if r.pred_rx is not None and r.scan_rx is not None]
+        return {
+            "steps": len(judged),
+            "accuracy": 100.0 * sum(r.predicted == r.actual for r in judged) / len(judged) if judged else float("nan"),
+            "oracle_accuracy": (100.0 * sum(int(np.argmax(r.oracle)) == r.actual for r in oracle) / len(oracle)
+                                if oracle else float("nan")),
+            "latency_p50_us": float(np.percentile(lat, 50)) if lat else float("nan"),
+            "latency_p99_us": float(np.percentile(lat, 99)) if lat else float("nan"),
+        }
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(belief (T, C), actual (T,), predicted (T,)) over steps that have a belief."""
+        recs = [r for r in self.ordered() if r.belief is not None]
+        if not recs:
+            return np.zeros((0, 0)), np.zeros(0, int), np.zeros(0, int)
+        belief = np.array([r.belief for r in recs])
+        actual = np.array([-1 if r.actual is None else r.actual for r in recs])
+        predicted = np.array([-1 if r.predicted is None else r.predicted for r in recs])
+        return belief, actual, predicted
+
+
+class MonitorNode(Node):
+    """Subscribes to the prediction topics (and scan, cmd_vel, expert state) and fills a MonitorState."""
+
+    def __init__(self, state: MonitorState | None = None, name: str = "lfo_monitor", **kwargs) -> None:
+        super().__init__(name, **kwargs)
+        self.state = state or MonitorState()
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+        from geometry_msgs.msg import TwistStamped
+        from sensor_msgs.msg import LaserScan
+        from std_msgs.msg import String
+
+        s = self.state
+        self.create_subscription(LaserScan, C.TOPIC_SCAN, lambda m: s.on_scan(codecs.stamp_to_ns(m.header.stamp)),
+                                 qos_profile(C.TOPIC_SCAN))
+        self.create_subscription(TwistStamped, C.TOPIC_PREDICTED_CMD_VEL,
+                                 lambda m: s.on_predicted(*codecs.decode_action(m)),
+                                 qos_profile(C.TOPIC_PREDICTED_CMD_VEL))
+        self.create_subscription(TwistStamped, C.TOPIC_CMD_VEL, lambda m: s.on_actual(*codecs.decode_action(m)),
+                                 qos_profile(C.TOPIC_CMD_VEL))
+        self.create_subscription(DiagnosticStatus, C.TOPIC_PREDICTED_ACTION_PROBS, self._on_probs,
+                                 qos_profile(C.TOPIC_PREDICTED_ACTION_PROBS))
+        self.create_subscription(DiagnosticStatus, C.TOPIC_PREDICTED_BELIEF, self._on_belief,
+                                 qos_profile(C.TOPIC_PREDICTED_BELIEF))
+        self.create_subscription(String, C.TOPIC_EXPERT_STATE, self._on_state, qos_profile(C.TOPIC_EXPERT_STATE))
+        self.create_subscription(String, C.TOPIC_EPISODE, self._on_episode, qos_profile(C.TOPIC_EPISODE))
+        self.create_subscription(DiagnosticArray, C.TOPIC_LEARNER_STATUS, self._on_status,
+                                 qos_profile(C.TOPIC_LEARNER_STATUS))
+
+    def _on_probs(self, msg) -> None:
+        try:
+            stamp, _labels, probs = codecs.decode_distribution(msg)
+            self.state.on_probs(stamp, probs)
+        except codecs.CodecError:
+            pass
+
+    def _on_belief(self, msg) -> None:
+        try:
+            stamp, _labels, probs = codecs.decode_distribution(msg)
+            self.state.on_belief(stamp, probs)
+        except codecs.CodecError:
+            pass
+
+    def _on_state(self, msg) -> None:
+        try:
+            d = codecs.decode_json(msg)
+            self.state.on_oracle(int(d["stamp_ns"]), [float(p) for p in d["probs"]])
+        except (codecs.CodecError, KeyError, TypeError, ValueError):
+            pass
+
+    def _on_episode(self, msg) -> None:
+        try:
+            self.state.episodes.append(codecs.decode_json(msg))
+        except codecs.CodecError:
+            pass
+
+    def _on_status(self, msg) -> None:
+        if msg.status:
+            self.state.status = {kv.key: kv.value for kv in msg.status[0].values}
+
+
+def render(state: MonitorState, title: str = "lfo monitor"):
+    """A rich renderable: last steps (actual vs predicted), running accuracy, belief bars, latency."""
+    from rich.console import Group
+    from rich.panel import Panel
+    from rich.table import Table
+
+    names = C.ACTIONS
+    st = state.stats()
+    recs = state.ordered()[-12:]
+    steps = Table(title="last steps", expand=True)
+    for col in ("stamp (s)", "expert", "predicted", "p(pred)", "oracle"):
+        steps.add_column(col)
+    for r in recs:
+        ok = r.actual is not None and r.predicted == r.actual
+        pp = f"{r.probs[r.predicted]:.2f}" if r.probs and r.predicted is not None else ""
+        steps.add_row(f"{r.stamp_ns / 1e9:.1f}", names[r.actual] if r.actual is not None else "…",
+                      f"[{'green' if ok else 'red'}]{names[r.predicted] if r.predicted is not None else '…'}[/]", pp,
+                      names[int(np.argmax(r.oracle))] if r.oracle else "")
+    belief_tbl = Table(title="belief over C_t", expand=True, show_header=False)
+    last_belief = next((r.belief for r in reversed(recs) if r.belief), None)
+    if last_belief:
+        for i, p in enumerate(last_belief):
+            belief_tbl.add_row(f"c{i}", "█" * int(round(30 * p)) + f" {p:.2f}")
+    else:
+        belief_tbl.add_row("(no hidden state)", "")
+    ep = state.episodes[-1].get("id", "") if state.episodes else ""
+    head = (f"episode {ep}   steps {st['steps']}   accuracy [bold]{st['accuracy']:.1f}%[/]   "
+            f"oracle {st['oracle_accuracy']:.1f}%   latency p50 {st['latency_p50_us']:.0f} µs "
+            f"p99 {st['latency_p99_us']:.0f} µs")
+    return Panel(Group(head, steps, belief_tbl), title=title)

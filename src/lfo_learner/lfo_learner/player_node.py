@@ -1,0 +1,204 @@
+"""The player node: publishes a bag's messages as they were recorded (``ros2 run lfo_learner player BAG...``).
+
+Raw CDR bytes go out untouched, on publishers with the recorded QoS (``offered_qos_profiles``), in
+log-time order, paced by the bag's own timeline divided by ``rate`` (``rate`` 0 = as fast as possible).
+The bag's ``/clock`` is part of that timeline and is replayed with it; a bag without ``/clock`` gets one
+synthesised from the log times when ``clock`` is ``synthesize``. ``start_paused`` waits for the
+``~/resume`` service (std_srvs/Trigger); ``~/pause`` pauses again. ``wait_topics`` holds the start until
+each of those topics has a matched subscriber, so a learner started at the same time misses nothing.
+All reading is :class:`lfo_learner.bag.reader.BagReader`; this file only schedules and publishes.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.utilities import remove_ros_args
+
+from lfo_learner.bag.errors import BagError
+from lfo_learner.bag.reader import BagReader
+from lfo_msgs_py import contract as C
+from lfo_msgs_py.codecs import ns_to_stamp
+from lfo_msgs_py.node_support import (
+    EXIT_BAD_INPUT,
+    EXIT_OK,
+    Param,
+    ParameterError,
+    StopFlag,
+    declare_all,
+    init_rclpy,
+    print_help,
+    wants_help,
+)
+from lfo_msgs_py.qos import qos_from_rosbag2, qos_profile
+
+PARAMS: tuple[Param, ...] = (
+    Param("bags", [""], "bag files or rosbag2 directories (also accepted as arguments before --ros-args)"),
+    Param("rate", 1.0, "playback speed factor (2 = twice as fast); 0 = as fast as possible",
+          float_range=(0.0, 1e6)),
+    Param("loop", False, "start again at the end, until stopped"),
+    Param("start_paused", False, "wait for the ~/resume service before publishing"),
+    Param("topics", [""], "topics to play; empty = all topics in the bag"),
+    Param("clock", "bag", "bag: replay the recorded /clock; synthesize: publish /clock from log times "
+          "(for bags without one); none: no /clock", choices=("bag", "synthesize", "none")),
+    Param("wait_topics", [""], "start only when each of these topics has a matched subscriber"),
+    Param("wait_timeout", 60.0, "seconds to wait for wait_topics (then play anyway, with a warning)",
+          float_range=(0.0, 86400.0)),
+)
+
+SUMMARY = "Plays MCAP / rosbag2 bags: raw messages, recorded QoS, the bag's /clock, rate, loop, start paused."
+
+
+class PlayerNode(Node):
+    """Thin rclpy shell: BagReader in, raw publishers out."""
+
+    def __init__(self, stop: StopFlag, bag_args: list[str]) -> None:
+        super().__init__("player")
+        self.stop = stop
+        self.p = declare_all(self, PARAMS)
+        self.bags = [b for b in list(bag_args) + list(self.p["bags"]) if b]
+        if not self.bags:
+            raise ParameterError("no bag given: player BAG... (or -p bags:=[...])")
+        only = {t for t in self.p["topics"] if t}
+        self.readers: list[BagReader] = []
+        self.pubs: dict[str, object] = {}
+        try:
+            for path in self.bags:
+                reader = BagReader(path)
+                self.readers.append(reader)
+                for name, info in reader.topics.items():
+                    if (only and name not in only) or name in self.pubs:
+                        continue
+                    self.pubs[name] = self._publisher(name, info.type, info.qos_profiles)
+        except (BagError, OSError) as exc:
+            raise ParameterError(str(exc)) from None
+        if only - set(self.pubs):
+            raise ParameterError(f"topics not in the bag(s): {', '.join(sorted(only - set(self.pubs)))}; "
+                                 f"present: {', '.join(sorted(self.pubs))}")
+        self.synth_clock = None
+        if self.p["clock"] == "synthesize" and C.TOPIC_CLOCK not in self.pubs:
+            from rosgraph_msgs.msg import Clock
+
+            self.synth_clock = self.create_publisher(Clock, C.TOPIC_CLOCK, qos_profile(C.TOPIC_CLOCK))
+        if self.p["clock"] == "none":
+            self.pubs.pop(C.TOPIC_CLOCK, None)
+        self.paused = bool(self.p["start_paused"])
+        from std_srvs.srv import Trigger
+
+        self.create_service(Trigger, "~/pause", self._on_pause)
+        self.create_service(Trigger, "~/resume", self._on_resume)
+        self.executor_ = SingleThreadedExecutor()
+        self.executor_.add_node(self)
+        self.published = 0
+
+    def _publisher(self, name: str, type_name: str, qos_profiles: list[dict]):
+        pkg, _, cls = type_name.split("/")
+        try:
+            msg_type = getattr(__import__(f"{pkg}.msg", fromlist=[cls]), cls)
+        except (ImportError, AttributeError):
+            raise ParameterError(f"topic {name}: message type {type_name} is not installed") from None
+        profile = qos_from_rosbag2(qos_profiles[0]) if qos_profiles else qos_profile(C.QOS_STREAM)
+        return self.create_publisher(msg_type, name, profile)
+
+    def _on_pause(self, _req, resp):
+        self.paused, resp.success, resp.message = True, True, "paused"
+        return resp
+
+    def _on_resume(self, _req, resp):
+        self.paused, resp.success, resp.message = False, True, "playing"
+        return resp
+
+    def _wait_for_subscribers(self) -> None:
+        topics = [t for t in self.p["wait_topics"] if t]
+        deadline = time.monotonic() + self.p["wait_timeout"]
+        while topics and not self.stop.is_set():
+            missing = [t for t in topics if t not in self.pubs or self.pubs[t].get_subscription_count() < 1]
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                self.get_logger().warning(f"no subscriber on {', '.join(missing)}; playing anyway")
+                return
+            self.executor_.spin_once(timeout_sec=0.05)
+
+    def _sleep_until(self, wall: float) -> None:
+        while not self.stop.is_set():
+            remaining = wall - time.monotonic()
+            if remaining <= 0:
+                return
+            self.executor_.spin_once(timeout_sec=min(remaining, 0.05))
+
+    def play(self) -> int:
+        self._wait_for_subscribers()
+        if self.paused:
+            self.get_logger().info("paused: call ~/resume (std_srvs/srv/Trigger) to start")
+        rate = float(self.p["rate"])
+        while not self.stop.is_set():
+            for reader in self.readers:
+                first_log = None
+                wall0 = time.monotonic()
+                for msg in reader.messages(self.pubs.keys()):
+                    if self.paused:
+                        paused_at = time.monotonic()
+                        while self.paused and not self.stop.is_set():
+                            self.executor_.spin_once(timeout_sec=0.05)
+                        wall0 += time.monotonic() - paused_at  # the timeline resumes where it stopped
+                    if self.stop.is_set():
+                        break
+                    if first_log is None:
+                        first_log = msg.log_time_ns
+                    if rate > 0:
+                        self._sleep_until(wall0 + (msg.log_time_ns - first_log) / 1e9 / rate)
+                    self.pubs[msg.topic].publish(msg.data)
+                    if self.synth_clock is not None:
+                        from rosgraph_msgs.msg import Clock
+
+                        self.synth_clock.publish(Clock(clock=ns_to_stamp(msg.log_time_ns)))
+                    self.published += 1
+                    if rate == 0 and self.published % 200 == 0:
+                        self.executor_.spin_once(timeout_sec=0)
+            if not self.p["loop"]:
+                break
+        self.get_logger().info(f"played {self.published} message(s) from {len(self.readers)} bag(s)")
+        return EXIT_OK
+
+    def close(self) -> None:
+        for r in self.readers:
+            r.close()
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run lfo_learner player BAG...`` and of the venv's ``player`` script."""
+    if wants_help(args):
+        print_help("player BAG...", SUMMARY, PARAMS)
+        return EXIT_OK
+    argv = list(sys.argv if args is None else ["player", *args])
+    bag_args = remove_ros_args(argv)[1:]
+    stop = init_rclpy(args)
+    node = None
+    code = EXIT_OK
+    try:
+        node = PlayerNode(stop, bag_args)
+        code = node.play()
+        # Let reliable subscribers take the last messages before the publishers go away.
+        for pub in node.pubs.values():
+            pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5))
+    except ParameterError as exc:
+        print(f"player: {exc}", file=sys.stderr)
+        code = EXIT_BAD_INPUT
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = EXIT_OK
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

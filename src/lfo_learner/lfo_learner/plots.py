@@ -1,0 +1,94 @@
+"""Plots where a picture says more: the learned memory at work, accuracy per expert, EM curves.
+
+matplotlib with the non-interactive Agg backend (no display needed); every function writes one PNG.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def belief_heatmap(belief: np.ndarray, actual: Sequence[int] | None, predicted: Sequence[int] | None,
+                   action_names: Sequence[str], path: str | Path, title: str = "", max_steps: int = 300) -> Path:
+    """Belief over C_t (rows = states, columns = steps) above the actual and predicted actions."""
+    plt = _plt()
+    b = np.asarray(belief, dtype=float)[:max_steps]
+    T, n_states = b.shape if b.ndim == 2 else (0, 0)
+    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(12, 2.2 + 0.25 * n_states), sharex=True,
+                                   gridspec_kw={"height_ratios": [max(n_states, 2), 2.5]})
+    im = ax0.imshow(b.T, aspect="auto", interpolation="nearest", cmap="viridis", vmin=0, vmax=1)
+    ax0.set_ylabel("hidden state c")
+    ax0.set_yticks(range(n_states))
+    fig.colorbar(im, ax=ax0, fraction=0.02, pad=0.01, label="p(C_t = c)")
+    steps = np.arange(T)
+    if actual is not None:
+        ax1.scatter(steps, np.asarray(actual)[:T], s=12, marker="s", label="expert", color="tab:blue")
+    if predicted is not None:
+        ax1.scatter(steps, np.asarray(predicted)[:T], s=6, marker="o", label="predicted", color="tab:orange")
+    ax1.set_yticks(range(len(action_names)))
+    ax1.set_yticklabels(action_names)
+    ax1.set_xlabel("step")
+    ax1.legend(loc="upper right", fontsize=7, ncol=2)
+    ax0.set_title(title or "belief over the hidden state, with actions")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def accuracy_bars(table: Mapping[str, Mapping[str, float]], path: str | Path, title: str = "") -> Path:
+    """Grouped bars: rows of ``table`` (experts) x columns (models), accuracy in percent."""
+    plt = _plt()
+    rows = [r for r in table if r != "Avg"] + (["Avg"] if "Avg" in table else [])
+    cols = list(next(iter(table.values())).keys()) if table else []
+    fig, ax = plt.subplots(figsize=(11, 4))
+    width = 0.8 / max(len(cols), 1)
+    for j, c in enumerate(cols):
+        vals = [table[r].get(c, np.nan) for r in rows]
+        ax.bar(np.arange(len(rows)) + j * width, vals, width, label=c)
+    ax.set_xticks(np.arange(len(rows)) + 0.4 - width / 2)
+    ax.set_xticklabels(rows)
+    ax.set_ylabel("actions predicted correctly (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(ncol=len(cols), fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.08))
+    ax.set_title(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def loglik_curves(curves: Mapping[str, Sequence[Sequence[float]]], path: str | Path, title: str = "") -> Path:
+    """EM (penalised) log-likelihood per iteration, one panel per label, one line per restart."""
+    plt = _plt()
+    n = max(len(curves), 1)
+    fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3), squeeze=False)
+    for ax, (label, runs) in zip(axes[0], curves.items()):
+        for run in runs:
+            ax.plot(np.arange(1, len(run) + 1), run, lw=1)
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("EM iteration")
+    axes[0][0].set_ylabel("log-likelihood per step")
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,198 @@
+"""The recorder node: serialized messages in, rosbag2-compatible MCAP files out.
+
+Subscriptions are ``raw=True``: the CDR bytes go to the file untouched (no deserialize/serialize round
+trip). All file logic — one file per episode, routing by stamp, latched topics repeated per file, counts —
+lives in :class:`lfo_learner.recording.RecordingSession`; this node only feeds it.
+
+Stopping: SIGINT and SIGTERM always finish the file(s) (summary, index, statistics). Before closing, the
+node keeps taking messages until the topics have been quiet for ``drain_time`` seconds, so that what was
+already in flight when the stop came is written too. At the end it logs received and written counts per
+topic: nothing is lost silently.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from lfo_learner.recording import RecordingSession
+from lfo_msgs_py import contract as C
+from lfo_msgs_py.node_support import (
+    EXIT_BAD_INPUT,
+    EXIT_ERROR,
+    EXIT_OK,
+    Param,
+    ParameterError,
+    StopFlag,
+    declare_all,
+    init_rclpy,
+    print_help,
+    wants_help,
+)
+from lfo_msgs_py.qos import qos_profile
+
+PARAMS: tuple[Param, ...] = (
+    Param("output_dir", "bags", "directory the bags are written to (created if missing)"),
+    Param("topics", [""], "topics to record; empty = the /lfo contract topics and /clock"),
+    Param("all_topics", False, "record every topic discovered on the graph (polled like rosbag2 does)"),
+    Param("split", "episode", "episode: one file per /lfo/episode; session: one file for the whole run",
+          choices=("episode", "session")),
+    Param("name_pattern", "{expert}-{map}-{seed}.mcap",
+          "file name per episode ({expert} {map} {seed} {index} {id}); session files use 'session-{start}.mcap'"),
+    Param("discovery_period", 0.5, "seconds between graph polls for topics to record", float_range=(0.05, 60.0)),
+    Param("flush_period", 1.0, "seconds between forced chunk flushes (bounds the loss on SIGKILL)",
+          float_range=(0.05, 3600.0)),
+    Param("drain_time", 0.5, "on stop, keep recording until the topics were quiet this long (s)",
+          float_range=(0.0, 60.0)),
+)
+
+SUMMARY = "Records /lfo topics (raw CDR) into rosbag2-compatible MCAP files, one per episode by default."
+
+
+class RecorderNode(Node):
+    """Thin rclpy shell over :class:`RecordingSession`."""
+
+    def __init__(self, stop: StopFlag) -> None:
+        super().__init__("recorder")
+        self.stop = stop
+        self.p = declare_all(self, PARAMS)
+        wanted = [t for t in self.p["topics"] if t]
+        self.all_topics = bool(self.p["all_topics"])
+        self.wanted: list[str] = wanted or list(C.RECORDED_TOPICS)
+        try:
+            self.session = RecordingSession(self.p["output_dir"], split=self.p["split"],
+                                            name_pattern=self.p["name_pattern"])
+        except (OSError, ValueError) as exc:
+            raise ParameterError(f"parameter 'output_dir'/'name_pattern': {exc}") from None
+        self.subs: dict[str, object] = {}
+        self.last_msg = time.monotonic()
+        self.received = 0
+        self._subscribe_known()
+        self.create_timer(self.p["discovery_period"], self._discover)
+        self.create_timer(self.p["flush_period"], self.session.flush)
+        self.get_logger().info(
+            f"recording {'all topics' if self.all_topics else ', '.join(self.wanted)} to {self.p['output_dir']}"
+        )
+
+    def _subscribe_known(self) -> None:
+        for name in self.wanted:
+            if name in C.TOPICS:
+                spec = C.TOPICS[name]
+                self._subscribe(name, spec.type, spec.qos.to_rosbag2())
+
+    def _discover(self) -> None:
+        """Poll the graph for wanted topics of unknown type (or every topic with ``all_topics``)."""
+        for name, types in self.get_topic_names_and_types():
+            if name in self.subs or not types:
+                continue
+            if not self.all_topics and name not in self.wanted:
+                continue
+            if name.startswith("/rosout") or name == "/parameter_events":
+                if name not in self.wanted:
+                    continue
+            offered = [_qos_to_rosbag2(i.qos_profile) for i in self.get_publishers_info_by_topic(name)]
+            self._subscribe(name, types[0], offered or None)
+
+    def _subscribe(self, name: str, type_name: str, qos: object) -> None:
+        pkg, _, cls = type_name.split("/")
+        try:
+            msg_type = getattr(__import__(f"{pkg}.msg", fromlist=[cls]), cls)
+        except (ImportError, AttributeError):
+            self.get_logger().error(f"cannot record {name}: message type {type_name} is not installed")
+            self.subs[name] = None
+            return
+        profile = qos_profile(C.TOPICS[name].qos) if name in C.TOPICS else _subscription_qos(qos)
+
+        def callback(data: bytes, info: dict, _name: str = name, _type: str = type_name, _qos: object = qos) -> None:
+            self.received += 1
+            self.last_msg = time.monotonic()
+            self.session.on_message(_name, _type, _qos, data, int(info["received_timestamp"]),
+                                    int(info["source_timestamp"]))
+
+        self.subs[name] = self.create_subscription(msg_type, name, callback, profile, raw=True)
+        self.get_logger().info(f"subscribed to {name} [{type_name}]")
+
+    def drain(self, executor: SingleThreadedExecutor) -> None:
+        """Keep taking in-flight messages until the topics were quiet for ``drain_time`` seconds."""
+        quiet = self.p["drain_time"]
+        deadline = time.monotonic() + max(10 * quiet, 5.0)
+        while time.monotonic() - self.last_msg < quiet and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+
+    def finish(self) -> None:
+        self.session.close()
+        for line in _stats_lines(self.session.stats()):
+            self.get_logger().info(line)
+
+
+def _stats_lines(stats: dict) -> list[str]:
+    lines = []
+    for topic_name, s in sorted(stats.get("topics", stats).items()):
+        if isinstance(s, dict):
+            lines.append(f"{topic_name}: received {s.get('received')}, written {s.get('written')}")
+    files = stats.get("files") if isinstance(stats, dict) else None
+    if files:
+        lines.append(f"files: {', '.join(str(f) for f in files)}")
+    return lines
+
+
+def _qos_to_rosbag2(q) -> dict:
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    spec = C.QosSpec(
+        reliability="best_effort" if q.reliability == ReliabilityPolicy.BEST_EFFORT else "reliable",
+        durability="transient_local" if q.durability == DurabilityPolicy.TRANSIENT_LOCAL else "volatile",
+        depth=max(int(q.depth), 1),
+    )
+    return spec.to_rosbag2()
+
+
+def _subscription_qos(offered: object):
+    """Subscribe compatibly with every offered profile: best effort if any publisher is, latched if all are."""
+    profiles = offered if isinstance(offered, list) else []
+    best_effort = any(p.get("reliability") == 2 for p in profiles)
+    latched = bool(profiles) and all(p.get("durability") == 1 for p in profiles)
+    spec = C.QosSpec(reliability="best_effort" if best_effort else "reliable",
+                     durability="transient_local" if latched else "volatile", depth=1000)
+    return qos_profile(spec)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run lfo_learner recorder`` and of the venv's ``recorder`` script."""
+    if wants_help(args):
+        print_help("recorder", SUMMARY, PARAMS)
+        return EXIT_OK
+    stop = init_rclpy(args)
+    node = None
+    code = EXIT_OK
+    try:
+        node = RecorderNode(stop)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        node.drain(executor)
+        node.get_logger().info(f"stopping ({stop.signal_name}), finishing the bag(s)")
+    except ParameterError as exc:
+        print(f"recorder: {exc}", file=sys.stderr)
+        code = EXIT_BAD_INPUT
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = EXIT_OK
+    except Exception as exc:  # finish the file whatever went wrong, then report
+        print(f"recorder: {type(exc).__name__}: {exc}", file=sys.stderr)
+        code = EXIT_ERROR
+    finally:
+        if node is not None:
+            node.finish()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,438 @@
+"""The recorder's logic without ROS: route raw messages into per-episode (or per-session) MCAP files.
+
+The recorder node is a thin rclpy shell: it subscribes with ``raw=True`` and calls
+:meth:`RecordingSession.on_message` with the CDR bytes, receive time and source time of every message.
+
+Why routing is by stamp: DDS orders messages only within a topic, so the first scan of episode k+1 can
+arrive before the /lfo/episode message that announces it, and the last cmd_vel of episode k after it.
+A message therefore belongs to the episode whose interval ``[start_stamp_ns, start_stamp_ns + steps *
+step_period)`` holds its stamp; stamps come from the CDR bytes directly (types whose first field is a
+``std_msgs/Header`` or ``builtin_interfaces/Time``: int32 sec + uint32 nanosec after the 4-byte
+encapsulation header), or from the JSON ``stamp_ns`` of /lfo/expert/state. Stamped messages beyond the
+newest announced episode wait in a bounded buffer; messages without a stamp go to the newest file.
+Stamps in a gap between two episodes go to the earlier one, stamps before the first episode to the
+first. The previous episode's file stays open (``max_open_files``) for late arrivals; anything later
+still is written to the oldest open file and counted as ``late``. Nothing is ever dropped: ``stats()``
+counts received and written messages per topic so the node can log "nothing lost".
+
+Latched (transient_local) topics, e.g. /lfo/map and /lfo/dirt, are re-written at the start of every new
+file so each file stands alone; every episode file starts with its own /lfo/episode message.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import struct
+import threading
+import time
+from bisect import bisect_right, insort
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lfo_learner.bag.errors import BagFormatError
+from lfo_learner.bag.msgdefs import has_leading_stamp
+from lfo_learner.bag.reader import decode_string_cdr
+from lfo_learner.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
+
+try:
+    from lfo_msgs_py.contract import TOPIC_EPISODE, TOPIC_EXPERT_STATE, TOPICS
+except ImportError:  # pragma: no cover - lfo_msgs_py ships with lfo_learner
+    TOPIC_EPISODE, TOPIC_EXPERT_STATE, TOPICS = "/lfo/episode", "/lfo/expert/state", {}
+
+NS = 1_000_000_000
+_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def sanitize(text: str) -> str:
+    """A string safe as one file-name component (no separators, no leading dot)."""
+    s = _SAFE.sub("_", str(text)).strip("._") or "x"
+    return s[:120]
+
+
+class _Fields(dict):
+    """format_map mapping: episode fields, sanitised, ``unknown`` for missing ones."""
+
+    def __missing__(self, key: str) -> str:
+        return "unknown"
+
+
+def stamp_from_cdr(data: bytes | memoryview) -> int | None:
+    """The leading (sec, nanosec) of a header-first / Time-first message in ns; None if absent or zero."""
+    if len(data) < 12 or data[0] != 0:
+        return None
+    fmt = "<iI" if data[1] & 1 else ">iI"
+    sec, nsec = struct.unpack_from(fmt, data, 4)
+    if sec < 0 or nsec >= NS:
+        return None
+    ns = sec * NS + nsec
+    return ns or None
+
+
+def _qos_latched(qos: Any) -> bool | None:
+    """True/False if a QoS (dict, list of dicts, QosSpec) says transient_local or not; None if unknown."""
+    if qos is None:
+        return None
+    if hasattr(qos, "durability") and not isinstance(qos, Mapping):
+        return str(qos.durability).lower() in ("transient_local", "1")
+    profiles = [qos] if isinstance(qos, Mapping) else list(qos) if isinstance(qos, list | tuple) else []
+    if not profiles:
+        return None
+    d = profiles[0].get("durability") if isinstance(profiles[0], Mapping) else None
+    if d is None:
+        return None
+    return d in (1, "transient_local") or str(d).lower() == "transient_local"
+
+
+@dataclass
+class _Msg:
+    topic: str
+    type: str
+    qos: Any
+    data: bytes
+    receive_ns: int
+    source_ns: int
+    stamp: int | None
+    written: bool = False
+
+
+@dataclass
+class _Episode:
+    start: int
+    end: int
+    desc: dict
+    order: int
+    writer: BagWriter | None = None
+    closed: bool = False
+
+    def __lt__(self, other: _Episode) -> bool:
+        return (self.start, self.order) < (other.start, other.order)
+
+
+@dataclass
+class _Stats:
+    received: dict[str, int] = field(default_factory=dict)
+    written: dict[str, int] = field(default_factory=dict)
+    rewritten: dict[str, int] = field(default_factory=dict)
+    late: int = 0
+    overflow: int = 0
+    unassigned: int = 0
+    bad_episodes: int = 0
+
+
+class RecordingSession:
+    """Routes every received message into MCAP files (see the module docstring).
+
+    ``split="episode"``: one file per /lfo/episode, named by ``name_pattern`` (fields of the episode JSON,
+    sanitised; ``-1``, ``-2``... added if the name exists). ``split="session"``: one file for everything,
+    named by ``session_pattern`` (``{start}`` or ``{date}`` = UTC start time). Thread-safe (one lock).
+    """
+
+    def __init__(
+        self,
+        output_dir: str | Path,
+        *,
+        split: str = "episode",
+        name_pattern: str = "{expert}-{map}-{seed}.mcap",
+        session_pattern: str = "session-{start}.mcap",
+        max_pending: int = 20000,
+        max_open_files: int = 2,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        compression: str = "zstd",
+        episode_topic: str = TOPIC_EPISODE,
+        expert_state_topic: str = TOPIC_EXPERT_STATE,
+        latched_topics: set[str] | None = None,
+        fsync: bool = False,
+    ) -> None:
+        if split not in ("episode", "session"):
+            raise ValueError(f"split must be 'episode' or 'session', not {split!r}")
+        for pat in (name_pattern, session_pattern):
+            try:
+                pat.format_map(_Fields())
+            except (ValueError, IndexError, AttributeError) as exc:
+                raise ValueError(f"bad file name pattern {pat!r}: {exc}") from None
+        if max_open_files < 1 or max_pending < 1:
+            raise ValueError("max_open_files and max_pending must be >= 1")
+        self.output_dir = Path(output_dir)
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        self.split = split
+        self.name_pattern = name_pattern
+        self.session_pattern = session_pattern
+        self.max_pending = max_pending
+        self.max_open_files = max_open_files
+        self.episode_topic = episode_topic
+        self.expert_state_topic = expert_state_topic
+        self._latched_override = set(latched_topics) if latched_topics is not None else None
+        self._writer_kw = {"chunk_size": chunk_size, "compression": compression, "fsync": fsync}
+        self._date = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+        self._lock = threading.Lock()
+        self._episodes: list[_Episode] = []  # sorted by start
+        self._starts: list[int] = []
+        self._max_end = 0
+        self._episode_ids: dict[str, _Episode] = {}
+        self._open: list[BagWriter] = []  # oldest first
+        self._current: BagWriter | None = None
+        self._session_writer: BagWriter | None = None
+        self._pending: deque[_Msg] = deque()
+        self._last_latched: dict[str, _Msg] = {}
+        self._stamp_kind: dict[str, bool] = {}
+        self._writer_topics: dict[int, set[str]] = {}
+        self._stats = _Stats()
+        self.files: list[Path] = []
+        self._closed = False
+
+    # --- input -----------------------------------------------------------------------------------------
+    def on_message(
+        self,
+        topic: str,
+        type: str,  # noqa: A002 - mirrors the ROS name
+        qos: Any,
+        data: bytes,
+        receive_ns: int,
+        source_ns: int | None = None,
+    ) -> None:
+        """Take one received message (raw CDR bytes, receive time, source time)."""
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("recording session is closed")
+            s = self._stats
+            s.received[topic] = s.received.get(topic, 0) + 1
+            msg = _Msg(topic, type, qos, bytes(data), int(receive_ns), int(source_ns or receive_ns), None)
+            if self._is_latched(topic, qos):
+                self._last_latched[topic] = msg
+            if topic == self.episode_topic:
+                ep = self._parse_episode(msg)
+                if ep is not None:
+                    self._on_episode(msg, ep)
+                    return
+                s.bad_episodes += 1
+            msg.stamp = self._stamp(msg)
+            self._route(msg)
+
+    def flush(self) -> None:
+        """Hand the open chunks of every open file to the OS (call from a timer, e.g. once a second)."""
+        with self._lock:
+            for w in self._open:
+                w.flush_chunk()
+
+    def close(self) -> dict[str, Any]:
+        """Write what is still buffered, finish every file, return :meth:`stats`."""
+        with self._lock:
+            if not self._closed:
+                while self._pending:
+                    m = self._pending.popleft()
+                    w = self._current or self._fallback_writer()
+                    self._stats.unassigned += 1
+                    self._write(w, m)
+                for w in list(self._open):
+                    self._close_writer(w)
+                self._closed = True
+            return self._stats_dict()
+
+    def __enter__(self) -> RecordingSession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- bookkeeping -----------------------------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        """Counts: ``topics`` = {topic: {received, written, rewritten}}, the same per kind (``received``...),
+        ``late``/``overflow``/``unassigned``/``bad_episodes``, ``pending``, ``files``, and ``not_yet_written``
+        (received minus written per topic; empty after :meth:`close`: nothing lost)."""
+        with self._lock:
+            return self._stats_dict()
+
+    def _stats_dict(self) -> dict[str, Any]:
+        s = self._stats
+        lost = {t: n - s.written.get(t, 0) for t, n in s.received.items() if n - s.written.get(t, 0)}
+        topics = {
+            t: {"received": n, "written": s.written.get(t, 0), "rewritten": s.rewritten.get(t, 0)}
+            for t, n in s.received.items()
+        }
+        return {
+            "topics": topics,
+            "received": dict(s.received),
+            "written": dict(s.written),
+            "rewritten": dict(s.rewritten),
+            "late": s.late,
+            "overflow": s.overflow,
+            "unassigned": s.unassigned,
+            "bad_episodes": s.bad_episodes,
+            "pending": len(self._pending),
+            "episodes": len(self._episodes),
+            "files": [str(p) for p in self.files],
+            "not_yet_written": lost,
+        }
+
+    @property
+    def episodes(self) -> list[dict]:
+        return [dict(e.desc) for e in self._episodes]
+
+    # --- classification --------------------------------------------------------------------------------
+    def _is_latched(self, topic: str, qos: Any) -> bool:
+        if self._latched_override is not None:
+            return topic in self._latched_override
+        q = _qos_latched(qos)
+        if q is not None:
+            return q
+        t = TOPICS.get(topic)
+        return t is not None and t.qos.durability == "transient_local"
+
+    def _stamp(self, msg: _Msg) -> int | None:
+        if msg.topic == self.expert_state_topic:
+            try:
+                v = json.loads(decode_string_cdr(msg.data)).get("stamp_ns")
+                return int(v) if v else None
+            except (BagFormatError, ValueError, TypeError, AttributeError):
+                return None
+        kind = self._stamp_kind.get(msg.type)
+        if kind is None:
+            kind = self._stamp_kind[msg.type] = has_leading_stamp(msg.type)
+        return stamp_from_cdr(msg.data) if kind else None
+
+    def _parse_episode(self, msg: _Msg) -> dict | None:
+        try:
+            ep = json.loads(decode_string_cdr(msg.data))
+            if not isinstance(ep, dict):
+                return None
+            start = int(ep["start_stamp_ns"])
+            steps = int(ep["steps"])
+            period = float(ep["step_period"])
+        except (BagFormatError, ValueError, TypeError, KeyError):
+            return None
+        if steps < 0 or period < 0:
+            return None
+        # half a period of margin, as the expert node uses: stamps are rounded, the next episode's first
+        # stamp may come out a nanosecond before start + steps * period
+        end = start + int(round((steps - 0.5) * period * NS)) if period > 0 else 2**63 - 1
+        ep["_interval"] = (start, max(end, start + 1))
+        return ep
+
+    # --- routing ---------------------------------------------------------------------------------------
+    def _on_episode(self, msg: _Msg, ep: dict) -> None:
+        start, end = ep.pop("_interval")
+        key = str(ep.get("id", f"{start}"))
+        known = self._episode_ids.get(key)
+        if known is not None:  # a re-delivered latched description: keep it with its episode
+            w = known.writer if known.writer is not None and not known.closed else self._current
+            self._write(w or self._fallback_writer(), msg)
+            return
+        e = _Episode(start, end, ep, len(self._episode_ids))
+        self._episode_ids[key] = e
+        insort(self._episodes, e)
+        self._starts = [x.start for x in self._episodes]
+        self._max_end = max(self._max_end, end)
+        if self.split == "session":
+            w = self._session()
+            e.writer = w
+            w.add_episode(ep)
+            self._write(w, msg)
+        else:
+            w = self._new_writer(self.name_pattern, ep)
+            e.writer = w
+            w.add_episode(ep)
+            self._write(w, msg)
+            for t, last in self._last_latched.items():  # so the file stands alone
+                if t != self.episode_topic and last.written:
+                    self._write(w, last, rewrite=True)
+        self._release_pending()
+
+    def _target(self, stamp: int) -> BagWriter | None:
+        """The writer for a stamp, or None if the stamp's episode has not been announced yet."""
+        if not self._episodes or stamp >= self._max_end:
+            return None
+        idx = max(bisect_right(self._starts, stamp) - 1, 0)
+        ep = self._episodes[idx]
+        if ep.writer is not None and not ep.closed:
+            return ep.writer
+        self._stats.late += 1
+        return self._open[0] if self._open else self._current
+
+    def _route(self, msg: _Msg) -> None:
+        if self.split == "session":
+            self._write(self._session(), msg)
+            return
+        w = self._target(msg.stamp) if msg.stamp is not None else self._current
+        if w is None:
+            self._pending.append(msg)
+            if len(self._pending) > self.max_pending:
+                old = self._pending.popleft()
+                self._stats.overflow += 1
+                self._write(self._current or self._fallback_writer(), old)
+            return
+        self._write(w, msg)
+
+    def _release_pending(self) -> None:
+        keep: deque[_Msg] = deque()
+        while self._pending:
+            m = self._pending.popleft()
+            w = self._target(m.stamp) if m.stamp is not None else self._current
+            if w is None:
+                keep.append(m)
+            else:
+                self._write(w, m)
+        self._pending = keep
+
+    # --- files -----------------------------------------------------------------------------------------
+    def _session(self) -> BagWriter:
+        if self._session_writer is None:
+            self._session_writer = self._new_writer(self.session_pattern, {})
+        return self._session_writer
+
+    def _fallback_writer(self) -> BagWriter:
+        """A file for messages that arrive when no episode ever started (episode split)."""
+        if self._current is None:
+            self._current = self._new_writer(f"no-episode-{self._date}.mcap", {})
+        return self._current
+
+    def _new_writer(self, pattern: str, fields: Mapping[str, Any]) -> BagWriter:
+        values = _Fields({k: sanitize(v) for k, v in fields.items() if not str(k).startswith("_")})
+        values.setdefault("date", self._date)
+        values.setdefault("start", self._date)
+        name = sanitize(pattern.format_map(values))
+        if not name.endswith(".mcap"):
+            name += ".mcap"
+        stem = name[: -len(".mcap")]
+        path = self.output_dir / name
+        n = 0
+        while path.exists():
+            n += 1
+            path = self.output_dir / f"{stem}-{n}.mcap"
+        w = BagWriter(path, **self._writer_kw)  # type: ignore[arg-type]
+        self.files.append(path)
+        self._open.append(w)
+        self._current = w
+        self._writer_topics[id(w)] = set()
+        while len(self._open) > self.max_open_files:
+            self._close_writer(self._open[0])
+        return w
+
+    def _close_writer(self, w: BagWriter) -> None:
+        for e in self._episodes:
+            if e.writer is w:
+                e.closed = True
+        if w in self._open:
+            self._open.remove(w)
+        if self._current is w:
+            self._current = self._open[-1] if self._open else None
+        if self._session_writer is w:
+            self._session_writer = None
+        w.close()
+
+    def _write(self, w: BagWriter, m: _Msg, rewrite: bool = False) -> None:
+        topics = self._writer_topics.setdefault(id(w), set())
+        if m.topic not in topics:
+            qos = m.qos if m.qos is not None else None
+            w.add_topic(m.topic, m.type, qos)
+            topics.add(m.topic)
+        w.write(m.topic, m.data, m.receive_ns, m.source_ns)
+        s = self._stats
+        if rewrite or m.written:
+            s.rewritten[m.topic] = s.rewritten.get(m.topic, 0) + 1
+        else:
+            m.written = True
+            s.written[m.topic] = s.written.get(m.topic, 0) + 1
