@@ -321,7 +321,7 @@ def test_gru_numpy_filter_equals_torch_forward_and_is_reproducible():
 def test_gru_learns_repeat_last_action():
     train = [repeat_last_trace(s) for s in range(6)]
     test = [repeat_last_trace(100 + s) for s in range(2)]
-    assert evaluate(GRUModel(epochs=15).fit(train), test).accuracy > 80.0
+    assert evaluate(GRUModel(epochs=100).fit(train), test).accuracy > 80.0
 
 
 def test_gru_module_imports_without_torch_and_says_how_to_install_it():

@@ -58,7 +58,7 @@ def test_em_never_decreases_the_penalised_loglik(kind: str, prior: str, init: st
         for hist in m.restart_histories_:
             assert len(hist) == 26 and np.isfinite(hist).all()
             steps = np.diff(hist)
-            assert (steps >= -1e-9 * np.abs(hist[1:])).all(), f"J decreased: {steps.min()}"
+            assert (steps >= -1e-9 * np.maximum(np.abs(hist[1:]), 1.0)).all(), f"J decreased: {steps.min()}"
         assert m.loglik_history_[-1] == pytest.approx(max(m.restart_scores_))
         assert m.restart_scores_[m.best_restart_] == max(m.restart_scores_)
         if prior == "ml":  # J is the plain log-likelihood then
@@ -108,6 +108,32 @@ def test_theta_and_phi_steps_are_exact_block_maximisers() -> None:
         assert objective(0.9 * theta + 0.1 * d, phi) < best
         e = rng.dirichlet(np.ones(4), size=phi.shape[:2])
         assert objective(theta, 0.9 * phi + 0.1 * e) < best + 1e-12
+
+
+def test_plain_ml_on_a_deterministic_expert_stays_finite() -> None:
+    """Regression: ML EM on near-deterministic data drives counts into denormals; a row normalised by a
+    denormal total once became inf and made a whole trace impossible (J fell by 6e5)."""
+    K = A = 3
+    trans = np.zeros((K, 2, A, K))
+    for yp in range(A):
+        trans[:, :, yp, (yp + 1) % K] = 1.0
+    emit = np.zeros((K, 2, A))
+    for c in range(K):
+        emit[c, 0, c] = 1.0
+        emit[c, 1, (c + 1) % A] = 1.0
+    params = DBNParams(np.eye(K)[0], trans, emit)
+    traces = sample_traces(params, 4, 300, np.random.default_rng(0))
+    for seed in range(3):
+        m = DBNModel(**{**paper_config(), "n_iter": 40, "random_state": seed}).fit(traces)
+        assert np.isfinite(m.loglik_history_).all()
+        # J -> 0 here (a perfect fit), so round-off is judged against 1 nat, not against |J|
+        assert (np.diff(m.loglik_history_) >= -1e-9 * np.maximum(np.abs(m.loglik_history_[1:]), 1.0)).all()
+        assert m.loglik_history_[-1] > -0.01 * 1200  # (near) perfect fit of 4 x 300 deterministic steps
+        p = m.predict_proba_trace(traces[0])
+        assert np.isfinite(p).all() and np.allclose(p.sum(axis=1), 1.0)
+    denormal = np.full((1, 1, 3), 1e-310)
+    theta, _, _ = fb.map_table(denormal, np.zeros(1, dtype=np.int64), np.full((1, 1, 3), 1 / 3), 0.0, 0.0)
+    assert np.isfinite(theta).all() and theta.sum() == pytest.approx(1.0)
 
 
 # --- learning --------------------------------------------------------------------------------------------

@@ -79,12 +79,11 @@ def run(
         best = {"lfo": np.inf, "hmm_log": np.inf, "hmm_scaling": np.inf}
         its = {}
         for r in range(repeats):
-            for name, fn in (
-                ("lfo", lambda: _time_lfo(traces, K, iters, seed + r)),
-                ("hmm_log", lambda: _time_hmmlearn(traces, K, iters, seed + r, "log")),
-                ("hmm_scaling", lambda: _time_hmmlearn(traces, K, iters, seed + r, "scaling")),
-            ):
-                dt, n_it = fn()
+            for name in ("lfo", "hmm_log", "hmm_scaling"):
+                if name == "lfo":
+                    dt, n_it = _time_lfo(traces, K, iters, seed + r)
+                else:
+                    dt, n_it = _time_hmmlearn(traces, K, iters, seed + r, name[4:])
                 rate = T * n_it / dt
                 if dt / max(n_it, 1) < best[name]:
                     best[name] = dt / max(n_it, 1)

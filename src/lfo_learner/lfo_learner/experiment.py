@@ -14,6 +14,8 @@ ceiling of this metric. Folds run in parallel processes (``workers``).
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -55,11 +57,14 @@ class FoldResult:
 
 def setting_config(setting: str, kind: str, seed: int = 0) -> dict[str, Any]:
     """Model configuration of a column in a setting (see the module docstring)."""
+    from lfo_learner.models.registry import model_params
     from lfo_learner.training import model_config
 
     cfg = model_config(kind, setting=setting)
-    if kind in ("nn", "nnk", "gru", "lfodbn", "iohmm"):
-        cfg.setdefault("random_state", seed)
+    params = model_params(kind)
+    for name in ("random_state", "seed"):
+        if name in params:
+            cfg.setdefault(name, seed)
     return cfg
 
 
@@ -101,30 +106,37 @@ def run_table1(by_expert: Mapping[str, Sequence[Trace]], *, settings: Sequence[s
 
     TABLE maps each row (experts present, then ``Avg``) to {column: accuracy %} pooled over that row's folds.
     """
-    jobs = []
+    # A column whose configuration is the same in two settings (the baselines) is run once and shared.
+    jobs: dict[tuple, tuple] = {}
+    wanted: list[tuple[str, tuple]] = []
     for setting in settings:
         for expert, traces in by_expert.items():
             for column in columns:
                 kind = COLUMNS[column]
+                cfg_key = json.dumps(setting_config(setting, kind, seed), sort_keys=True)
                 for i, test in enumerate(traces):
-                    train = [t for j, t in enumerate(traces) if j != i]
-                    jobs.append((setting, expert, column, kind, train, test, seed))
+                    key = (expert, column, i, cfg_key)
+                    if key not in jobs:
+                        train = [t for j, t in enumerate(traces) if j != i]
+                        jobs[key] = (setting, expert, column, kind, train, test, seed)
+                    wanted.append((setting, key))
     # Heaviest first, so the pool's tail is short.
     weight = {"lfodbn": 4, "iohmm": 3, "gru": 5, "nnk": 2, "nn": 2}
-    jobs.sort(key=lambda j: -weight.get(j[3], 1))
-    results: list[FoldResult] = []
+    order = sorted(jobs, key=lambda k: -weight.get(jobs[k][3], 1))
+    done: dict[tuple, FoldResult] = {}
     workers = workers or min(os.cpu_count() or 1, 2)
     if workers <= 1:
-        for k, job in enumerate(jobs):
-            results.append(_fold_job(job))
+        for n, key in enumerate(order):
+            done[key] = _fold_job(jobs[key])
             if progress:
-                progress(f"{job[0]} {job[1]} {job[2]}", (k + 1) / len(jobs))
+                progress(f"{jobs[key][1]} {jobs[key][2]}", (n + 1) / len(order))
     else:
         with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
-            for k, res in enumerate(pool.map(_fold_job, jobs, chunksize=1)):
-                results.append(res)
+            for n, (key, res) in enumerate(zip(order, pool.map(_fold_job, [jobs[k] for k in order], chunksize=1))):
+                done[key] = res
                 if progress:
-                    progress(f"{res.setting} {res.expert} {res.column}", (k + 1) / len(jobs))
+                    progress(f"{res.expert} {res.column}", (n + 1) / len(order))
+    results = [dataclasses.replace(done[key], setting=setting) for setting, key in wanted]
     return tables_from_folds(results, settings, columns), results
 
 

@@ -12,6 +12,7 @@ topic: nothing is lost silently.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from typing import Sequence
@@ -47,6 +48,8 @@ PARAMS: tuple[Param, ...] = (
     Param("discovery_period", 0.5, "seconds between graph polls for topics to record", float_range=(0.05, 60.0)),
     Param("flush_period", 1.0, "seconds between forced chunk flushes (bounds the loss on SIGKILL)",
           float_range=(0.05, 3600.0)),
+    Param("queue_depth", 20000, "reader queue per topic: a burst the recorder has not taken yet waits here "
+          "(DDS drops beyond it; drops are detected by sequence gaps and logged)", int_range=(10, 10_000_000)),
     Param("drain_time", 0.5, "on stop, keep recording until the topics were quiet this long (s)",
           float_range=(0.0, 60.0)),
 )
@@ -70,6 +73,7 @@ class RecorderNode(Node):
         except (OSError, ValueError) as exc:
             raise ParameterError(f"parameter 'output_dir'/'name_pattern': {exc}") from None
         self.subs: dict[str, object] = {}
+        self.dds_gaps: dict[str, int] = {}  # messages lost before reaching us (sequence gaps, one publisher)
         self.last_msg = time.monotonic()
         self.received = 0
         self._subscribe_known()
@@ -106,11 +110,21 @@ class RecorderNode(Node):
             self.get_logger().error(f"cannot record {name}: message type {type_name} is not installed")
             self.subs[name] = None
             return
-        profile = qos_profile(C.TOPICS[name].qos) if name in C.TOPICS else _subscription_qos(qos)
+        if name in C.TOPICS:
+            spec = C.TOPICS[name].qos
+            profile = qos_profile(dataclasses.replace(spec, depth=max(spec.depth, self.p["queue_depth"])))
+        else:
+            profile = _subscription_qos(qos, self.p["queue_depth"])
+        last_seq = [0]
 
         def callback(data: bytes, info: dict, _name: str = name, _type: str = type_name, _qos: object = qos) -> None:
             self.received += 1
             self.last_msg = time.monotonic()
+            seq = info.get("publication_sequence_number")
+            if seq:
+                if last_seq[0] and seq > last_seq[0] + 1 and self.subs[_name].get_publisher_count() == 1:
+                    self.dds_gaps[_name] = self.dds_gaps.get(_name, 0) + seq - last_seq[0] - 1
+                last_seq[0] = seq
             self.session.on_message(_name, _type, _qos, data, int(info["received_timestamp"]),
                                     int(info["source_timestamp"]))
 
@@ -128,6 +142,9 @@ class RecorderNode(Node):
         self.session.close()
         for line in _stats_lines(self.session.stats()):
             self.get_logger().info(line)
+        for topic_name, n in sorted(self.dds_gaps.items()):
+            self.get_logger().error(f"{topic_name}: {n} message(s) lost before reaching the recorder "
+                                    "(publication sequence gaps: raise queue_depth or lower the rate)")
 
 
 def _stats_lines(stats: dict) -> list[str]:
@@ -152,13 +169,13 @@ def _qos_to_rosbag2(q) -> dict:
     return spec.to_rosbag2()
 
 
-def _subscription_qos(offered: object):
+def _subscription_qos(offered: object, depth: int):
     """Subscribe compatibly with every offered profile: best effort if any publisher is, latched if all are."""
     profiles = offered if isinstance(offered, list) else []
     best_effort = any(p.get("reliability") == 2 for p in profiles)
     latched = bool(profiles) and all(p.get("durability") == 1 for p in profiles)
     spec = C.QosSpec(reliability="best_effort" if best_effort else "reliable",
-                     durability="transient_local" if latched else "volatile", depth=1000)
+                     durability="transient_local" if latched else "volatile", depth=depth)
     return qos_profile(spec)
 
 

@@ -18,6 +18,8 @@ from lfo_learner.models.registry import make_model
 from lfo_learner.traces import Trace
 
 #: Recommended configuration per model kind (the "best" setting; chosen on training folds only, see README).
+#: The EM models' recommended values are their class defaults (|C| = 16, 50 iterations, 3 restarts kept by
+#: training likelihood, MAP priors backing off across perception contexts, history initialisation).
 DEFAULTS: dict[str, dict[str, Any]] = {
     "lfodbn": {},
     "iohmm": {},
@@ -30,8 +32,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 
 #: The paper's setting for the EM models: |C| = 4, 20 iterations, one random start, plain ML CPTs.
 PAPER: dict[str, dict[str, Any]] = {
-    "lfodbn": {},
-    "iohmm": {},
+    "lfodbn": {"n_states": 4, "n_iter": 20, "tol": 0.0, "n_restarts": 1, "emit_prior": 0.0, "trans_prior": 0.0,
+               "pseudo_count": 0.0, "init": "random", "unseen": "backoff"},
+    "iohmm": {"n_states": 4, "n_iter": 20, "tol": 0.0, "n_restarts": 1, "emit_prior": 0.0, "trans_prior": 0.0,
+              "pseudo_count": 0.0, "init": "random", "unseen": "backoff"},
 }
 
 Progress = Callable[[str, float], None]

@@ -72,10 +72,12 @@ class QosSpec:
         }
 
 
-#: Lock-step data: reliable, deep enough that a slow subscriber never loses a step.
-QOS_STREAM = QosSpec(depth=1000)
-#: Latched descriptions (map, episode): late joiners get the last value.
-QOS_LATCHED = QosSpec(durability="transient_local", depth=1)
+#: Lock-step data: reliable, and deep enough (20 s at 500 steps/s) that a subscriber starved of CPU for a
+#: while (a recorder on a busy machine) catches up instead of losing what the writer had to overwrite.
+QOS_STREAM = QosSpec(depth=10000)
+#: Latched state (map, dirt): late joiners get the recent values (the last one is the state); deep enough
+#: that a reader never loses one to the writer's queue while it is busy.
+QOS_LATCHED = QosSpec(durability="transient_local", depth=10)
 #: Episode descriptions: latched, but deep enough that a recorder joining late sees every episode so far.
 QOS_EPISODE = QosSpec(durability="transient_local", depth=100)
 #: Visual / monitoring data.

@@ -45,7 +45,10 @@ def run(args: argparse.Namespace) -> int:
     if args.k is not None:
         overrides["k"] = args.k
     if args.seed is not None:
-        overrides["random_state"] = args.seed
+        from lfo_learner.models.registry import model_params
+
+        name = "random_state" if "random_state" in model_params(args.model) else "seed"
+        overrides[name] = args.seed
     config = model_config(args.model, overrides, setting=args.setting)
     try:
         with progress_bar(f"train {args.model}", enabled=not args.json) as bar:

@@ -33,11 +33,26 @@ recorded ``loglik_history_`` is J per iteration, and the tests check it is monot
 this is plain maximum-likelihood EM (the paper's setting); the back-off is then the pooled ML estimate,
 which only serves contexts absent from training and so does not enter J.
 
-Why restarts and the init: EM started from uniform CPTs stays there (every state is the same), so each
-restart draws random transition rows per back-off group and per context, and random emission rows mixed
-with the empirical p(Y | X); the restart with the highest final J is kept (``restart_histories_`` holds
-every curve). ``n_states="auto"`` picks |C| from ``state_candidates`` by held-out log-likelihood within the
+Why restarts and the init: EM started from uniform CPTs stays there (every state is the same), and
+from random CPTs it rarely discovers memory that must persist over many steps (the zig-zag expert's
+vertical direction: credit "diffuses" as in Bengio & Frasconi's IOHMM analysis). ``init="history"``
+therefore labels each step by its last d *distinct* actions (runs collapsed, "RRRDD" -> (R, D)), gives
+the K most frequent labels a state each, softens the labelling (30 % random) and starts EM from the
+M-step of those soft counts; restart r uses d = ``history_depths[r % len]``. ``init="random"`` draws
+random transition rows per back-off group and per context and random emission rows mixed with the
+empirical p(Y | X). The restart with the highest final J is kept (``restart_histories_`` holds every
+curve). ``n_states="auto"`` picks |C| from ``state_candidates`` by held-out log-likelihood within the
 training traces (a third of the traces held out, or the last quarter of a single trace).
+
+Unseen contexts (``unseen``): ``"backoff"`` uses phi; ``"nearest"`` (default) averages the tables of the
+training contexts whose perception differs in the fewest features (same y_{t-1} for transitions), since
+a new map mostly shows a known perception with one more bit set. It only changes predictions on
+contexts absent from training, so it does not enter J.
+
+Defaults (chosen on leave-one-map-out runs over a development set of vacuum traces, 5 experts x 7 maps x
+1000 steps, other expert seeds than the evaluation set): |C| = 16, 50 iterations, 3 restarts; LfODBN
+alpha = 3 / 3 with the history init, IOHMM alpha = 10 / 10 with the random init (without Y_{t-1} in the
+transition the IOHMM needs more sharing). :func:`paper_config` gives the paper's setting.
 """
 
 from __future__ import annotations
@@ -67,6 +82,8 @@ PAPER_CONFIG: dict[str, Any] = {
     "emit_prior": 0.0,
     "trans_prior": 0.0,
     "pseudo_count": 0.0,
+    "init": "random",
+    "unseen": "backoff",
 }
 
 
@@ -206,8 +223,10 @@ class DBNModel(TraceModelMixin, Model):
         Back-off strengths alpha (pseudo-counts toward p(Y | C), resp. p(C' | C, Y_{t-1})); 0 = none.
     pseudo_count:
         eps, a symmetric Dirichlet pseudo-count on every CPT row (keeps all probabilities > 0).
-    init:
-        ``"random"`` (see the module docstring) -- the only scheme; uniform starts are never used.
+    init, history_depths:
+        ``"history"`` or ``"random"`` starting points (module docstring); uniform starts are never used.
+    unseen:
+        ``"nearest"`` or ``"backoff"``: tables for contexts absent from training (module docstring).
     state_candidates:
         Values tried by ``n_states="auto"``.
 
@@ -229,8 +248,8 @@ class DBNModel(TraceModelMixin, Model):
         tol: float = 1e-5,
         n_restarts: int = 3,
         random_state: int = 0,
-        emit_prior: float = 1.0,
-        trans_prior: float = 1.0,
+        emit_prior: float = 3.0,
+        trans_prior: float = 3.0,
         pseudo_count: float = 0.01,
         init: str = "history",
         history_depths: Sequence[int] = (1, 2, 3),
@@ -711,8 +730,6 @@ class DBNModel(TraceModelMixin, Model):
         cands = np.asarray(arrays.get("state_candidates_scored", np.zeros(0, dtype=np.int64)))
         scores = np.asarray(arrays.get("state_scores", np.zeros(0)))
         self.state_scores_ = {int(k): float(v) for k, v in zip(cands, scores)}
-        if getattr(self, "fit_stats_", None) is None:
-            self.fit_stats_ = {}
 
 
 class IOHMM(DBNModel):
@@ -727,10 +744,10 @@ class IOHMM(DBNModel):
         tol: float = 1e-5,
         n_restarts: int = 3,
         random_state: int = 0,
-        emit_prior: float = 1.0,
-        trans_prior: float = 1.0,
+        emit_prior: float = 10.0,
+        trans_prior: float = 10.0,
         pseudo_count: float = 0.01,
-        init: str = "history",
+        init: str = "random",
         history_depths: Sequence[int] = (1, 2, 3),
         unseen: str = "nearest",
         state_candidates: Sequence[int] = (2, 4, 8, 12, 16),

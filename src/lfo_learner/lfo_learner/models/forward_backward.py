@@ -44,9 +44,10 @@ __all__ = [
 _TINY = 1e-300
 
 
-#: Contractions and reassociation only (lets the K-loops vectorise); no "finite math" assumptions, so
-#: log(0) = -inf and the zero guards keep working.
-_FASTMATH = {"contract", "reassoc", "nsz", "arcp"}
+#: Contractions and reassociation only (lets the K-loops vectorise); no "finite math" assumptions (log(0)
+#: = -inf and the zero guards keep working) and no reciprocal approximation (x / tiny must not become
+#: x * inf).
+_FASTMATH = {"contract", "reassoc", "nsz"}
 
 
 def _jit(fn):
@@ -83,7 +84,7 @@ def _fb_single(start, A, B):
         for j in range(K):
             alpha[t, j] = prior[j] * B[t, j]
             s += alpha[t, j]
-        if not s > 0.0:
+        if not s > _TINY:
             s = _TINY
             for j in range(K):
                 alpha[t, j] = prior[j]
@@ -207,14 +208,13 @@ def _forward_pass(start, trans, emit, tctx, ectx, y, s, e, alpha, scale, prior):
             v = prior[j] * emit[ec, yy, j]
             alpha[r, j] = v
             sm += v
-        if not sm > 0.0:  # observation impossible under every state: keep the predicted belief
+        if not sm > _TINY:  # observation impossible under every state: keep the predicted belief
             sm = _TINY
             for j in range(K):
                 alpha[r, j] = prior[j]
         else:
-            inv = 1.0 / sm
             for j in range(K):
-                alpha[r, j] *= inv
+                alpha[r, j] /= sm
         scale[r] = sm
         ll += np.log(sm)
     return ll
@@ -252,7 +252,7 @@ def _batch_estep(start, trans, emit, tctx, ectx, y, offsets, start_cnt, trans_cn
             g = 0.0
             for j in range(K):
                 g += alpha[r, j] * beta[j]
-            ig = 1.0 / g if g > 0.0 else 0.0
+            ig = 1.0 / g if g > _TINY else 0.0
             for j in range(K):
                 emit_cnt[ec, yy, j] += alpha[r, j] * beta[j] * ig
             if r == 0:
@@ -328,7 +328,7 @@ def _batch_predict(start, trans, emit, tctx, ectx, y, offsets, out):
                     v += emit[ec, a, j] * prior[j]
                 out[t, a] = v
                 tot += v
-            if tot > 0.0:
+            if tot > _TINY:
                 for a in range(n_act):
                     out[t, a] /= tot
             else:
@@ -339,7 +339,7 @@ def _batch_predict(start, trans, emit, tctx, ectx, y, offsets, out):
             for j in range(K):
                 post[j] = prior[j] * emit[ec, yy, j]
                 sm += post[j]
-            if sm > 0.0:
+            if sm > _TINY:
                 for j in range(K):
                     post[j] /= sm
             else:  # observation impossible under every state: keep the prediction's belief
@@ -421,7 +421,7 @@ def _map_table(cnt, group, phi, alpha, eps, theta, phi_new):
                 for d in range(D):
                     if not seen[g]:
                         phi_new[g, r, d] = phi[g, r, d]
-                    elif tot > 0.0:
+                    elif tot > _TINY:
                         phi_new[g, r, d] = pooled[g, r, d] / tot
                     else:
                         phi_new[g, r, d] = 1.0 / D
@@ -434,11 +434,10 @@ def _map_table(cnt, group, phi, alpha, eps, theta, phi_new):
                 v = cnt[c, r, d] + alpha * phi_new[g, r, d] + eps
                 theta[c, r, d] = v
                 tot += v
-            if tot > 0.0:
-                inv = 1.0 / tot
+            if tot > _TINY:
                 for d in range(D):
-                    theta[c, r, d] *= inv
-            else:
+                    theta[c, r, d] /= tot
+            else:  # no counts (or only underflowed ones) and no pseudo-counts: the back-off
                 for d in range(D):
                     theta[c, r, d] = phi_new[g, r, d]
     # phi-step: normalised geometric mean of the group's context rows

@@ -91,9 +91,10 @@ class GRUModel(TraceModelMixin, Model):
     Parameters
     ----------
     hidden: GRU units.
-    epochs: passes over the training traces (fixed budget: about 3 s for 6 x 1000 steps on 2 cores).
-    lr: Adam learning rate.  chunk: truncated-BPTT length in steps (one optimiser step per chunk).
+    epochs: full-batch Adam steps (a fixed budget; see :meth:`fit` for the timing).
+    lr: Adam learning rate.  chunk: truncated-BPTT segment length in steps.
     clip: gradient-norm clipping.  seed: initialisation seed (fits are reproducible).
+    threads: torch CPU threads during fit (1 is fastest for a network this small; restored afterwards).
 
     Fitted (numpy, PyTorch's layout and gate order r, z, n): ``weight_ih_`` (3H, D), ``weight_hh_`` (3H, H),
     ``bias_ih_``, ``bias_hh_`` (3H,), ``out_weight_`` (A, H), ``out_bias_`` (A,).
@@ -102,7 +103,14 @@ class GRUModel(TraceModelMixin, Model):
     kind = "gru"
 
     def __init__(
-        self, hidden: int = 32, epochs: int = 60, lr: float = 0.01, chunk: int = 100, clip: float = 1.0, seed: int = 0
+        self,
+        hidden: int = 32,
+        epochs: int = 150,
+        lr: float = 0.01,
+        chunk: int = 50,
+        clip: float = 1.0,
+        seed: int = 0,
+        threads: int = 1,
     ) -> None:
         self.hidden = hidden
         self.epochs = epochs
@@ -110,6 +118,7 @@ class GRUModel(TraceModelMixin, Model):
         self.chunk = chunk
         self.clip = clip
         self.seed = seed
+        self.threads = threads
 
     def _validate(self) -> None:
         check_positive_int("hidden", self.hidden)
@@ -118,6 +127,7 @@ class GRUModel(TraceModelMixin, Model):
         check_positive_int("chunk", self.chunk)
         check_positive_float("clip", self.clip)
         check_positive_int("seed", self.seed, minimum=0)
+        check_positive_int("threads", self.threads)
 
     def get_config(self) -> dict:
         return {
@@ -127,6 +137,7 @@ class GRUModel(TraceModelMixin, Model):
             "chunk": int(self.chunk),
             "clip": float(self.clip),
             "seed": int(self.seed),
+            "threads": int(self.threads),
         }
 
     def inputs(self, trace: Trace) -> np.ndarray:
@@ -138,52 +149,71 @@ class GRUModel(TraceModelMixin, Model):
         return np.concatenate([bits, prev], axis=1)
 
     # --- fit -----------------------------------------------------------------------------------------------
+    def _segments(self, traces: Sequence[Trace]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Traces cut into ``chunk``-step segments, one batch row each: X (S, L, D), Y (S, L), mask (S, L), and
+        for each segment the row of the segment before it in the same trace (-1 at a trace start)."""
+        L = int(self.chunk)
+        xs, ys, ms, prev = [], [], [], []
+        for tr in traces:
+            f = self.inputs(tr)
+            for s0 in range(0, len(tr), L):
+                n = min(L, len(tr) - s0)
+                x = np.zeros((L, f.shape[1]), dtype=np.float32)
+                y = np.zeros(L, dtype=np.int64)
+                m = np.zeros(L, dtype=np.float32)
+                x[:n], y[:n], m[:n] = f[s0 : s0 + n], tr.y[s0 : s0 + n], 1.0
+                prev.append(len(xs) - 1 if s0 else -1)
+                xs.append(x)
+                ys.append(y)
+                ms.append(m)
+        return np.stack(xs), np.stack(ys), np.stack(ms), np.asarray(prev, dtype=np.int64)
+
     def fit(self, traces: Sequence[Trace], progress: Any = None) -> GRUModel:
+        """Truncated BPTT with stored states: every ``chunk``-step segment of every trace is one batch row,
+        started from the state in which the previous epoch left the segment before it (zero at a trace start).
+
+        Why: the GRU's cost is its sequential length, not its batch size; running all segments side by side
+        makes an epoch ``chunk`` steps long instead of a whole trace, and the stored states carry the memory
+        across segment borders (they become exact as training settles). One Adam step per epoch, full batch.
+        The defaults (150 epochs, 50-step segments, 1 thread) fit 6 x 1000 steps in about 2 s; leave-one-map-out
+        over lfo_sim's five experts they match 30 epochs of plain stateful TBPTT over whole traces (10x slower).
+        """
         torch = _import_torch()
         t0 = time.perf_counter()
         self._validate()
         _, A = self._record_traces(traces)
         H = int(self.hidden)
-        feats = [self.inputs(tr) for tr in traces]
-        T = max(len(tr) for tr in traces)
-        D = feats[0].shape[1]
-        X = np.zeros((len(traces), T, D), dtype=np.float32)
-        Y = np.zeros((len(traces), T), dtype=np.int64)
-        M = np.zeros((len(traces), T), dtype=np.float32)
-        for i, (f, tr) in enumerate(zip(feats, traces)):
-            X[i, : len(tr)], Y[i, : len(tr)], M[i, : len(tr)] = f, tr.y, 1.0
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(int(self.seed))
-            gru = torch.nn.GRU(D, H, batch_first=True)
-            head = torch.nn.Linear(H, A)
-            params = list(gru.parameters()) + list(head.parameters())
-            opt = torch.optim.Adam(params, lr=float(self.lr))
-            xt, yt, mt = torch.from_numpy(X), torch.from_numpy(Y), torch.from_numpy(M)
-            n_valid = float(M.sum())
-            loss_sum = 0.0
-            for epoch in range(int(self.epochs)):
-                h = torch.zeros(1, len(traces), H)
-                loss_sum = 0.0
-                for c in range(0, T, int(self.chunk)):
-                    sl = slice(c, c + int(self.chunk))
-                    out, h = gru(xt[:, sl], h.detach())
-                    logits = head(out)
-                    nll = torch.nn.functional.cross_entropy(
-                        logits.reshape(-1, A), yt[:, sl].reshape(-1), reduction="none"
-                    )
-                    msum = mt[:, sl].sum()
-                    if msum.item() == 0:
-                        continue
-                    loss = (nll * mt[:, sl].reshape(-1)).sum() / msum
+        X, Y, M, prev = self._segments(traces)
+        n_valid = float(M.sum())
+        threads = torch.get_num_threads()
+        torch.set_num_threads(int(self.threads))
+        try:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(int(self.seed))
+                gru = torch.nn.GRU(X.shape[2], H, batch_first=True)
+                head = torch.nn.Linear(H, A)
+                params = list(gru.parameters()) + list(head.parameters())
+                opt = torch.optim.Adam(params, lr=float(self.lr))
+                xt, yt, mt = torch.from_numpy(X), torch.from_numpy(Y), torch.from_numpy(M)
+                has_prev = torch.from_numpy(prev >= 0)
+                prev_idx = torch.from_numpy(np.maximum(prev, 0))
+                last = torch.zeros(len(X), H)  # final state of each segment in the previous epoch
+                loss_v = float("nan")
+                for epoch in range(int(self.epochs)):
+                    h0 = torch.where(has_prev[:, None], last[prev_idx], torch.zeros(()))
+                    out, hn = gru(xt, h0[None])
+                    nll = torch.nn.functional.cross_entropy(head(out).reshape(-1, A), yt.reshape(-1), reduction="none")
+                    loss = (nll * mt.reshape(-1)).sum() / n_valid
                     opt.zero_grad()
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(params, float(self.clip))
                     opt.step()
-                    loss_sum += loss.item() * msum.item()
-                if progress is not None:
-                    progress(
-                        f"epoch {epoch + 1}/{self.epochs}: loss {loss_sum / n_valid:.4f}", (epoch + 1) / self.epochs
-                    )
+                    last = hn[0].detach()
+                    loss_v = loss.item()
+                    if progress is not None and (epoch + 1) % 10 == 0:
+                        progress(f"epoch {epoch + 1}/{self.epochs}: loss {loss_v:.4f}", (epoch + 1) / self.epochs)
+        finally:
+            torch.set_num_threads(threads)
         with torch.no_grad():
             self.weight_ih_ = gru.weight_ih_l0.double().numpy().copy()
             self.weight_hh_ = gru.weight_hh_l0.double().numpy().copy()
@@ -194,7 +224,8 @@ class GRUModel(TraceModelMixin, Model):
         self.fit_stats_ = {
             "n_traces": len(traces),
             "n_steps": int(n_valid),
-            "final_loss": loss_sum / n_valid,
+            "final_loss": loss_v,
+            "segments": int(len(X)),
             "epochs": int(self.epochs),
             "torch_version": torch.__version__,
             "fit_seconds": time.perf_counter() - t0,

@@ -18,7 +18,7 @@ import numpy as np
 from lfo_learner.errors import OracleDataError, TraceMismatchError
 from lfo_learner.models.base import Filter, Model
 from lfo_learner.models.window import TraceModelMixin
-from lfo_learner.traces import Trace, check_compatible
+from lfo_learner.traces import Trace
 
 
 def _normalise(p: np.ndarray, n_actions: int | None, where: str) -> np.ndarray:
@@ -87,7 +87,6 @@ class OracleModel(TraceModelMixin, Model):
 
     def fit(self, traces: Sequence[Trace], progress: Any = None) -> OracleModel:
         self._record_traces(traces)
-        check_compatible(traces)
         self.fit_stats_ = {"n_traces": len(traces), "n_steps": int(sum(len(t) for t in traces))}
         return self
 

@@ -16,6 +16,10 @@ Dirichlet posterior whose prior mean is the level below (hierarchical Dirichlet 
 
 so a context seen often is trusted, a rare one is shrunk toward the shorter context, and an unseen one
 (n(c_l) = 0) *is* the shorter context's estimate. BN (k = 1) is the single level x_t shrunk toward p(Y).
+One alpha serves every level; by default (``alpha="auto"``) it is chosen from :data:`ALPHA_GRID` by
+leave-one-trace-out log-likelihood on the training traces, since how far counts from other maps can be
+trusted depends on the expert and the maps (leave-one-map-out on lfo_sim's explorer, BNk2 scores 42-81 %
+over fixed alphas 0.1..100, and which alpha wins changes with the seed).
 
 Back-off orders (``backoff``):
 
@@ -229,8 +233,8 @@ class BNkModel(TraceModelMixin, Model):
         Order in which context elements are dropped: ``"action_first"`` or ``"perception_first"``.
 
     Fitted: ``alpha_`` (the concentration used), ``alpha_scores_`` ({alpha: held-out mean log-likelihood},
-    only for ``"auto"``), ``prior_counts_`` (A,); per level l = 1..2k-1 ``keys_[l-1]`` (sorted observed context keys) and
-    ``counts_[l-1]`` (n_contexts, A) action counts; ``start_keys_`` / ``start_counts_`` (the x_t table used
+    only for ``"auto"``), ``prior_counts_`` (A,); per level l = 1..2k-1 ``keys_[l-1]`` (sorted observed context
+    keys) and ``counts_[l-1]`` (n_contexts, A) action counts; ``start_keys_`` / ``start_counts_`` (the x_t table used
     when e_1 does not exist yet; None when e_1 = x_t).
     """
 
