@@ -93,3 +93,14 @@ def test_new_episode_resets_even_if_announced_late():
     s.scan(130, np.array([130]))
     assert [c for c in f.calls if c[0] == "reset"] == [("reset",), ("reset",)]
     assert s.counts["episodes"] == 2 and s.counts["unannounced_episodes"] == 0
+
+
+def test_first_episode_announced_after_its_first_scan_does_not_reset_twice():
+    f = RecordingFilter()
+    s = OnlineStepper(f)
+    s.scan(100, np.array([100]))
+    s.action(100, 1)
+    s.episode(100, 200, "a")  # the latched description arrives after the first scan (other topic)
+    s.scan(110, np.array([110]))
+    assert [c for c in f.calls if c[0] == "reset"] == [("reset",)]
+    assert s.counts["episodes"] == 1

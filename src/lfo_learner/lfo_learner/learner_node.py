@@ -247,6 +247,14 @@ class LearnerNode(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         self.pub_status.publish(arr)
 
+    def flush_reliable(self, timeout_s: float = 5.0) -> None:
+        """Wait until reliable readers acknowledged everything (a writer that exits cannot resend)."""
+        from rclpy.duration import Duration
+
+        pubs = [self.pub_pred, self.pub_probs, self.pub_belief] + ([self.pub_cmd] if self.control else [])
+        for pub in pubs:
+            pub.wait_for_all_acked(Duration(seconds=timeout_s))
+
     def summary(self) -> str:
         c = self.stepper.counts
         return f"{c['steps']} steps, accuracy {self.stepper.accuracy:.2f}%, counts {c}, bad {self.bad_messages}"
@@ -268,6 +276,7 @@ def main(args: Sequence[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.1)
         node._publish_status()
         node.get_logger().info(f"stopping ({stop.signal_name}): {node.summary()}")
+        node.flush_reliable()
     except ParameterError as exc:
         print(f"learner: {exc}", file=sys.stderr)
         code = EXIT_BAD_INPUT

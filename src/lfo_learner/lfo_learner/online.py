@@ -75,6 +75,7 @@ class OnlineStepper:
         self._last_closed: int | None = None
         self._episodes: list[_Episode] = []
         self._current: _Episode | None = None
+        self._segment_start: int | None = None  # stamp of the scan at which the filter was last reset
         self.started = False
 
     # --- events --------------------------------------------------------------------------------------------
@@ -84,12 +85,12 @@ class OnlineStepper:
             return
         ep = _Episode(start_ns, end_ns, name)
         bisect.insort(self._episodes, ep, key=lambda e: e.start_ns)
-        cur = self._current
-        if cur is not None and cur.start_ns == start_ns and cur not in self._episodes:
-            # Announced after its first scan, which already reset the filter as an unannounced episode:
-            # adopt the description, do not reset again.
+        if self._segment_start == start_ns and self._current is not ep:
+            # Announced after its first scan, which already reset the filter (as the first scan of the stream,
+            # or as an unannounced episode): adopt the description, do not reset again.
+            if self._current is not None and self._current not in self._episodes:
+                self.counts["unannounced_episodes"] -= 1
             self._current = ep
-            self.counts["unannounced_episodes"] -= 1
             self.counts["episodes"] += 1
 
     def scan(self, stamp_ns: int, x: np.ndarray) -> tuple[list[Prediction], list[Outcome]]:
@@ -183,16 +184,19 @@ class OnlineStepper:
         ep = self._episodes[idx] if idx >= 0 else None
         if ep is not None and ep is not self._current:
             self._current = ep
-            self.filter.reset()
+            self._reset(stamp)
             self.counts["episodes"] += 1
-            self.started = True
             return
         if not self.started:
-            self.filter.reset()
-            self.started = True
+            self._reset(stamp)
             return
         cur = self._current
         if cur is not None and cur.end_ns is not None and stamp >= cur.end_ns:
             self.counts["unannounced_episodes"] += 1
-            self.filter.reset()
+            self._reset(stamp)
             self._current = _Episode(stamp, None, "")
+
+    def _reset(self, stamp: int) -> None:
+        self.filter.reset()
+        self.started = True
+        self._segment_start = stamp

@@ -202,6 +202,10 @@ def main(args: Sequence[str] | None = None) -> int:
         while not stop.is_set():
             rclpy.spin_once(node, timeout_sec=0.1)
         node.get_logger().info(f"stopping ({stop.signal_name}): {node.counts}")
+        from rclpy.duration import Duration
+
+        for pub in (node.pub_cmd, node.pub_state):  # a writer that exits cannot resend what was lost
+            pub.wait_for_all_acked(Duration(seconds=5.0))
     except ParameterError as exc:
         print(f"expert: {exc}", file=sys.stderr)
         code = EXIT_BAD_INPUT

@@ -170,7 +170,16 @@ class SimulatorNode(Node):
             if code is not None:
                 return code
         self.get_logger().info(f"session done: {len(self.plans)} episode(s), {self.counts}")
+        self.flush_reliable()
         return EXIT_OK
+
+    def flush_reliable(self, timeout_s: float = 10.0) -> None:
+        """Wait until every reliable reader acknowledged everything (a writer that exits cannot resend)."""
+        from rclpy.duration import Duration
+
+        for pub in (self.pub_scan, self.pub_pose, self.pub_clock, self.pub_dirt, self.pub_map, self.pub_episode):
+            if not pub.wait_for_all_acked(Duration(seconds=timeout_s)):
+                self.get_logger().warning(f"{pub.topic_name}: not acknowledged by every reader within {timeout_s} s")
 
     def _run_episode(self, plan: EpisodePlan) -> int | None:
         world = World(plan.spec)

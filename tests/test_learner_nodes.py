@@ -1,0 +1,112 @@
+"""The learner node over real DDS: replayed bags give exactly ``lfo eval``'s predictions; live and control runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosutil import Probe
+
+from lfo_learner.processes import NodeProcess, node_command, ros_env
+from lfo_msgs_py import codecs
+from lfo_msgs_py import contract as C
+
+pytestmark = pytest.mark.ros
+
+BAGS = Path(__file__).resolve().parent.parent / "bags"
+FAST = {"n_states": 8, "n_iter": 10, "n_restarts": 1}
+
+
+@pytest.fixture(scope="module")
+def zz_model(tmp_path_factory):
+    from lfo_learner.training import train_from_bags
+
+    out = tmp_path_factory.mktemp("model") / "zz.npz"
+    train_from_bags([BAGS / "zz-8x8-0.mcap", BAGS / "zz-8x8-2-0.mcap", BAGS / "zz-32x32-0.mcap"], out,
+                    kind="lfodbn", config=FAST)
+    return out
+
+
+@pytest.fixture
+def start(ros_tmp, procs):
+    def _start(name, pkg, exe, params, extra=()):
+        return procs(NodeProcess(node_command(pkg, exe, params, extra_args=extra), name=name, env=ros_env(),
+                                 log_path=ros_tmp / f"{name}.log"))
+
+    return _start
+
+
+PRED_TOPICS = [C.TOPIC_PREDICTED_CMD_VEL, C.TOPIC_PREDICTED_ACTION_PROBS, C.TOPIC_PREDICTED_BELIEF]
+
+
+def test_replayed_bag_gives_the_same_predictions_as_offline_eval(start, zz_model):
+    from lfo_learner.dataset import load_traces
+    from lfo_learner.training import load_with_spec
+
+    bag = BAGS / "zz-8x8-3-0.mcap"
+    model, spec, _ = load_with_spec(zz_model)
+    trace = load_traces([bag], spec)[0]
+    offline = model.predict_proba_trace(trace)
+    n = len(trace)
+    with Probe(PRED_TOPICS) as probe:
+        learner = start("learner", "lfo_learner", "learner", {"model_path": str(zz_model)})
+        probe.wait_matched(PRED_TOPICS)
+        player = start("player", "lfo_learner", "player",
+                       {"rate": 0.0, "wait_topics": [C.TOPIC_SCAN, C.TOPIC_CMD_VEL, C.TOPIC_EPISODE]}, extra=[str(bag)])
+        assert player.wait(120) == 0, player.output()
+        probe.wait_for(lambda: probe.count(C.TOPIC_PREDICTED_ACTION_PROBS) >= n, 60, "all predictions")
+        assert learner.stop() == 0, learner.output()
+        preds = sorted(codecs.decode_action(m) for m in probe.msgs[C.TOPIC_PREDICTED_CMD_VEL])
+        probs = sorted(codecs.decode_distribution(m) for m in probe.msgs[C.TOPIC_PREDICTED_ACTION_PROBS])
+        beliefs = probe.msgs[C.TOPIC_PREDICTED_BELIEF]
+    assert [s for s, _ in preds] == list(trace.stamps_ns)
+    assert [a for _, a in preds] == list(np.argmax(offline, axis=1))
+    online = np.array([p for _, _, p in probs])
+    np.testing.assert_allclose(online, offline, atol=1e-6)
+    assert len(beliefs) == n and len(beliefs[0].values) == model.n_states_
+    log = learner.output()
+    assert f"{n} steps" in log and "'missing_actions': 0" in log and "'stale_scans': 0" in log, log
+
+
+def test_bad_model_file_stops_the_node_with_a_clear_message(start, tmp_path):
+    bad = tmp_path / "broken.npz"
+    bad.write_bytes(b"PK\x03\x04 definitely not a model")
+    proc = start("learner", "lfo_learner", "learner", {"model_path": str(bad)})
+    assert proc.wait(60) == 2
+    assert "broken.npz" in proc.output() and "cannot use the model" in proc.output()
+    missing = start("learner2", "lfo_learner", "learner", {"model_path": str(tmp_path / "nope.npz")})
+    assert missing.wait(60) == 2 and "nope.npz" in missing.output()
+
+
+def test_live_prediction_and_closed_loop_control(start, zz_model):
+    steps = 150
+    with Probe([C.TOPIC_LEARNER_STATUS, *PRED_TOPICS]) as probe:
+        learner = start("learner", "lfo_learner", "learner", {"model_path": str(zz_model), "status_period": 0.2})
+        probe.wait_matched(PRED_TOPICS)
+        expert = start("expert", "lfo_sim", "expert", {"expert": "zz", "min_subscribers": 2})
+        sim = start("simulator", "lfo_sim", "simulator", {"map": "8x8-4", "steps": steps, "expert": "zz",
+                                                          "min_subscribers": 2})
+        assert sim.wait(120) == 0, sim.output()
+        probe.wait_for(lambda: probe.count(C.TOPIC_PREDICTED_CMD_VEL) >= steps, 30, "predictions")
+
+        def status():
+            msgs = probe.msgs[C.TOPIC_LEARNER_STATUS]
+            return {kv.key: kv.value for kv in msgs[-1].status[0].values} if msgs else {}
+
+        probe.wait_for(lambda: status().get("steps") == str(steps), 30, "status with every step")
+        assert float(status()["accuracy_percent"]) > 60.0
+        expert.stop()
+        learner.stop()
+
+    control = start("controller", "lfo_learner", "learner", {"model_path": str(zz_model), "mode": "control"})
+    sim2 = start("simulator2", "lfo_sim", "simulator", {"map": "8x8-4", "steps": steps, "expert": "lfodbn",
+                                                        "min_subscribers": 1, "step_timeout": 5.0})
+    assert sim2.wait(120) == 0, sim2.output() + control.output()
+    out = sim2.output()
+    summary = json.loads(out.split("episode 0 done: ")[1].split(" counts")[0])
+    counts = json.loads(out.split("episode 0 done: ")[1].split(" counts ")[1].splitlines()[0])
+    assert summary["steps"] == steps and counts["timeouts"] == 0
+    assert summary["path_length"] > 20  # it drives: the vacuum moves
+    assert control.stop() == 0
