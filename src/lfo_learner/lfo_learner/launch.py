@@ -58,7 +58,7 @@ def _wait_session(sim: NodeProcess, others: list[NodeProcess], timeout: float) -
 def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps: int, seed: int,
                 expert: str | None, label: str | None = None, record_dir: Path | None = None,
                 learner: Mapping[str, object] | None = None, expert_params: Mapping[str, object] | None = None,
-                timeout: float = 1800.0, tag: str = "") -> RunResult:
+                timeout: float = 1800.0, tag: str = "", extra_scan_readers: int = 0) -> RunResult:
     """Simulator (+ expert) (+ recorder) (+ learner) for ``len(maps)`` episodes, one per map.
 
     ``expert`` None means the learner drives (``learner`` must then be in control mode).
@@ -66,7 +66,7 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
     log_dir.mkdir(parents=True, exist_ok=True)
     sfx = f"-{tag}" if tag else ""
     procs: list[NodeProcess] = []
-    readers = 0  # scan readers the simulator waits for
+    readers = extra_scan_readers  # scan readers the simulator waits for (e.g. a monitor in the caller)
     cmd_readers = 1  # cmd_vel readers the expert waits for (the simulator itself, then the others)
     before: set[Path] = set()
     if record_dir is not None:

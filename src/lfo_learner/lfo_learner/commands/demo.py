@@ -1,7 +1,13 @@
-"""``lfo demo``: the main job, end to end, as real processes over DDS.
+"""``lfo demo``: the main job, end to end, every node a real process over DDS.
 
-Stage 1 (world and experts): simulator + expert for a few episodes on the built-in maps, then a summary of
-what happened (steps, dirt cleaned, path length). Later stages record, train and predict.
+1. record: simulator + expert + recorder on six maps (one 1000-step demonstration each);
+2. train: LfODBN with the recommended setting on those six bags;
+3. predict: simulator + expert + learner on the seventh, held-out map; live and final accuracy next to the
+   Oracle (the expert's own action distribution), and ``lfo eval`` of the recorded bag (the same numbers);
+4. control: the learned model drives the vacuum on the held-out map; what it achieves next to the expert.
+
+Leaves the bags, the model and the plots in ``--out`` (default ``runs/demo``), and no processes or Fast DDS
+shared-memory segments behind.
 """
 
 from __future__ import annotations
@@ -9,54 +15,186 @@ from __future__ import annotations
 import argparse
 import json
 import random
-import re
+import shutil
 import sys
+import threading
 import time
 from pathlib import Path
 
-from lfo_learner.processes import NodeProcess, node_command, ros_env, stop_all
+MAPS = ("8x8", "8x8-2", "8x8-3", "8x8-4", "8x8-5", "32x32", "32x32-2")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the main job end to end (real ROS 2 processes)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--expert", default="zz", help="expert to learn from: rnd, str, zz, seq, exp (default zz)")
-    p.add_argument("--maps", default="8x8,8x8-2,8x8-3", help="comma-separated maps, one episode each")
-    p.add_argument("--steps", type=int, default=300, help="steps per episode")
+    p.add_argument("--test-map", default="8x8-4", help="held-out map (default 8x8-4); the other six train")
+    p.add_argument("--steps", type=int, default=1000, help="steps per demonstration and per test run")
+    p.add_argument("--control-steps", type=int, default=1000, help="steps of the closed-loop run")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/demo", help="directory for logs, bags, model and plots")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: random 100..232)")
     p.set_defaults(func=run)
 
 
+def _say(msg: str) -> None:
+    print(f"[demo] {msg}", flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
+    from lfo_learner.launch import run_session
+    from lfo_learner.processes import ros_env, shm_segments
+
+    if args.test_map not in MAPS:
+        print(f"lfo demo: --test-map must be one of {', '.join(MAPS)}", file=sys.stderr)
+        return 2
+    expert = args.expert.lower()
     out = Path(args.out)
+    for sub in ("bags", "logs"):
+        shutil.rmtree(out / sub, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
     domain = args.domain_id if args.domain_id is not None else random.SystemRandom().randint(100, 232)
-    env = ros_env(domain_id=domain, log_dir=out / "roslog")
-    maps = [m for m in args.maps.split(",") if m]
-    print(f"[demo] ROS_DOMAIN_ID={domain}, logs in {out}/")
-    procs = [
-        NodeProcess(node_command("lfo_sim", "expert", {"expert": args.expert, "seed": args.seed}), name="expert",
-                    env=env, log_path=out / "expert.log"),
-        NodeProcess(node_command("lfo_sim", "simulator", {
-            "map": ",".join(maps), "episodes": len(maps), "steps": args.steps, "seed": args.seed,
-            "expert": args.expert}), name="simulator", env=env, log_path=out / "simulator.log"),
-    ]
+    env = ros_env(domain_id=domain, log_dir=out / "logs" / "roslog")
+    shm_before = shm_segments()
+    train_maps = [m for m in MAPS if m != args.test_map]
+    t_start = time.monotonic()
+    _say(f"ROS_DOMAIN_ID={domain}; expert {expert}; training maps {', '.join(train_maps)}; "
+         f"held-out map {args.test_map}; output in {out}/")
+
+    # 1. record ------------------------------------------------------------------------------------------------
     t0 = time.monotonic()
+    rec = run_session(env=env, log_dir=out / "logs", maps=train_maps, steps=args.steps, seed=args.seed,
+                      expert=expert, record_dir=out / "bags" / "train", tag="record")
+    if not rec.ok or len(rec.files) != len(train_maps):
+        return _fail("recording", rec, out)
+    _say(f"1/4 recorded {len(rec.files)} demonstrations ({len(rec.files) * args.steps} steps) in "
+         f"{time.monotonic() - t0:.1f} s -> {out / 'bags' / 'train'}/")
+
+    # 2. train -------------------------------------------------------------------------------------------------
+    from lfo_learner.progress import progress_bar
+    from lfo_learner.training import train_from_bags
+
+    t0 = time.monotonic()
+    model_path = out / "model.npz"
+    with progress_bar("train LfODBN") as bar:
+        model, meta = train_from_bags(rec.files, model_path, kind="lfodbn", progress=bar)
+    _say(f"2/4 trained LfODBN (|C| = {getattr(model, 'n_states_', '?')}) on {meta['steps']} steps in "
+         f"{time.monotonic() - t0:.1f} s -> {model_path}")
+
+    # 3. predict, live -----------------------------------------------------------------------------------------
+    t0 = time.monotonic()
+    monitor = _LiveMonitor(env, every=max(args.steps // 5, 1))
     try:
-        for p in procs:
-            p.start()
-        code = procs[1].wait(timeout=600)
+        pred = run_session(env=env, log_dir=out / "logs", maps=[args.test_map], steps=args.steps, seed=args.seed,
+                           expert=expert, record_dir=out / "bags" / "test", tag="predict", extra_scan_readers=1,
+                           learner={"model_path": str(model_path), "mode": "predict"})
+        monitor.wait_steps(args.steps, timeout=30)
     finally:
-        codes = stop_all(procs)
-    summaries = [json.loads(m) for m in re.findall(r"episode \d+ done: (\{.*?\}) counts", procs[1].output())]
-    print(f"[demo] {args.expert} on {len(summaries)} episode(s) in {time.monotonic() - t0:.1f} s")
-    print(f"{'episode':<22}{'steps':>7}{'dirt':>9}{'path':>7}{'steps/s':>9}")
-    for s in summaries:
-        print(f"{s['episode']:<22}{s['steps']:>7}{s['dirt_cleaned']:>5}/{s['dirt_total']:<3}{s['path_length']:>7}"
-              f"{s['steps_per_s']:>9.0f}")
-    if code != 0 or any(c not in (0,) for c in codes.values()):
-        print(f"[demo] a process failed: simulator exit {code}, {codes}; see {out}/*.log", file=sys.stderr)
-        return 1
+        live = monitor.close()
+    if not pred.ok or not pred.files:
+        return _fail("prediction run", pred, out)
+    from lfo_learner.dataset import load_traces
+    from lfo_learner.models.base import evaluate
+    from lfo_learner.models.registry import make_model
+
+    test_traces = load_traces(pred.files)
+    offline = evaluate(model, test_traces)
+    oracle = evaluate(make_model("oracle"), test_traces)
+    _say(f"3/4 predicted {expert} on the held-out map {args.test_map}: live accuracy {live['accuracy']:.1f}% "
+         f"over {live['steps']} steps (Oracle {oracle.accuracy:.1f}%); lfo eval of the recorded bag: "
+         f"{offline.accuracy:.1f}%; latency p50 {live['latency_p50_us']:.0f} us ({time.monotonic() - t0:.1f} s)")
+    plot = None
+    if live["belief"] is not None and len(live["belief"]):
+        from lfo_learner.plots import belief_heatmap
+        from lfo_msgs_py.contract import ACTIONS
+
+        plot = belief_heatmap(live["belief"], live["actual"], live["predicted"], ACTIONS, out / "belief.png",
+                              title=f"LfODBN belief while watching {expert} on {args.test_map}")
+
+    # 4. control -----------------------------------------------------------------------------------------------
+    t0 = time.monotonic()
+    ctl = run_session(env=env, log_dir=out / "logs", maps=[args.test_map], steps=args.control_steps, seed=args.seed,
+                      expert=None, label="lfodbn", tag="control",
+                      learner={"model_path": str(model_path), "mode": "control", "seed": args.seed})
+    if not ctl.ok or not ctl.episodes:
+        return _fail("closed-loop run", ctl, out)
+    exp_run = pred.episodes[0]
+    ctl_run = ctl.episodes[0]
+    _say(f"4/4 closed loop on {args.test_map}: the learned model drove for {ctl_run['steps']} steps "
+         f"({time.monotonic() - t0:.1f} s)")
+    print(f"\n{'':22}{'expert ' + expert:>14}{'learned LfODBN':>16}")
+    for key, label in (("dirt_cleaned", "dirt cleaned"), ("cells_covered", "cells covered"),
+                       ("steps_to_clean", "steps to clean all"), ("path_length", "path length")):
+        a, b = exp_run.get(key), ctl_run.get(key)
+        if key == "dirt_cleaned":
+            a, b = f"{a}/{exp_run['dirt_total']}", f"{b}/{ctl_run['dirt_total']}"
+        print(f"{label:<22}{str(a if a is not None else '-'):>14}{str(b if b is not None else '-'):>16}")
+    summary = {"expert": expert, "test_map": args.test_map, "live_accuracy": live["accuracy"],
+               "offline_accuracy": offline.accuracy, "oracle_accuracy": oracle.accuracy,
+               "expert_run": exp_run, "control_run": ctl_run, "model": str(model_path),
+               "seconds": round(time.monotonic() - t_start, 1)}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    left = shm_segments() - shm_before
+    print()
+    _say(f"done in {summary['seconds']} s: bags in {out / 'bags'}/, model {model_path}, "
+         f"{'plot ' + str(plot) + ', ' if plot else ''}summary {out / 'summary.json'}; "
+         f"{'no' if not left else len(left)} shared-memory segment(s) left")
     return 0
+
+
+def _fail(what: str, res, out: Path) -> int:
+    print(f"[demo] {what} failed: simulator exit {res.code}, others {res.codes}; logs in {out / 'logs'}/",
+          file=sys.stderr)
+    return 1
+
+
+class _LiveMonitor:
+    """A MonitorNode in this process (own context, background spin) that prints running accuracy."""
+
+    def __init__(self, env: dict, every: int) -> None:
+        import os
+
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        from lfo_learner.monitor import MonitorNode
+
+        for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR"):
+            os.environ[k] = env[k]
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = MonitorNode(name="demo_monitor", context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.every = every
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        shown = 0
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+            st = self.node.state.stats()
+            if st["steps"] >= shown + self.every:
+                shown = st["steps"] - st["steps"] % self.every
+                print(f"       live: step {st['steps']:>5}  accuracy {st['accuracy']:5.1f}%  "
+                      f"oracle {st['oracle_accuracy']:5.1f}%", flush=True)
+
+    def wait_steps(self, n: int, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and self.node.state.stats()["steps"] < n:
+            time.sleep(0.05)
+
+    def close(self) -> dict:
+        import rclpy
+
+        self._stop.set()
+        self.thread.join(5)
+        st = self.node.state.stats()
+        belief, actual, predicted = self.node.state.arrays()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+        return {**st, "belief": belief, "actual": actual, "predicted": predicted}

@@ -255,6 +255,7 @@ class DBNModel(TraceModelMixin, Model):
         history_depths: Sequence[int] = (1, 2, 3),
         unseen: str = "nearest",
         state_candidates: Sequence[int] = (2, 4, 8, 12, 16),
+        init_modes: int = 1,
     ) -> None:
         self.n_states = n_states
         self.action_feedback = action_feedback
@@ -269,6 +270,7 @@ class DBNModel(TraceModelMixin, Model):
         self.history_depths = history_depths
         self.unseen = unseen
         self.state_candidates = state_candidates
+        self.init_modes = init_modes
 
     # --- config --------------------------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -283,6 +285,7 @@ class DBNModel(TraceModelMixin, Model):
             raise ModelConfigError(f"action_feedback must be a bool, got {self.action_feedback!r}")
         check_positive_int("n_iter", self.n_iter, minimum=0)
         check_positive_int("n_restarts", self.n_restarts)
+        check_positive_int("init_modes", self.init_modes)
         check_positive_int("random_state", self.random_state, minimum=0)
         check_positive_float("tol", self.tol, allow_zero=True)
         check_positive_float("emit_prior", self.emit_prior, allow_zero=True)
@@ -312,6 +315,7 @@ class DBNModel(TraceModelMixin, Model):
             "history_depths": [int(d) for d in self.history_depths],
             "unseen": str(self.unseen),
             "state_candidates": [int(c) for c in self.state_candidates],
+            "init_modes": int(self.init_modes),
         }
 
     def _clone(self, **changes: Any) -> DBNModel:
@@ -410,7 +414,7 @@ class DBNModel(TraceModelMixin, Model):
                 depth = int(list(self.history_depths)[r % len(self.history_depths)])
                 if depth not in hist_keys:
                     hist_keys[depth] = _history_keys(data, depth)
-                gam = _history_gamma(hist_keys[depth], K, rng)
+                gam = _history_gamma(hist_keys[depth], K, rng, modes=int(self.init_modes), offsets=data.offsets)
                 cs0, ct0, ce0 = fb.soft_counts(gam, tctx, ectx, data.y, data.offsets, len(tkeys), len(ekeys), A)
                 self._m_step(params, cs0, ct0, ce0, tgroup)
             hist, dhist = [], []
@@ -752,6 +756,7 @@ class IOHMM(DBNModel):
         unseen: str = "nearest",
         state_candidates: Sequence[int] = (2, 4, 8, 12, 16),
         action_feedback: bool = False,
+        init_modes: int = 1,
     ) -> None:
         if action_feedback:
             raise ModelConfigError("IOHMM has no action feedback; use DBNModel (lfodbn) for that")
@@ -769,6 +774,7 @@ class IOHMM(DBNModel):
             history_depths=history_depths,
             unseen=unseen,
             state_candidates=state_candidates,
+            init_modes=init_modes,
         )
 
     def get_config(self) -> dict:
@@ -813,9 +819,28 @@ def _history_keys(data: _Data, depth: int) -> np.ndarray:
     return keys
 
 
-def _history_gamma(keys: np.ndarray, K: int, rng: np.random.Generator, noise: float = 0.3) -> np.ndarray:
+def _history_gamma(
+    keys: np.ndarray,
+    K: int,
+    rng: np.random.Generator,
+    noise: float = 0.3,
+    modes: int = 1,
+    offsets: np.ndarray | None = None,
+) -> np.ndarray:
     """Initial soft posteriors: the K most frequent history keys get a state each (random order), rarer
-    keys a random state; mixed with ``noise`` x a random distribution so no count is exactly zero."""
+    keys a random state; mixed with ``noise`` x a random distribution so no count is exactly zero.
+
+    ``modes`` > 1 splits the states into that many blocks and gives each trace (``offsets``) one random block,
+    so EM starts with trace-level "modes" (e.g. a behaviour that differs between maps)."""
+    modes = max(1, min(int(modes), K))
+    if modes > 1 and offsets is not None:
+        ks = K // modes
+        sub = _history_gamma(keys, ks, rng, noise=0.0)
+        hard = np.argmax(sub, axis=1)
+        lengths = np.diff(offsets)
+        mode = np.repeat(rng.integers(0, modes, len(lengths)), lengths)
+        hard = mode * ks + hard
+        return (1 - noise) * np.eye(K)[hard] + noise * rng.dirichlet(np.ones(K), size=len(keys))
     uk, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
     order = np.argsort(-cnt, kind="stable")
     state_of = np.empty(len(uk), dtype=np.int64)
