@@ -42,10 +42,11 @@ def _no_leftover_shm():
     gc.collect()
     leftover = shm_segments() - before
     if leftover:
+        # A deliberately SIGKILLed participant (the recovery test) leaves segments: cleaned here as a user
+        # would. Segments of live participants survive a clean: those are the leak this check is for.
         shm_clean()
         still = shm_segments() - before
-        # Segments of live participants (none should be left at this point) survive a clean.
-        assert not leftover, f"test run left Fast DDS shm segments: {sorted(leftover)[:10]} (after clean: {len(still)})"
+        assert not still, f"test run left Fast DDS shm segments: {sorted(still)[:10]}"
 
 
 @pytest.fixture

@@ -71,12 +71,42 @@ def shm_segments() -> set[str]:
 
 
 def shm_clean() -> None:
-    """``fastdds shm clean``: remove segments of dead participants (harmless for live ones)."""
+    """``fastdds shm clean``, then remove Fast DDS files in /dev/shm that no live process has open or mapped.
+
+    ``fastdds shm clean`` only recognises zombies by their ``_el`` lock files; a participant killed with
+    SIGKILL can leave port files without one, which it then ignores. A file no process uses is garbage.
+    """
     tool = Path(sys.prefix) / "bin" / "fastdds"
     exe = str(tool) if tool.exists() else shutil.which("fastdds")
     if exe:
         subprocess.run([exe, "shm", "clean"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False,
                        timeout=30)
+    in_use = _shm_in_use()
+    for name in shm_segments():
+        if name not in in_use:
+            try:
+                (SHM_DIR / name).unlink()
+            except OSError:
+                pass
+
+
+def _shm_in_use() -> set[str]:
+    """Names of /dev/shm files some process has open or mapped (semaphores count through their mapping)."""
+    used: set[str] = set()
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            for line in (proc / "maps").read_text().splitlines():
+                if "/dev/shm/" in line:
+                    used.add(line.rsplit("/dev/shm/", 1)[1].split(" ")[0])
+            for fd in (proc / "fd").iterdir():
+                target = os.readlink(fd)
+                if target.startswith("/dev/shm/"):
+                    used.add(target[len("/dev/shm/"):].split(" ")[0])
+        except OSError:
+            continue
+    return used
 
 
 class NodeProcess:

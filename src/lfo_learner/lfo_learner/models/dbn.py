@@ -256,6 +256,7 @@ class DBNModel(TraceModelMixin, Model):
         unseen: str = "nearest",
         state_candidates: Sequence[int] = (2, 4, 8, 12, 16),
         init_modes: int = 1,
+        combine: str = "best",
     ) -> None:
         self.n_states = n_states
         self.action_feedback = action_feedback
@@ -271,6 +272,7 @@ class DBNModel(TraceModelMixin, Model):
         self.unseen = unseen
         self.state_candidates = state_candidates
         self.init_modes = init_modes
+        self.combine = combine
 
     # --- config --------------------------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -286,6 +288,8 @@ class DBNModel(TraceModelMixin, Model):
         check_positive_int("n_iter", self.n_iter, minimum=0)
         check_positive_int("n_restarts", self.n_restarts)
         check_positive_int("init_modes", self.init_modes)
+        if self.combine not in ("best", "mixture"):
+            raise ModelConfigError(f"combine must be 'best' or 'mixture', got {self.combine!r}")
         check_positive_int("random_state", self.random_state, minimum=0)
         check_positive_float("tol", self.tol, allow_zero=True)
         check_positive_float("emit_prior", self.emit_prior, allow_zero=True)
@@ -316,6 +320,7 @@ class DBNModel(TraceModelMixin, Model):
             "unseen": str(self.unseen),
             "state_candidates": [int(c) for c in self.state_candidates],
             "init_modes": int(self.init_modes),
+            "combine": str(self.combine),
         }
 
     def _clone(self, **changes: Any) -> DBNModel:
@@ -407,6 +412,7 @@ class DBNModel(TraceModelMixin, Model):
         self.restart_histories_: list[np.ndarray] = []
         self.restart_scores_: list[float] = []
         hist_keys: dict[int, np.ndarray] = {}
+        kept: list[dict[str, np.ndarray]] = []
         for r, seed in enumerate(seeds):
             rng = np.random.default_rng(seed)
             params = self._init_params(rng, K, A, G, tgroup, emp)
@@ -443,9 +449,13 @@ class DBNModel(TraceModelMixin, Model):
             dhist.append(ll)
             self.restart_histories_.append(np.asarray(hist))
             self.restart_scores_.append(float(hist[-1]))
+            kept.append(params)
             if best is None or hist[-1] > best[0]:
                 best = (hist[-1], r, params, hist, dhist)
         _, r_best, params, hist, dhist = best
+        if self.combine == "mixture" and len(kept) > 1:
+            params = _mixture(kept)
+            K = len(params["start"])
         self.best_restart_ = int(r_best)
         self.loglik_history_ = np.asarray(hist)
         self.data_loglik_history_ = np.asarray(dhist)
@@ -757,6 +767,7 @@ class IOHMM(DBNModel):
         state_candidates: Sequence[int] = (2, 4, 8, 12, 16),
         action_feedback: bool = False,
         init_modes: int = 1,
+        combine: str = "best",
     ) -> None:
         if action_feedback:
             raise ModelConfigError("IOHMM has no action feedback; use DBNModel (lfodbn) for that")
@@ -775,6 +786,7 @@ class IOHMM(DBNModel):
             unseen=unseen,
             state_candidates=state_candidates,
             init_modes=init_modes,
+            combine=combine,
         )
 
     def get_config(self) -> dict:
@@ -795,6 +807,30 @@ def _lookup(keys: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray
     pos = np.searchsorted(keys, query)
     posc = np.minimum(pos, len(keys) - 1)
     return posc, keys[posc] == query
+
+
+def _block_diag(mats: list[np.ndarray]) -> np.ndarray:
+    """Block-diagonal stack over the last two axes of same-shaped (..., K, K) arrays."""
+    K = mats[0].shape[-1]
+    out = np.zeros(mats[0].shape[:-2] + (K * len(mats), K * len(mats)))
+    for r, m in enumerate(mats):
+        out[..., r * K : (r + 1) * K, r * K : (r + 1) * K] = m
+    return out
+
+
+def _mixture(kept: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The restarts as one model: C = (restart r, state), equal prior weight per restart, no switching.
+
+    This is exactly the Bayesian model average of the restarts (the filter's belief over the block of r is
+    the posterior weight of restart r given the past), expressed in the same CPT layout."""
+    R = len(kept)
+    return {
+        "start": np.concatenate([p["start"] / R for p in kept]),
+        "trans": _block_diag([p["trans"] for p in kept]),
+        "phiT": _block_diag([p["phiT"] for p in kept]),
+        "emit": np.ascontiguousarray(np.concatenate([p["emit"] for p in kept], axis=-1)),
+        "phiE": np.ascontiguousarray(np.concatenate([p["phiE"] for p in kept], axis=-1)),
+    }
 
 
 def _slice(tr: Trace, a: int, b: int) -> Trace:
