@@ -208,7 +208,7 @@ def test_qos_forms_normalise_to_rosbag2_v9():
     p = out[0]
     assert (p["history"], p["depth"], p["reliability"], p["durability"], p["liveliness"]) == (
         "keep_last",
-        1,
+        C.QOS_LATCHED.depth,
         "reliable",
         "transient_local",
         "automatic",

@@ -53,7 +53,8 @@ def test_em_never_decreases_the_penalised_loglik(kind: str, prior: str, init: st
         rng = np.random.default_rng(seed)
         params = random_dbn_params(5, 3, 4, rng, peaked=False, action_feedback=kind == "lfodbn")
         _, traces = _data(kind, seed, 6, 80, params)
-        m = MODELS[kind](n_states=4, n_iter=25, tol=0.0, n_restarts=2, random_state=seed, init=init, **PRIORS[prior])
+        m = MODELS[kind](n_states=4, n_iter=25, tol=0.0, n_restarts=2, random_state=seed, init=init, combine="best",
+                             **PRIORS[prior])
         m.fit(traces)
         for hist in m.restart_histories_:
             assert len(hist) == 26 and np.isfinite(hist).all()
@@ -149,7 +150,7 @@ def test_em_recovers_the_generating_model(kind: str) -> None:
     train = sample_traces(params, 30, 200, rng, action_feedback=af)
     test = sample_traces(params, 10, 200, rng, action_feedback=af)
     cls = MODELS[kind]
-    m = cls(n_states=3, n_iter=200, n_restarts=8, emit_prior=0.5, trans_prior=0.5).fit(train)
+    m = cls(n_states=3, n_iter=200, n_restarts=8, emit_prior=0.5, trans_prior=0.5, combine="best").fit(train)
     truth = params.model() if af else params.as_iohmm().model()
     memoryless = cls(n_states=1).fit(train)
     acc_true, acc_fit, acc_mem = (evaluate(mm, test).accuracy for mm in (truth, m, memoryless))
@@ -195,7 +196,7 @@ def test_memory_matters_lfodbn_beats_iohmm_on_action_feedback() -> None:
 
 def test_auto_state_selection_prefers_enough_states() -> None:
     params, traces = _data("lfodbn", 3, 12, 150)
-    m = DBNModel(n_states="auto", state_candidates=(1, 3), n_restarts=2, n_iter=60).fit(traces)
+    m = DBNModel(n_states="auto", state_candidates=(1, 3), n_restarts=2, n_iter=60, combine="best").fit(traces)
     assert set(m.state_scores_) == {1, 3}
     assert m.state_scores_[3] > m.state_scores_[1]
     assert m.n_states_ == 3 and m.start_.shape == (3,)
@@ -308,7 +309,7 @@ def test_unfitted_model_refuses() -> None:
 # --- decoding, persistence, config --------------------------------------------------------------------
 def test_decode_methods() -> None:
     params, traces = _data("lfodbn", 3, 8, 150)
-    m = DBNModel(n_states=3, n_iter=100, n_restarts=4).fit(traces)
+    m = DBNModel(n_states=3, n_iter=100, n_restarts=4, combine="best").fit(traces)
     tr = traces[0]
     vit = m.decode(tr, method="viterbi")
     post = m.decode(tr, method="posterior")
@@ -405,3 +406,39 @@ def test_synthetic_sampler() -> None:
     a = sample_traces(p, 2, 30, np.random.default_rng(4))
     b = sample_traces(p, 2, 30, np.random.default_rng(4))
     assert all((s.y == t.y).all() and (s.x == t.x).all() for s, t in zip(a, b))
+
+
+def test_mixture_of_restarts_is_their_bayesian_model_average() -> None:
+    """combine="mixture": one block-diagonal model whose per-trace likelihood is the mean of the restarts'."""
+    _, traces = _data("lfodbn", 2, 6, 120)
+    cfg = dict(n_states=3, n_iter=15, n_restarts=3, random_state=4)
+    mix = DBNModel(combine="mixture", **cfg).fit(traces)
+    best = DBNModel(combine="best", **cfg).fit(traces)
+    assert mix.n_states_ == 9 and mix.start_.shape == (9,)
+    np.testing.assert_allclose(mix.restart_scores_, best.restart_scores_)
+    np.testing.assert_allclose(mix.loglik_history_, best.loglik_history_)
+    # no switching between blocks: every off-diagonal block is exactly 0
+    T = mix.dense_trans()
+    for r in range(3):
+        for q in range(3):
+            if q != r:
+                assert not T[3 * r : 3 * r + 3, ..., 3 * q : 3 * q + 3].any()
+    # p(y | x) per trace = mean over restarts of each restart's p(y | x), checked on fresh traces
+    _, test = _data("lfodbn", 9, 3, 80)
+    per = []
+    for r in range(3):
+        sub = DBNModel(n_states=3)
+        sl = slice(3 * r, 3 * r + 3)
+        arrays = mix.get_arrays()
+        sub.x_cards_, sub.n_actions_ = mix.x_cards_, mix.n_actions_
+        sub.set_arrays({
+            "start": arrays["start"][sl] * 3, "trans_keys": arrays["trans_keys"],
+            "trans_table": arrays["trans_table"][:, sl, sl], "trans_backoff": arrays["trans_backoff"][:, sl, sl],
+            "emit_keys": arrays["emit_keys"], "emit_table": arrays["emit_table"][..., sl],
+            "emit_backoff": arrays["emit_backoff"][:, sl],
+        })
+        per.append([sub.score([t]) for t in test])
+    per = np.array(per)
+    expected = np.log(np.exp(per - per.max(0)).mean(0)) + per.max(0)
+    np.testing.assert_allclose([mix.score([t]) for t in test], expected, rtol=1e-9)
+    assert mix.score(test) >= per.sum(axis=1).max() - len(test) * np.log(3) - 1e-9

@@ -49,10 +49,21 @@ training contexts whose perception differs in the fewest features (same y_{t-1} 
 a new map mostly shows a known perception with one more bit set. It only changes predictions on
 contexts absent from training, so it does not enter J.
 
-Defaults (chosen on leave-one-map-out runs over a development set of vacuum traces, 5 experts x 7 maps x
-1000 steps, other expert seeds than the evaluation set): |C| = 16, 50 iterations, 3 restarts; LfODBN
-alpha = 3 / 3 with the history init, IOHMM alpha = 10 / 10 with the random init (without Y_{t-1} in the
-transition the IOHMM needs more sharing). :func:`paper_config` gives the paper's setting.
+Restarts as a mixture (``combine="mixture"``, the LfODBN default): instead of keeping only the restart
+with the highest J, the R restarts are returned as one model with C = (restart, state): start weights 1/R,
+block-diagonal transitions (no switching between restarts), emissions side by side. It is exactly the
+Bayesian model average of the restarts: the filter's mass on block r is p(restart r | past of this trace),
+so a test trace "chooses" the restart that explains it, online. Same arrays, same filter, R x |C| states
+(``n_states_``); the EM histories are still per restart (``loglik_history_`` = the best one, monotone), but
+``score`` is the mixture's. ``combine="best"`` keeps the single best restart (IOHMM default).
+``init_modes`` > 1 (off by default) gives each trace a random block of states in the history init.
+
+Defaults: chosen on leave-one-map-out runs over a *development* set of 28 random-rectangle maps (4 groups
+of 7: five 8..16-cell maps with a 1x1 vacuum and two 20..32-cell maps with a 2x2 vacuum, 1000 steps per
+expert, an expert seed per map), never on the evaluation maps: |C| = 16, 50 iterations, 3 restarts
+combined as a mixture; LfODBN alpha = 3 / 3 with the history init, IOHMM alpha = 10 / 10 with the random
+init, best restart (without Y_{t-1} in the transition the IOHMM needs more sharing). :func:`paper_config`
+gives the paper's setting.
 """
 
 from __future__ import annotations
@@ -84,6 +95,7 @@ PAPER_CONFIG: dict[str, Any] = {
     "pseudo_count": 0.0,
     "init": "random",
     "unseen": "backoff",
+    "combine": "best",
 }
 
 
@@ -229,6 +241,10 @@ class DBNModel(TraceModelMixin, Model):
         ``"nearest"`` or ``"backoff"``: tables for contexts absent from training (module docstring).
     state_candidates:
         Values tried by ``n_states="auto"``.
+    init_modes:
+        > 1: the history init also splits the states into that many blocks, one random block per trace.
+    combine:
+        ``"mixture"`` (all restarts as one block-diagonal model, their Bayesian average) or ``"best"``.
 
     Fitted: ``n_states_``, ``start_`` (K,), ``trans_keys_`` / ``trans_table_`` (n_ctx, K, K) with
     ``trans_table_[n, i, j] = p(C_t=j | C_{t-1}=i, ctx n)``, ``trans_backoff_`` (A', K, K), ``emit_keys_`` /
@@ -256,7 +272,7 @@ class DBNModel(TraceModelMixin, Model):
         unseen: str = "nearest",
         state_candidates: Sequence[int] = (2, 4, 8, 12, 16),
         init_modes: int = 1,
-        combine: str = "best",
+        combine: str = "mixture",
     ) -> None:
         self.n_states = n_states
         self.action_feedback = action_feedback
@@ -738,7 +754,8 @@ class DBNModel(TraceModelMixin, Model):
         self.loglik_history_ = np.asarray(arrays.get("loglik_history", np.zeros(0)), dtype=np.float64)
         self.data_loglik_history_ = np.asarray(arrays.get("data_loglik_history", np.zeros(0)), dtype=np.float64)
         padded = np.asarray(arrays.get("restart_histories", np.zeros((0, 0))), dtype=np.float64)
-        self.restart_histories_ = [row[~np.isnan(row)] for row in padded.reshape(len(padded), -1)]
+        rows = padded.reshape(len(padded), -1) if padded.size else np.zeros((0, 0))
+        self.restart_histories_ = [row[~np.isnan(row)] for row in rows]
         self.restart_scores_ = [float(v) for v in np.asarray(arrays.get("restart_scores", np.zeros(0)))]
         self.best_restart_ = int(np.asarray(arrays.get("best_restart", 0)))
         cands = np.asarray(arrays.get("state_candidates_scored", np.zeros(0, dtype=np.int64)))
