@@ -17,7 +17,7 @@ setup(
     zip_safe=False,
     maintainer="lfo developers",
     maintainer_email="lfo@example.com",
-    description="Learning from observation: MCAP traces, LfODBN/IOHMM by EM, baselines, and the recorder, player and learner nodes.",
+    description="Learning from observation: MCAP traces, LfODBN/IOHMM by EM, baselines, and the lfo nodes.",
     license="Apache-2.0",
     python_requires=">=3.10",
     entry_points={

@@ -106,7 +106,7 @@ class _Driver:
             t0 = time.perf_counter()
             self.pub_scan.publish(msg)
             with self.cond:
-                ok = self.cond.wait_for(lambda: stamp in self.received, timeout=5.0)
+                ok = self.cond.wait_for(lambda s=stamp: s in self.received, timeout=5.0)
             if not ok:
                 raise RuntimeError(f"no prediction for ping {i}")
             lat.append((self.received[stamp] - t0) * 1e6)

@@ -2,7 +2,7 @@
 #
 # This default reproduces the paper's vacuum world (4-beam /lfo/scan, 5 actions on /lfo/cmd_vel). To learn
 # from another robot's bag, copy this file, change topics, types, field paths and rules, and pass it with
-# `--features my_robot.yaml` (or FeatureSpec.load("my_robot.yaml")). No code needed.
+# `lfo train --feature-spec my_robot.yaml` (the learner node: -p feature_spec:=my_robot.yaml). No code needed.
 #
 # perception.topic / .type   the topic whose messages give x_t, and its ROS type (checked against the bag)
 # perception.stamp           field path of the stamp that pairs perception and action (builtin_interfaces/Time)

@@ -53,7 +53,7 @@ class Model(ABC):
     kind: ClassVar[str] = ""
 
     @abstractmethod
-    def fit(self, traces: Sequence[Trace], progress: Any = None) -> "Model":
+    def fit(self, traces: Sequence[Trace], progress: Any = None) -> Model:
         """Learn from traces; returns self. ``progress`` is an optional callable(str, float in 0..1)."""
 
     @abstractmethod
