@@ -32,7 +32,13 @@ for _pkg in ("lfo_msgs_py", "lfo_sim", "lfo_learner"):
 
 @pytest.fixture(scope="session", autouse=True)
 def _no_leftover_shm():
-    """Fail the run if it leaves Fast DDS shared-memory segments (a participant that did not exit cleanly)."""
+    """Fail the run if it leaves Fast DDS shared-memory segments behind.
+
+    Segments of dead participants (a deliberately SIGKILLed recorder) are removed with ``fastdds shm clean``
+    (and files no process uses), as a user would; what must not remain is a segment still held by this test
+    process or one of its children: a participant that was never shut down. Segments of other, unrelated
+    runs on the same machine (held by processes outside this tree) are not ours to judge.
+    """
     from lfo_learner.processes import shm_clean, shm_segments
 
     before = shm_segments()
@@ -40,13 +46,44 @@ def _no_leftover_shm():
     import gc
 
     gc.collect()
-    leftover = shm_segments() - before
-    if leftover:
-        # A deliberately SIGKILLed participant (the recovery test) leaves segments: cleaned here as a user
-        # would. Segments of live participants survive a clean: those are the leak this check is for.
+    if shm_segments() - before:
         shm_clean()
-        still = shm_segments() - before
-        assert not still, f"test run left Fast DDS shm segments: {sorted(still)[:10]}"
+    ours = {name for name, pids in _shm_users().items() if pids & _our_tree()} - before
+    assert not ours, f"test run left Fast DDS shm segments held by its own processes: {sorted(ours)[:10]}"
+
+
+def _shm_users() -> dict[str, set[int]]:
+    users: dict[str, set[int]] = {}
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            for line in (proc / "maps").read_text().splitlines():
+                if "/dev/shm/fastrtps" in line or "/dev/shm/sem.fastrtps" in line:
+                    users.setdefault(line.rsplit("/dev/shm/", 1)[1].split(" ")[0], set()).add(int(proc.name))
+        except OSError:
+            continue
+    return users
+
+
+def _our_tree() -> set[int]:
+    """This process and its descendants."""
+    parent: dict[int, int] = {}
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                parent[int(proc.name)] = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+    tree = {os.getpid()}
+    changed = True
+    while changed:
+        changed = False
+        for pid, ppid in parent.items():
+            if ppid in tree and pid not in tree:
+                tree.add(pid)
+                changed = True
+    return tree
 
 
 @pytest.fixture

@@ -542,14 +542,44 @@ def test_recording_buffer_is_bounded_and_close_writes_everything(tmp_path):
     assert sum(stats["written"].values()) == len(no_episode)
 
 
-def test_recording_late_messages_go_to_an_open_file_and_are_counted(tmp_path):
-    _traces, stream = _session_stream(seed=3)
-    s = RecordingSession(tmp_path, split="episode", max_open_files=1)  # the previous file closes at once
+def test_recording_keeps_files_open_until_every_stream_has_passed_them(tmp_path):
+    """A cmd_vel arriving after the next episode began still lands in its own episode's file."""
+    traces, stream = _session_stream(seed=3)
+    s = RecordingSession(tmp_path, split="episode", max_open_files=1)
     _feed(s, stream)
     stats = s.close()
-    assert stats["late"] == 2  # the last cmd_vel of episodes 1 and 2 arrived after the next episode began
+    assert stats["late"] == 0
     assert stats["received"] == stats["written"] and stats["not_yet_written"] == {}
-    with pytest.raises(BagError):  # ... so episode 1's file misses its last action
+    for f, tr in zip(stats["files"], traces):
+        (got,) = load_traces(f)
+        assert (got.y == tr.y).all()
+
+
+def test_recording_absorbs_a_backlog_behind_the_announcements(tmp_path):
+    """Announcements (their own, quiet topic) overtake a long backlog of steps: nothing is misfiled."""
+    traces, stream = _session_stream(n_eps=4, steps=150, seed=4)
+    announcements = [m for m in stream if m[0] in (C.TOPIC_EPISODE, C.TOPIC_MAP)]
+    steps = [m for m in stream if m[0] not in (C.TOPIC_EPISODE, C.TOPIC_MAP)]
+    s = RecordingSession(tmp_path, split="episode", max_open_files=2)
+    _feed(s, announcements + steps)
+    stats = s.close()
+    assert stats["late"] == 0 and stats["received"] == stats["written"]
+    for f, tr in zip(stats["files"], traces):
+        (got,) = load_traces(f)
+        assert len(got) == len(tr) and (got.y == tr.y).all() and got.meta["id"] == tr.meta["id"]
+
+
+def test_recording_late_messages_go_to_an_open_file_and_are_counted(tmp_path):
+    """Truly late (its episode's file already closed, streams long past it): kept and counted."""
+    traces, stream = _session_stream(n_eps=3, steps=150, seed=5)
+    first_ep_cmd = next(i for i, m in enumerate(stream) if m[0] == C.TOPIC_CMD_VEL)
+    late = stream[first_ep_cmd]
+    s = RecordingSession(tmp_path, split="episode", max_open_files=1)
+    _feed(s, stream[:first_ep_cmd] + stream[first_ep_cmd + 1:] + [late])
+    stats = s.close()
+    assert stats["late"] == 1
+    assert stats["received"] == stats["written"] and stats["not_yet_written"] == {}
+    with pytest.raises(BagError):  # ... so episode 0's file misses that action
         load_traces(stats["files"][0])
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from lfo_learner.processes import ros_env, shm_segments
+from lfo_learner.processes import ros_env, shm_orphans, shm_segments
 
 pytestmark = pytest.mark.ros
 
@@ -28,6 +28,6 @@ def test_demo_runs_end_to_end_and_leaves_nothing_behind(tmp_path):
     assert len(list((out / "bags" / "train").glob("*.mcap"))) == 6
     assert (out / "model.npz").is_file() and (out / "belief.png").is_file()
     assert "no shared-memory segment(s) left" in proc.stdout
-    assert not (shm_segments() - before)
+    assert not shm_orphans(before)
     left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert left.stdout.strip() == "", f"processes left: {left.stdout}"

@@ -58,16 +58,18 @@ def _wait_session(sim: NodeProcess, others: list[NodeProcess], timeout: float) -
 def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps: int, seed: int,
                 expert: str | None, label: str | None = None, record_dir: Path | None = None,
                 learner: Mapping[str, object] | None = None, expert_params: Mapping[str, object] | None = None,
-                timeout: float = 1800.0, tag: str = "", extra_scan_readers: int = 0) -> RunResult:
+                timeout: float = 1800.0, tag: str = "", extra_readers: int = 0) -> RunResult:
     """Simulator (+ expert) (+ recorder) (+ learner) for ``len(maps)`` episodes, one per map.
 
-    ``expert`` None means the learner drives (``learner`` must then be in control mode).
+    ``expert`` None means the learner drives (``learner`` must then be in control mode). ``extra_readers``
+    counts other subscribers of scan, cmd_vel and expert state (e.g. a monitor in the caller) to wait for.
     """
     log_dir.mkdir(parents=True, exist_ok=True)
     sfx = f"-{tag}" if tag else ""
     procs: list[NodeProcess] = []
-    readers = extra_scan_readers  # scan readers the simulator waits for (e.g. a monitor in the caller)
-    cmd_readers = 1  # cmd_vel readers the expert waits for (the simulator itself, then the others)
+    readers = extra_readers  # scan readers the simulator waits for
+    cmd_readers = 1 + extra_readers  # cmd_vel readers the expert waits for (the simulator, then the others)
+    state_readers = extra_readers
     before: set[Path] = set()
     if record_dir is not None:
         record_dir.mkdir(parents=True, exist_ok=True)
@@ -76,6 +78,7 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
                                  name="recorder", env=env, log_path=log_dir / f"recorder{sfx}.log"))
         readers += 1
         cmd_readers += 1
+        state_readers += 1
     if learner is not None:
         procs.append(NodeProcess(node_command("lfo_learner", "learner", dict(learner)), name="learner", env=env,
                                  log_path=log_dir / f"learner{sfx}.log"))
@@ -85,7 +88,7 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
     if expert is not None:
         readers += 1
         params = {"expert": expert, "seed": seed, "min_subscribers": cmd_readers,
-                  "min_state_subscribers": 1 if record_dir is not None else 0, **dict(expert_params or {})}
+                  "min_state_subscribers": state_readers, **dict(expert_params or {})}
         procs.append(NodeProcess(node_command("lfo_sim", "expert", params), name="expert", env=env,
                                  log_path=log_dir / f"expert{sfx}.log"))
     sim = NodeProcess(node_command("lfo_sim", "simulator", {

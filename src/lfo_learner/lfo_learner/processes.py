@@ -90,6 +90,11 @@ def shm_clean() -> None:
                 pass
 
 
+def shm_orphans(before: set[str] = frozenset()) -> set[str]:
+    """Fast DDS files in /dev/shm, not in ``before``, that no live process uses: what a crashed run leaves."""
+    return shm_segments() - set(before) - _shm_in_use()
+
+
 def _shm_in_use() -> set[str]:
     """Names of /dev/shm files some process has open or mapped (semaphores count through their mapping)."""
     used: set[str] = set()
@@ -225,6 +230,7 @@ __all__ = [
     "node_command",
     "ros_env",
     "shm_clean",
+    "shm_orphans",
     "shm_segments",
     "stop_all",
 ]

@@ -11,8 +11,9 @@ step_period)`` holds its stamp; stamps come from the CDR bytes directly (types w
 encapsulation header), or from the JSON ``stamp_ns`` of /lfo/expert/state. Stamped messages beyond the
 newest announced episode wait in a bounded buffer; messages without a stamp go to the newest file.
 Stamps in a gap between two episodes go to the earlier one, stamps before the first episode to the
-first. The previous episode's file stays open (``max_open_files``) for late arrivals; anything later
-still is written to the oldest open file and counted as ``late``. Nothing is ever dropped: ``stats()``
+first. Files stay open (``max_open_files``, more while a backlog drains) until every stream's newest stamp
+is past their episode's end; anything later still is written to the oldest open file and counted as
+``late``. Nothing is ever dropped: ``stats()``
 counts received and written messages per topic so the node can log "nothing lost".
 
 Latched (transient_local) topics, e.g. /lfo/map and /lfo/dirt, are re-written at the start of every new
@@ -181,6 +182,7 @@ class RecordingSession:
         self._stamp_kind: dict[str, bool] = {}
         self._writer_topics: dict[int, set[str]] = {}
         self._stats = _Stats()
+        self._latest: dict[str, tuple[int, int]] = {}  # topic -> (stamped messages, newest stamp)
         self.files: list[Path] = []
         self._closed = False
 
@@ -353,6 +355,11 @@ class RecordingSession:
         return self._open[0] if self._open else self._current
 
     def _route(self, msg: _Msg) -> None:
+        if msg.stamp is not None:
+            n, last = self._latest.get(msg.topic, (0, 0))
+            self._latest[msg.topic] = (n + 1, max(last, msg.stamp))
+            if len(self._open) > self.max_open_files:
+                self._close_finished()
         if self.split == "session":
             self._write(self._session(), msg)
             return
@@ -407,9 +414,27 @@ class RecordingSession:
         self._open.append(w)
         self._current = w
         self._writer_topics[id(w)] = set()
-        while len(self._open) > self.max_open_files:
-            self._close_writer(self._open[0])
+        self._close_finished()
         return w
+
+    def _close_finished(self) -> None:
+        """Close the oldest files beyond ``max_open_files`` once every stream has moved past their episode.
+
+        Announcements travel on their own topic and can run far ahead of a backlog of steps (a recorder short
+        of CPU): a file is only closed when the slowest stream's newest stamp is past its episode's end, so
+        no step of it can still be on its way.
+        """
+        while len(self._open) > self.max_open_files:
+            oldest = self._open[0]
+            ends = [e.end for e in self._episodes if e.writer is oldest]
+            if ends and self._watermark() < max(ends):
+                return
+            self._close_writer(oldest)
+
+    def _watermark(self) -> int:
+        """The newest stamp every stream (a topic with many stamped messages) has reached."""
+        streams = [v for t, (n, v) in self._latest.items() if n >= 100]
+        return min(streams) if streams else 0
 
     def _close_writer(self, w: BagWriter) -> None:
         for e in self._episodes:

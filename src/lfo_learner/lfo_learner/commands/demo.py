@@ -43,7 +43,7 @@ def _say(msg: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lfo_learner.launch import run_session
-    from lfo_learner.processes import ros_env, shm_segments
+    from lfo_learner.processes import ros_env, shm_orphans, shm_segments
 
     if args.test_map not in MAPS:
         print(f"lfo demo: --test-map must be one of {', '.join(MAPS)}", file=sys.stderr)
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     monitor = _LiveMonitor(env, every=max(args.steps // 5, 1))
     try:
         pred = run_session(env=env, log_dir=out / "logs", maps=[args.test_map], steps=args.steps, seed=args.seed,
-                           expert=expert, record_dir=out / "bags" / "test", tag="predict", extra_scan_readers=1,
+                           expert=expert, record_dir=out / "bags" / "test", tag="predict", extra_readers=1,
                            learner={"model_path": str(model_path), "mode": "predict"})
         monitor.wait_steps(args.steps, timeout=30)
     finally:
@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
                "expert_run": exp_run, "control_run": ctl_run, "model": str(model_path),
                "seconds": round(time.monotonic() - t_start, 1)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    left = shm_segments() - shm_before
+    left = shm_orphans(shm_before)  # segments of this run's processes that no live process holds
     print()
     _say(f"done in {summary['seconds']} s: bags in {out / 'bags'}/, model {model_path}, "
          f"{'plot ' + str(plot) + ', ' if plot else ''}summary {out / 'summary.json'}; "

@@ -1,0 +1,89 @@
+"""The ``lfo`` command line: the names and JSON shapes other work and the checks rely on."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lfo_learner.processes import ros_env
+
+REPO = Path(__file__).resolve().parent.parent
+BAGS = REPO / "bags"
+LFO = str(Path(sys.prefix) / "bin" / "lfo")
+
+
+def lfo(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([LFO, *args], capture_output=True, text=True, timeout=timeout, env=ros_env())
+
+
+def test_help_lists_every_command():
+    out = lfo("--help").stdout
+    for cmd in ("demo", "dataset", "bag", "train", "eval", "experiment", "monitor", "bench"):
+        assert cmd in out
+
+
+def test_train_then_eval_json(tmp_path):
+    model = tmp_path / "m.npz"
+    train = [str(BAGS / f"seq-{m}-0.mcap") for m in ("8x8", "8x8-2", "8x8-3")]
+    res = lfo("train", *train, "-o", str(model), "--json")  # no model options: LfODBN, recommended setting
+    assert res.returncode == 0, res.stderr
+    meta = json.loads(res.stdout)
+    assert meta["traces"] == 3 and meta["steps"] == 3000 and model.is_file()
+    res = lfo("eval", str(model), str(BAGS / "seq-8x8-4-0.mcap"), "--json")
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["steps"] == 1000 and 0.0 <= out["accuracy"] <= 100.0
+    assert out["oracle_accuracy"] == 100.0 and len(out["confusion"]) == 5
+    assert out["accuracy"] > 80.0  # SEQ needs memory; the EM model has it
+
+
+def test_eval_refuses_a_broken_model_with_exit_2(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a model")
+    res = lfo("eval", str(bad), str(BAGS / "seq-8x8-4-0.mcap"))
+    assert res.returncode == 2 and "bad.npz" in res.stderr
+
+
+def test_experiment_table1_json_shape(tmp_path):
+    res = lfo("experiment", "table1", "--bags", str(BAGS / "s*-8x8*.mcap"), "--json", "--no-gru", "--no-plots",
+              "--out", str(tmp_path), timeout=600)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert set(out) == {"settings", "seconds"} and set(out["settings"]) == {"paper", "best"}
+    cols = {"NN", "BN", "NNk2", "BNk2", "IOHMM", "LfODBN", "Oracle"}
+    for table in out["settings"].values():
+        assert set(table) == {"STR", "SEQ", "Avg"}
+        for row in table.values():
+            assert set(row) == cols and all(0.0 <= v <= 100.0 for v in row.values())
+    assert out["settings"]["best"]["SEQ"]["LfODBN"] >= 95.0
+    assert (tmp_path / "table1.md").is_file() and json.loads((tmp_path / "folds.json").read_text())
+
+
+def test_bench_em_json_shape():
+    res = lfo("bench", "em", "--json", "--repeats", "1")
+    assert res.returncode == 0, res.stderr
+    cases = json.loads(res.stdout)["cases"]
+    assert {c["states"] for c in cases} >= {4, 16}
+    for c in cases:
+        assert set(c) >= {"T", "states", "lfo_step_iters_per_s", "hmmlearn_step_iters_per_s"}
+        assert c["lfo_step_iters_per_s"] > 0 and c["hmmlearn_step_iters_per_s"] > 0
+
+
+@pytest.mark.ros
+def test_bench_latency_json_shape():
+    res = lfo("bench", "latency", "--json", "--pings", "100")
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert set(out) >= {"relay_p50_us", "relay_p99_us", "learner_p50_us", "learner_p99_us", "max_rate_hz"}
+    assert out["learner_p50_us"] > 0 and out["max_rate_hz"] > 0
+
+
+@pytest.mark.ros
+def test_monitor_without_a_learner_says_so():
+    res = lfo("monitor", "--duration", "2", "--no-live", "--save-plot", "/tmp/lfo-never.png")
+    assert res.returncode == 1 and "no belief received" in res.stderr
+    assert "steps 0" in res.stdout
