@@ -30,23 +30,20 @@ from collections import deque
 from typing import Sequence
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from lfo_learner.online import OnlineStepper, Outcome, Prediction
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.node_support import (
-    EXIT_BAD_INPUT,
     EXIT_OK,
     Param,
     ParameterError,
     StopFlag,
     declare_all,
-    init_rclpy,
-    print_help,
-    wants_help,
+    run_node,
+    spin_until_stopped,
+    wait_acked,
 )
 from lfo_msgs_py.qos import qos_profile
 
@@ -247,14 +244,6 @@ class LearnerNode(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         self.pub_status.publish(arr)
 
-    def flush_reliable(self, timeout_s: float = 5.0) -> None:
-        """Wait until reliable readers acknowledged everything (a writer that exits cannot resend)."""
-        from rclpy.duration import Duration
-
-        pubs = [self.pub_pred, self.pub_probs, self.pub_belief] + ([self.pub_cmd] if self.control else [])
-        for pub in pubs:
-            pub.wait_for_all_acked(Duration(seconds=timeout_s))
-
     def summary(self) -> str:
         c = self.stepper.counts
         return f"{c['steps']} steps, accuracy {self.stepper.accuracy:.2f}%, counts {c}, bad {self.bad_messages}"
@@ -262,31 +251,15 @@ class LearnerNode(Node):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run lfo_learner learner`` and of the venv's ``learner`` script."""
-    if wants_help(args):
-        print_help("learner", SUMMARY, PARAMS)
-        return EXIT_OK
-    stop = init_rclpy(args)
-    node = None
-    code = EXIT_OK
-    try:
-        node = LearnerNode(stop)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
+
+    def body(node: LearnerNode, stop) -> int:
+        spin_until_stopped(node, stop)
         node._publish_status()
         node.get_logger().info(f"stopping ({stop.signal_name}): {node.summary()}")
-        node.flush_reliable()
-    except ParameterError as exc:
-        print(f"learner: {exc}", file=sys.stderr)
-        code = EXIT_BAD_INPUT
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = EXIT_OK
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+        wait_acked([node.pub_pred, node.pub_probs, node.pub_belief] + ([node.pub_cmd] if node.control else []))
+        return EXIT_OK
+
+    return run_node("learner", SUMMARY, PARAMS, args, LearnerNode, body=body)
 
 
 if __name__ == "__main__":

@@ -15,8 +15,7 @@ import sys
 import time
 from typing import Sequence
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
@@ -25,15 +24,13 @@ from lfo_learner.bag.reader import BagReader
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.codecs import ns_to_stamp
 from lfo_msgs_py.node_support import (
-    EXIT_BAD_INPUT,
     EXIT_OK,
     Param,
     ParameterError,
     StopFlag,
     declare_all,
-    init_rclpy,
-    print_help,
-    wants_help,
+    run_node,
+    wait_acked,
 )
 from lfo_msgs_py.qos import qos_from_rosbag2, qos_profile
 
@@ -173,31 +170,15 @@ class PlayerNode(Node):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run lfo_learner player BAG...`` and of the venv's ``player`` script."""
-    if wants_help(args):
-        print_help("player BAG...", SUMMARY, PARAMS)
-        return EXIT_OK
-    argv = list(sys.argv if args is None else ["player", *args])
-    bag_args = remove_ros_args(argv)[1:]
-    stop = init_rclpy(args)
-    node = None
-    code = EXIT_OK
-    try:
-        node = PlayerNode(stop, bag_args)
+    bag_args = remove_ros_args(list(sys.argv if args is None else ["player", *args]))[1:]
+
+    def body(node: PlayerNode, _stop) -> int:
         code = node.play()
-        # Let reliable subscribers take the last messages before the publishers go away.
-        for pub in node.pubs.values():
-            pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5))
-    except ParameterError as exc:
-        print(f"player: {exc}", file=sys.stderr)
-        code = EXIT_BAD_INPUT
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = EXIT_OK
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+        wait_acked(list(node.pubs.values()))  # let reliable readers take the last messages
+        return code
+
+    return run_node("player BAG...", SUMMARY, PARAMS, args, lambda stop: PlayerNode(stop, bag_args), body=body,
+                    cleanup=lambda node: node.close())
 
 
 if __name__ == "__main__":

@@ -17,23 +17,18 @@ import sys
 import time
 from typing import Sequence
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from lfo_learner.recording import RecordingSession
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.node_support import (
-    EXIT_BAD_INPUT,
-    EXIT_ERROR,
     EXIT_OK,
     Param,
     ParameterError,
     StopFlag,
     declare_all,
-    init_rclpy,
-    print_help,
-    wants_help,
+    run_node,
 )
 from lfo_msgs_py.qos import qos_profile
 
@@ -181,34 +176,17 @@ def _subscription_qos(offered: object, depth: int):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run lfo_learner recorder`` and of the venv's ``recorder`` script."""
-    if wants_help(args):
-        print_help("recorder", SUMMARY, PARAMS)
-        return EXIT_OK
-    stop = init_rclpy(args)
-    node = None
-    code = EXIT_OK
-    try:
-        node = RecorderNode(stop)
+
+    def body(node: RecorderNode, stop) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
         node.drain(executor)
         node.get_logger().info(f"stopping ({stop.signal_name}), finishing the bag(s)")
-    except ParameterError as exc:
-        print(f"recorder: {exc}", file=sys.stderr)
-        code = EXIT_BAD_INPUT
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = EXIT_OK
-    except Exception as exc:  # finish the file whatever went wrong, then report
-        print(f"recorder: {type(exc).__name__}: {exc}", file=sys.stderr)
-        code = EXIT_ERROR
-    finally:
-        if node is not None:
-            node.finish()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+        return EXIT_OK
+
+    return run_node("recorder", SUMMARY, PARAMS, args, RecorderNode, body=body, cleanup=lambda node: node.finish())
 
 
 if __name__ == "__main__":

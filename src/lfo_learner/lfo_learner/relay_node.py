@@ -9,13 +9,13 @@ from __future__ import annotations
 import sys
 from typing import Sequence
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
-from lfo_msgs_py.node_support import EXIT_OK, init_rclpy
+from lfo_msgs_py.node_support import (
+    run_node,
+)
 from lfo_msgs_py.qos import qos_profile
 
 
@@ -34,21 +34,7 @@ class RelayNode(Node):
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    stop = init_rclpy(args)
-    node = None
-    try:
-        node = RelayNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return EXIT_OK
+    return run_node("relay", "Null learner for benchmarks.", (), args, lambda _stop: RelayNode())
 
 
 if __name__ == "__main__":

@@ -137,3 +137,70 @@ def print_help(executable: str, summary: str, params: Sequence[Param]) -> None:
     for p in params:
         extra = f"; {p.constraints()}" if p.constraints() else ""
         print(f"  {p.name:<18} default {p.default!r}{extra}\n      {p.description}")
+
+
+def spin_until_stopped(node: Any, stop: StopFlag, period: float = 0.1) -> None:
+    """Spin ``node`` until SIGINT/SIGTERM (our :class:`StopFlag`, polled every ``period`` s)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=period)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+
+
+def wait_acked(publishers: Sequence[Any], timeout_s: float = 5.0) -> list[str]:
+    """Wait until every reliable reader acknowledged everything sent; the topics that did not in time.
+
+    Why: a writer that goes away cannot resend what a reader lost, so nodes call this before exiting.
+    """
+    from rclpy.duration import Duration
+
+    return [p.topic_name for p in publishers if not p.wait_for_all_acked(Duration(seconds=timeout_s))]
+
+
+def run_node(executable: str, summary: str, params: Sequence[Param], args: Sequence[str] | None,
+             factory: Any, body: Any = None, cleanup: Any = None) -> int:
+    """The one ``main`` of every lfo node: ``--help``, rclpy without its signal handlers, exit codes.
+
+    ``factory(stop)`` builds the node; ``body(node, stop)`` does its work and returns an exit code (default:
+    spin until SIGINT/SIGTERM, then 0); ``cleanup(node)`` runs whatever happened (e.g. finish a bag file).
+    Exit codes: 0 done or stopped by a signal, 1 failure, 2 bad input (:class:`ParameterError`).
+    """
+    import sys
+    import traceback
+
+    if wants_help(args):
+        print_help(executable, summary, params)
+        return EXIT_OK
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    stop = init_rclpy(args)
+    node = None
+    code = EXIT_OK
+    try:
+        node = factory(stop)
+        if body is None:
+            spin_until_stopped(node, stop)
+        else:
+            code = int(body(node, stop) or EXIT_OK)
+    except ParameterError as exc:
+        print(f"{executable}: {exc}", file=sys.stderr)
+        code = EXIT_BAD_INPUT
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = EXIT_OK
+    except Exception:  # report, but still run the cleanup (a recorder must finish its file)
+        traceback.print_exc()
+        code = EXIT_ERROR
+    finally:
+        if node is not None:
+            if cleanup is not None:
+                cleanup(node)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -19,22 +19,19 @@ import sys
 from collections import deque
 from typing import Sequence
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.node_support import (
-    EXIT_BAD_INPUT,
     EXIT_OK,
     Param,
     ParameterError,
     StopFlag,
     declare_all,
-    init_rclpy,
-    print_help,
-    wants_help,
+    run_node,
+    spin_until_stopped,
+    wait_acked,
 )
 from lfo_msgs_py.qos import qos_profile
 from lfo_sim.experts.registry import expert_names, make_expert
@@ -191,31 +188,15 @@ def _with_start(spec, start):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run lfo_sim expert`` and of the venv's ``expert`` script."""
-    if wants_help(args):
-        print_help("expert", SUMMARY + "\n\nexperts: " + ", ".join(expert_names()), PARAMS)
-        return EXIT_OK
-    stop = init_rclpy(args)
-    node = None
-    code = EXIT_OK
-    try:
-        node = ExpertNode(stop)
-        while not stop.is_set():
-            rclpy.spin_once(node, timeout_sec=0.1)
-        node.get_logger().info(f"stopping ({stop.signal_name}): {node.counts}")
-        from rclpy.duration import Duration
 
-        for pub in (node.pub_cmd, node.pub_state):  # a writer that exits cannot resend what was lost
-            pub.wait_for_all_acked(Duration(seconds=5.0))
-    except ParameterError as exc:
-        print(f"expert: {exc}", file=sys.stderr)
-        code = EXIT_BAD_INPUT
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = EXIT_OK
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    def body(node: ExpertNode, stop) -> int:
+        spin_until_stopped(node, stop)
+        node.get_logger().info(f"stopping ({stop.signal_name}): {node.counts}")
+        wait_acked([node.pub_cmd, node.pub_state])
+        return EXIT_OK
+
+    return run_node("expert", SUMMARY + "\n\nexperts: " + ", ".join(expert_names()), PARAMS, args, ExpertNode,
+                    body=body)
 
 
 if __name__ == "__main__":

@@ -20,23 +20,20 @@ import sys
 import time
 from typing import Sequence
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.node_support import (
-    EXIT_BAD_INPUT,
     EXIT_ERROR,
     EXIT_OK,
     Param,
     ParameterError,
     StopFlag,
     declare_all,
-    init_rclpy,
-    print_help,
-    wants_help,
+    run_node,
+    wait_acked,
 )
 from lfo_msgs_py.qos import qos_profile
 from lfo_sim.episode import summarize
@@ -175,11 +172,29 @@ class SimulatorNode(Node):
 
     def flush_reliable(self, timeout_s: float = 10.0) -> None:
         """Wait until every reliable reader acknowledged everything (a writer that exits cannot resend)."""
-        from rclpy.duration import Duration
+        pubs = (self.pub_scan, self.pub_pose, self.pub_clock, self.pub_dirt, self.pub_map, self.pub_episode)
+        for topic_name in wait_acked(pubs, timeout_s):
+            self.get_logger().warning(f"{topic_name}: not acknowledged by every reader within {timeout_s} s")
 
-        for pub in (self.pub_scan, self.pub_pose, self.pub_clock, self.pub_dirt, self.pub_map, self.pub_episode):
-            if not pub.wait_for_all_acked(Duration(seconds=timeout_s)):
-                self.get_logger().warning(f"{pub.topic_name}: not acknowledged by every reader within {timeout_s} s")
+    def _settle_other_topics(self, timeout: float = 2.0) -> None:
+        """Give pose/clock/map readers already on the graph a moment to match too (so step 0 reaches them)."""
+        deadline = time.monotonic() + timeout
+        pubs = ((self.pub_pose, C.TOPIC_POSE), (self.pub_clock, C.TOPIC_CLOCK))
+        while time.monotonic() < deadline and not self.stop.is_set():
+            if all(p.get_subscription_count() >= self.count_subscribers(t) for p, t in pubs):
+                return
+            self.executor_.spin_once(timeout_sec=0.02)
+
+    def _wait_action(self, stamp: int) -> int | None:
+        self._waiting_stamp, self._action = stamp, None
+        deadline = time.monotonic() + self.p["step_timeout"]
+        while self._action is None and not self.stop.is_set():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            self.executor_.spin_once(timeout_sec=min(remaining, 0.1))
+        self._waiting_stamp = None
+        return self._action
 
     def _run_episode(self, plan: EpisodePlan) -> int | None:
         world = World(plan.spec)
@@ -244,25 +259,8 @@ def _clock(stamp_ns: int):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run lfo_sim simulator`` and of the venv's ``simulator`` script."""
-    if wants_help(args):
-        print_help("simulator", SUMMARY + "\n\nmaps: " + ", ".join(map_names()), PARAMS)
-        return EXIT_OK
-    stop = init_rclpy(args)
-    node = None
-    code = EXIT_OK
-    try:
-        node = SimulatorNode(stop)
-        code = node.run()
-    except ParameterError as exc:
-        print(f"simulator: {exc}", file=sys.stderr)
-        code = EXIT_BAD_INPUT
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = EXIT_OK
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node("simulator", SUMMARY + "\n\nmaps: " + ", ".join(map_names()), PARAMS, args, SimulatorNode,
+                    body=lambda node, _stop: node.run())
 
 
 if __name__ == "__main__":

@@ -1,0 +1,71 @@
+"""The player node: a bag's messages as recorded, the bag's /clock, start paused / resume, loop, bad input."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import pytest
+from rosutil import Probe
+
+from lfo_learner.processes import NodeProcess, node_command, ros_env
+from lfo_msgs_py import codecs
+from lfo_msgs_py import contract as C
+
+pytestmark = pytest.mark.ros
+
+BAG = Path(__file__).resolve().parent.parent / "bags" / "seq-8x8-0.mcap"
+
+
+@pytest.fixture
+def player(ros_tmp, procs):
+    def _start(params, bags=(str(BAG),), name="player"):
+        return procs(NodeProcess(node_command("lfo_learner", "player", params, extra_args=list(bags)), name=name,
+                                 env=ros_env(), log_path=ros_tmp / f"{name}.log"))
+
+    return _start
+
+
+def test_start_paused_then_resume_plays_everything_with_the_bags_clock(player):
+    from lfo_learner.dataset import load_traces
+
+    trace = load_traces([BAG])[0]
+    with Probe([C.TOPIC_SCAN, C.TOPIC_CLOCK, C.TOPIC_CMD_VEL]) as probe:
+        proc = player({"start_paused": True, "rate": 0.0})
+        probe.wait_matched([C.TOPIC_SCAN, C.TOPIC_CLOCK, C.TOPIC_CMD_VEL])
+        from std_srvs.srv import Trigger
+
+        client = probe.node.create_client(Trigger, "/player/resume")
+        assert client.wait_for_service(timeout_sec=30)
+        time.sleep(1.0)  # measuring an absence: nothing may arrive while paused
+        assert probe.count(C.TOPIC_SCAN) == 0
+        future = client.call_async(Trigger.Request())
+        probe.wait_for(future.done, 30, "the resume reply")
+        assert future.result().success
+        assert proc.wait(120) == 0, proc.output()
+        probe.wait_for(lambda: probe.count(C.TOPIC_SCAN) == len(trace), 30, "every scan")
+        probe.wait_for(lambda: probe.count(C.TOPIC_CLOCK) >= len(trace), 30, "the clock")
+        stamps = [codecs.decode_scan(m)[0] for m in probe.msgs[C.TOPIC_SCAN]]
+        clock = [codecs.stamp_to_ns(m.clock) for m in probe.msgs[C.TOPIC_CLOCK]]
+    assert stamps == list(trace.stamps_ns)  # in order, as recorded
+    assert clock[:len(stamps)] == stamps  # the bag's own sim time
+
+
+def test_loop_replays_until_stopped(player):
+    with Probe([C.TOPIC_SCAN]) as probe:
+        proc = player({"loop": True, "rate": 0.0, "topics": [C.TOPIC_SCAN]})
+        probe.wait_matched([C.TOPIC_SCAN])
+        probe.wait_for(lambda: probe.count(C.TOPIC_SCAN) > 1500, 60, "a second pass")
+        assert proc.stop(sig=signal.SIGINT) == 0
+
+
+def test_bad_bag_and_unknown_topic_exit_2(player, tmp_path):
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(BAG.read_bytes()[:5000])
+    p1 = player({}, bags=(str(broken),), name="p1")
+    assert p1.wait(60) == 2 and "recover" in p1.output()
+    p2 = player({"topics": ["/no/such/topic"]}, name="p2")
+    assert p2.wait(60) == 2 and "/no/such/topic" in p2.output()
+    p3 = player({}, bags=(), name="p3")
+    assert p3.wait(60) == 2 and "no bag given" in p3.output()
