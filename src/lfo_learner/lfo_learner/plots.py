@@ -20,6 +20,15 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path: str | Path) -> Path:
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def belief_heatmap(belief: np.ndarray, actual: Sequence[int] | None, predicted: Sequence[int] | None,
                    action_names: Sequence[str], path: str | Path, title: str = "", max_steps: int = 300) -> Path:
     """Belief over C_t (rows = states, columns = steps) above the actual and predicted actions."""
@@ -42,12 +51,7 @@ def belief_heatmap(belief: np.ndarray, actual: Sequence[int] | None, predicted: 
     ax1.set_xlabel("step")
     ax1.legend(loc="upper right", fontsize=7, ncol=2)
     ax0.set_title(title or "belief over the hidden state, with actions")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def accuracy_bars(table: Mapping[str, Mapping[str, float]], path: str | Path, title: str = "") -> Path:
@@ -66,12 +70,7 @@ def accuracy_bars(table: Mapping[str, Mapping[str, float]], path: str | Path, ti
     ax.set_ylim(0, 100)
     ax.legend(ncol=len(cols), fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.08))
     ax.set_title(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def loglik_curves(curves: Mapping[str, Sequence[Sequence[float]]], path: str | Path, title: str = "") -> Path:
@@ -86,9 +85,4 @@ def loglik_curves(curves: Mapping[str, Sequence[Sequence[float]]], path: str | P
         ax.set_xlabel("EM iteration")
     axes[0][0].set_ylabel("log-likelihood per step")
     fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)

@@ -176,26 +176,6 @@ class SimulatorNode(Node):
         for topic_name in wait_acked(pubs, timeout_s):
             self.get_logger().warning(f"{topic_name}: not acknowledged by every reader within {timeout_s} s")
 
-    def _settle_other_topics(self, timeout: float = 2.0) -> None:
-        """Give pose/clock/map readers already on the graph a moment to match too (so step 0 reaches them)."""
-        deadline = time.monotonic() + timeout
-        pubs = ((self.pub_pose, C.TOPIC_POSE), (self.pub_clock, C.TOPIC_CLOCK))
-        while time.monotonic() < deadline and not self.stop.is_set():
-            if all(p.get_subscription_count() >= self.count_subscribers(t) for p, t in pubs):
-                return
-            self.executor_.spin_once(timeout_sec=0.02)
-
-    def _wait_action(self, stamp: int) -> int | None:
-        self._waiting_stamp, self._action = stamp, None
-        deadline = time.monotonic() + self.p["step_timeout"]
-        while self._action is None and not self.stop.is_set():
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                break
-            self.executor_.spin_once(timeout_sec=min(remaining, 0.1))
-        self._waiting_stamp = None
-        return self._action
-
     def _run_episode(self, plan: EpisodePlan) -> int | None:
         world = World(plan.spec)
         world.reset()
