@@ -44,6 +44,7 @@ if [ ! -e "$stamp" ]; then
 fi
 
 echo "[setup] installing lfo_msgs_py, lfo_sim, lfo_learner into .venv"
+rm -rf src/*/build src/*/*.egg-info  # a stale setuptools build dir would put deleted modules back
 quiet_pip install --no-deps --no-build-isolation --force-reinstall src/lfo_msgs_py src/lfo_sim src/lfo_learner
 .venv/bin/python -c 'import lfo_msgs_py, lfo_sim, lfo_learner'
 echo "[setup] done: activate with 'source .venv/bin/activate' (puts lfo, simulator, expert, recorder, player, learner on PATH)"

@@ -11,7 +11,7 @@ Filter protocol, per step t of an episode::
     p = f.predict(x_t)          # distribution over Y_t given x_t and o_1..o_{t-1}; shape (n_actions,)
     f.update(y_t)               # condition on the action the expert actually took
 
-Saving: ``get_params_arrays()`` / ``from_arrays()`` expose the fitted state as plain numpy arrays + JSON
+Saving: ``get_config()`` / ``get_arrays()`` / ``set_arrays()`` expose the fitted state as plain numpy arrays + JSON
 (see :mod:`lfo_learner.model_io`), never pickle.
 """
 
