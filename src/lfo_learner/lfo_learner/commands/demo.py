@@ -102,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     oracle = evaluate(make_model("oracle"), test_traces)
     _say(f"3/4 predicted {expert} on the held-out map {args.test_map}: live accuracy {live['accuracy']:.1f}% "
          f"over {live['steps']} steps (Oracle {oracle.accuracy:.1f}%); lfo eval of the recorded bag: "
-         f"{offline.accuracy:.1f}%; latency p50 {live['latency_p50_us']:.0f} us ({time.monotonic() - t0:.1f} s)")
+         f"{offline.accuracy:.1f}%; learner latency (scan in -> prediction out) p50 "
+         f"{live['learner_status'].get('latency_p50_us', '?')} us ({time.monotonic() - t0:.1f} s)")
     plot = None
     if live["belief"] is not None and len(live["belief"]):
         from lfo_learner.plots import belief_heatmap
@@ -197,4 +198,5 @@ class _LiveMonitor:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.shutdown(context=self.ctx)
-        return {**st, "belief": belief, "actual": actual, "predicted": predicted}
+        return {**st, "belief": belief, "actual": actual, "predicted": predicted,
+                "learner_status": dict(self.node.state.status)}
