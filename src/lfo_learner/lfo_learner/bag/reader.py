@@ -601,16 +601,8 @@ def merge_sources(
     loaded: dict[int, list] = {}
     nxt = 0
     while heap or nxt < len(order):
-        if not heap:
-            i = order[nxt]
-            nxt += 1
-            msgs = sources[i][1].load(channel_ids[sources[i][0]])
-            if msgs:
-                loaded[i] = msgs
-                heapq.heappush(heap, (msgs[0][0], i, 0))
-            continue
-        top_time = heap[0][0]
-        if nxt < len(order) and sources[order[nxt]][1].start <= top_time:
+        # Load the next source when nothing is active, or when it starts before the earliest active message.
+        if nxt < len(order) and (not heap or sources[order[nxt]][1].start <= heap[0][0]):
             i = order[nxt]
             nxt += 1
             msgs = sources[i][1].load(channel_ids[sources[i][0]])

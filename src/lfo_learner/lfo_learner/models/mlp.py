@@ -10,15 +10,15 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections import deque
 from typing import Any, Sequence
 
 import numpy as np
 
-from lfo_learner.errors import ModelConfigError, TraceMismatchError
-from lfo_learner.models.base import Filter, Model
+from lfo_learner.errors import ModelConfigError
+from lfo_learner.models.base import Model
 from lfo_learner.models.window import (
     TraceModelMixin,
+    WindowFilter,
     check_positive_float,
     check_positive_int,
     feature_bits,
@@ -57,17 +57,8 @@ def mlp_forward(inputs: np.ndarray, coefs: Sequence[np.ndarray], intercepts: Seq
     return e / e.sum(axis=1, keepdims=True)
 
 
-class NNkFilter(Filter):
+class NNkFilter(WindowFilter):
     """Online NNk: builds the same window input as training from the last k-1 observations."""
-
-    def __init__(self, model: NNkModel) -> None:
-        self._m = model
-        self._past: deque[tuple[np.ndarray, int]] = deque(maxlen=max(model.k - 1, 1))
-        self._x: np.ndarray | None = None
-
-    def reset(self) -> None:
-        self._past.clear()
-        self._x = None
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         m = self._m
@@ -81,15 +72,6 @@ class NNkFilter(Filter):
             else:
                 feats += [np.zeros(m._bits_width), np.zeros(m.n_actions_)]
         return m._proba(np.concatenate(feats)[None, :])[0]
-
-    def update(self, y: int) -> None:
-        if self._x is None:
-            raise RuntimeError("update() called before predict() for this step")
-        if not 0 <= int(y) < self._m.n_actions_:
-            raise TraceMismatchError(f"action {y} outside 0..{self._m.n_actions_ - 1}")
-        if self._m.k > 1:
-            self._past.append((self._x, int(y)))
-        self._x = None
 
 
 class NNkModel(TraceModelMixin, Model):

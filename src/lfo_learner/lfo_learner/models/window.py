@@ -181,17 +181,34 @@ def context_elements(k: int, backoff: str = "action_first") -> list[tuple[bool, 
     return out
 
 
-class BNkFilter(Filter):
-    """Online BNk: keeps the last k-1 observations of the episode."""
+class WindowFilter(Filter):
+    """Online filter of a time-window model (BNk, NNk): keeps the last k-1 observations of the episode.
 
-    def __init__(self, model: BNkModel) -> None:
+    Subclasses implement :meth:`predict`, which sets ``_x`` (the current perception in the model's own
+    form); :meth:`update` then pushes (``_x``, y) into the window.
+    """
+
+    def __init__(self, model: Any) -> None:
         self._m = model
-        self._past: deque[tuple[int, int]] = deque(maxlen=max(model.k - 1, 1))
-        self._x: int | None = None
+        self._past: deque[tuple[Any, int]] = deque(maxlen=max(model.k - 1, 1))
+        self._x: Any = None
 
     def reset(self) -> None:
         self._past.clear()
         self._x = None
+
+    def update(self, y: int) -> None:
+        if self._x is None:
+            raise RuntimeError("update() called before predict() for this step")
+        if not 0 <= int(y) < self._m.n_actions_:
+            raise TraceMismatchError(f"action {y} outside 0..{self._m.n_actions_ - 1}")
+        if self._m.k > 1:
+            self._past.append((self._x, int(y)))
+        self._x = None
+
+
+class BNkFilter(WindowFilter):
+    """Online BNk: the window holds joint perception indices."""
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         m = self._m
@@ -207,15 +224,6 @@ class BNkFilter(Filter):
                 px, py = self._past[-lag]
                 elems.append(py if is_action else px)
         return m._chain_one(xi, elems)
-
-    def update(self, y: int) -> None:
-        if self._x is None:
-            raise RuntimeError("update() called before predict() for this step")
-        if not 0 <= int(y) < self._m.n_actions_:
-            raise TraceMismatchError(f"action {y} outside 0..{self._m.n_actions_ - 1}")
-        if self._m.k > 1:
-            self._past.append((self._x, int(y)))
-        self._x = None
 
 
 class BNkModel(TraceModelMixin, Model):
