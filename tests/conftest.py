@@ -39,7 +39,7 @@ def _no_leftover_shm():
     process or one of its children: a participant that was never shut down. Segments of other, unrelated
     runs on the same machine (held by processes outside this tree) are not ours to judge.
     """
-    from lfo_learner.processes import shm_clean, shm_segments
+    from lfo_learner.tools.processes import shm_clean, shm_segments
 
     before = shm_segments()
     yield
@@ -97,7 +97,7 @@ def ros_tmp(tmp_path):
 @pytest.fixture
 def procs():
     """Start node processes that are always stopped at teardown, whatever the test did."""
-    from lfo_learner.processes import NodeProcess
+    from lfo_learner.tools.processes import NodeProcess
 
     started: list[NodeProcess] = []
 

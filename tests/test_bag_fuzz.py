@@ -21,7 +21,7 @@ from test_bag_writer import make_vacuum_traces
 from lfo_learner.bag.errors import BagError
 from lfo_learner.bag.info import bag_info
 from lfo_learner.bag.reader import BagReader
-from lfo_learner.dataset import load_traces, write_bag
+from lfo_learner.data.dataset import load_traces, write_bag
 
 CASES_PER_KIND = 40
 CASE_TIMEOUT_S = 10

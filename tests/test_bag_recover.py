@@ -17,7 +17,7 @@ from test_bag_writer import make_vacuum_traces
 from lfo_learner.bag.errors import BagFormatError, TruncatedBagError
 from lfo_learner.bag.reader import BagReader
 from lfo_learner.bag.recover import default_output, recover
-from lfo_learner.dataset import load_traces, write_bag
+from lfo_learner.data.dataset import load_traces, write_bag
 
 
 @pytest.fixture(scope="module")

@@ -42,10 +42,10 @@ from lfo_learner.bag.msgdefs import (
 )
 from lfo_learner.bag.reader import BagReader
 from lfo_learner.bag.recover import recover
+from lfo_learner.bag.routing import RecordingSession, stamp_from_cdr
 from lfo_learner.bag.writer import BagWriter, normalize_qos, qos_yaml
-from lfo_learner.dataset import load_traces, write_bag
-from lfo_learner.recording import RecordingSession, stamp_from_cdr
-from lfo_learner.traces import Trace
+from lfo_learner.data.dataset import load_traces, write_bag
+from lfo_learner.data.traces import Trace
 from lfo_msgs_py import contract as C
 
 TS = jazzy_typestore()

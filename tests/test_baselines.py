@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lfo_learner.data.traces import Trace
 from lfo_learner.errors import (
     ModelConfigError,
     ModelUnavailableError,
@@ -28,7 +29,6 @@ from lfo_learner.models.mlp import NNkModel, NNModel, mlp_forward
 from lfo_learner.models.oracle import OracleFilter, OracleModel
 from lfo_learner.models.registry import MODEL_KINDS, make_model, model_kinds, model_params
 from lfo_learner.models.window import BNkModel, BNModel, window_features
-from lfo_learner.traces import Trace
 
 A = 5
 BITS8 = (2,) * 8
@@ -329,7 +329,7 @@ def test_gru_module_imports_without_torch_and_says_how_to_install_it():
         "import sys; sys.modules['torch'] = None\n"
         "from lfo_learner.models.gru import GRUModel, gru_available\n"
         "from lfo_learner.errors import ModelUnavailableError\n"
-        "from lfo_learner.traces import Trace\n"
+        "from lfo_learner.data.traces import Trace\n"
         "import numpy as np\n"
         "assert not gru_available()\n"
         "tr = Trace(x=np.zeros((3, 1)), y=np.zeros(3), x_cards=(2,), n_actions=5)\n"

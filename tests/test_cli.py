@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from lfo_learner.processes import ros_env
+from lfo_learner.tools.processes import ros_env
 
 REPO = Path(__file__).resolve().parent.parent
 BAGS = REPO / "bags"

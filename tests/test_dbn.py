@@ -8,12 +8,12 @@ import json
 import numpy as np
 import pytest
 
+from lfo_learner.data.synthetic import DBNParams, random_dbn_params, sample_traces
+from lfo_learner.data.traces import Trace
 from lfo_learner.errors import ModelConfigError, NotFittedError, TraceMismatchError
-from lfo_learner.models import forward_backward as fb
+from lfo_learner.models import inference as fb
 from lfo_learner.models.base import evaluate
 from lfo_learner.models.dbn import IOHMM, DBNModel, paper_config
-from lfo_learner.synthetic import DBNParams, random_dbn_params, sample_traces
-from lfo_learner.traces import Trace
 
 MODELS = {"lfodbn": DBNModel, "iohmm": IOHMM}
 

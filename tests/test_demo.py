@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from lfo_learner.processes import ros_env, shm_orphans, shm_segments
+from lfo_learner.tools.processes import ros_env, shm_orphans, shm_segments
 
 pytestmark = pytest.mark.ros
 

@@ -7,9 +7,9 @@ import itertools
 import numpy as np
 import pytest
 
-from lfo_learner.models import forward_backward as fb
+from lfo_learner.data.traces import Trace
+from lfo_learner.models import inference as fb
 from lfo_learner.models.dbn import IOHMM, DBNModel
-from lfo_learner.traces import Trace
 
 
 def _random_problem(rng: np.random.Generator, T: int, K: int):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from rosutil import Probe
 
-from lfo_learner.processes import NodeProcess, node_command, ros_env
+from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 
@@ -21,7 +21,7 @@ FAST = {"n_states": 8, "n_iter": 10, "n_restarts": 1}
 
 @pytest.fixture(scope="module")
 def zz_model(tmp_path_factory):
-    from lfo_learner.training import train_from_bags
+    from lfo_learner.learning.training import train_from_bags
 
     out = tmp_path_factory.mktemp("model") / "zz.npz"
     train_from_bags([BAGS / "zz-8x8-0.mcap", BAGS / "zz-8x8-2-0.mcap", BAGS / "zz-32x32-0.mcap"], out,
@@ -42,8 +42,8 @@ PRED_TOPICS = [C.TOPIC_PREDICTED_CMD_VEL, C.TOPIC_PREDICTED_ACTION_PROBS, C.TOPI
 
 
 def test_replayed_bag_gives_the_same_predictions_as_offline_eval(start, zz_model):
-    from lfo_learner.dataset import load_traces
-    from lfo_learner.training import load_with_spec
+    from lfo_learner.data.dataset import load_traces
+    from lfo_learner.learning.training import load_with_spec
 
     bag = BAGS / "zz-8x8-3-0.mcap"
     model, spec, _ = load_with_spec(zz_model)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lfo_learner.data.traces import Trace
 from lfo_learner.errors import (
     ModelArraysError,
     ModelFileCorruptError,
@@ -25,10 +26,9 @@ from lfo_learner.errors import (
     UnknownModelKindError,
     UnsafeModelFileError,
 )
-from lfo_learner.model_io import FORMAT_VERSION, META_KEY, load_model, save_model
 from lfo_learner.models.gru import gru_available
+from lfo_learner.models.io import FORMAT_VERSION, META_KEY, load_model, save_model
 from lfo_learner.models.registry import make_model
-from lfo_learner.traces import Trace
 
 A = 5
 REPO = Path(__file__).resolve().parent.parent
@@ -144,8 +144,8 @@ def test_saved_gru_predicts_without_torch(tmp_path):
     code = (
         "import sys; sys.modules['torch'] = None\n"
         "import numpy as np\n"
-        "from lfo_learner.model_io import load_model\n"
-        "from lfo_learner.traces import Trace\n"
+        "from lfo_learner.models.io import load_model\n"
+        "from lfo_learner.data.traces import Trace\n"
         f"d = {str(tmp_path)!r}\n"
         "m, _ = load_model(d + '/gru.npz')\n"
         "tr = Trace(x=np.load(d + '/x.npy'), y=np.load(d + '/y.npy'), x_cards=(2,) * 6, n_actions=5)\n"

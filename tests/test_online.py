@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lfo_learner.learning.online import OnlineStepper
 from lfo_learner.models.base import Filter
-from lfo_learner.online import OnlineStepper
 
 
 class RecordingFilter(Filter):

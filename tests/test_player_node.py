@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from rosutil import Probe
 
-from lfo_learner.processes import NodeProcess, node_command, ros_env
+from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 
@@ -28,7 +28,7 @@ def player(ros_tmp, procs):
 
 
 def test_start_paused_then_resume_plays_everything_with_the_bags_clock(player):
-    from lfo_learner.dataset import load_traces
+    from lfo_learner.data.dataset import load_traces
 
     trace = load_traces([BAG])[0]
     with Probe([C.TOPIC_SCAN, C.TOPIC_CLOCK, C.TOPIC_CMD_VEL]) as probe:

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from rosutil import Probe
 
-from lfo_learner.processes import NodeProcess, node_command, ros_env, shm_clean
+from lfo_learner.tools.processes import NodeProcess, node_command, ros_env, shm_clean
 from lfo_msgs_py import contract as C
 
 pytestmark = pytest.mark.ros
@@ -99,7 +99,7 @@ def _mcap_summary_or_none(path: Path):
 
 def test_dataset_regenerates_the_committed_bags_step_for_step(tmp_path):
     """Same seeds, same steps (perception, action, expert state, stamps); only receive times differ."""
-    from lfo_learner.dataset import load_traces
+    from lfo_learner.data.dataset import load_traces
 
     out = tmp_path / "bags"
     proc = subprocess.run([LFO, "dataset", "record", "--experts", "exp", "--out", str(out)],

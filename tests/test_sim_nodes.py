@@ -9,7 +9,7 @@ import signal
 import pytest
 from rosutil import Probe
 
-from lfo_learner.processes import NodeProcess, node_command, ros_env
+from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 

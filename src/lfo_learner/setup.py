@@ -8,7 +8,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "tests"]),
-    package_data={"lfo_learner": ["feature_specs/*.yaml", "feature_specs/*.json"]},
+    package_data={"lfo_learner.data": ["feature_specs/*.yaml", "feature_specs/*.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -22,9 +22,9 @@ setup(
     python_requires=">=3.10",
     entry_points={
         "console_scripts": [
-            'recorder = lfo_learner.recorder_node:main',
-            'player = lfo_learner.player_node:main',
-            'learner = lfo_learner.learner_node:main',
+            'recorder = lfo_learner.nodes.recorder:main',
+            'player = lfo_learner.nodes.player:main',
+            'learner = lfo_learner.nodes.learner:main',
             'lfo = lfo_learner.cli:main'
         ],
     },

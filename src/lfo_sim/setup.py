@@ -22,8 +22,8 @@ setup(
     python_requires=">=3.10",
     entry_points={
         "console_scripts": [
-            'simulator = lfo_sim.simulator_node:main',
-            'expert = lfo_sim.expert_node:main'
+            'simulator = lfo_sim.nodes.simulator:main',
+            'expert = lfo_sim.nodes.expert:main'
         ],
     },
 )

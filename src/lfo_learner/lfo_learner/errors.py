@@ -63,7 +63,7 @@ class UnsafeModelFileError(ModelFileError):
 
 
 class NotAModelFileError(ModelFileError):
-    """A valid npz archive that was not written by :func:`lfo_learner.model_io.save_model`."""
+    """A valid npz archive that was not written by :func:`lfo_learner.models.io.save_model`."""
 
 
 class ModelFormatVersionError(ModelFileError):

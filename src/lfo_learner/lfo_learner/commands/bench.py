@@ -3,6 +3,11 @@
 * ``em``: LfODBN EM step·iterations per second against hmmlearn's CategoricalHMM, |C| = 4 and 16.
 * ``latency``: scan → prediction latency through the learner against a null relay node, and the highest
   scan rate the learner keeps up with.
+* ``lockstep``: simulator + expert steps per second over DDS (two real processes).
+* ``recorder``: the recorder's highest drop-free message rate on 4 topics.
+* ``dataset``: bag → traces steps per second against a bare ``rosbags`` read of the same bag.
+
+Every benchmark lives in :mod:`lfo_learner.benchmarks`; ``lfo bench NAME --help`` lists its options.
 """
 
 from __future__ import annotations
@@ -24,10 +29,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     lat.add_argument("--json", action="store_true")
     lat.add_argument("--pings", type=int, default=1000)
     lat.set_defaults(func=_latency)
+    for name, text in _SCRIPTS.items():
+        sp = bsub.add_parser(name, help=text, add_help=False, prefix_chars="\x00")  # every option goes on
+        sp.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see --help)")
+        sp.set_defaults(func=_script, script=name)
+
+
+#: Benchmarks with their own ``main(argv)``: the name, and the line ``lfo bench --help`` shows.
+_SCRIPTS = {
+    "lockstep": "simulator + expert lock-step steps/s over DDS",
+    "recorder": "recorder's highest drop-free rate on 4 topics",
+    "dataset": "bag -> traces steps/s against a bare rosbags read",
+}
+
+
+def _script(args: argparse.Namespace) -> int:
+    import importlib
+
+    module = importlib.import_module(f"lfo_learner.benchmarks.{args.script}")
+    return int(module.main(list(args.rest)) or 0)
 
 
 def _em(args: argparse.Namespace) -> int:
-    from lfo_learner import bench_em
+    from lfo_learner.benchmarks import em as bench_em
 
     res = bench_em.run(repeats=args.repeats)
     if args.json:
@@ -41,7 +65,7 @@ def _em(args: argparse.Namespace) -> int:
 
 
 def _latency(args: argparse.Namespace) -> int:
-    from lfo_learner import bench_latency
+    from lfo_learner.benchmarks import latency as bench_latency
 
     res = bench_latency.run(pings=args.pings)
     if args.json:

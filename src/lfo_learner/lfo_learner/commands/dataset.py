@@ -34,8 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def record(args: argparse.Namespace) -> int:
-    from lfo_learner.launch import run_session
-    from lfo_learner.processes import ros_env
+    from lfo_learner.tools.processes import ros_env
+    from lfo_learner.tools.sessions import run_session
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -42,8 +42,8 @@ def _say(msg: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lfo_learner.launch import run_session
-    from lfo_learner.processes import ros_env, shm_orphans, shm_segments
+    from lfo_learner.tools.processes import ros_env, shm_orphans, shm_segments
+    from lfo_learner.tools.sessions import run_session
 
     if args.test_map not in MAPS:
         print(f"lfo demo: --test-map must be one of {', '.join(MAPS)}", file=sys.stderr)
@@ -71,8 +71,8 @@ def run(args: argparse.Namespace) -> int:
          f"{time.monotonic() - t0:.1f} s -> {out / 'bags' / 'train'}/")
 
     # 2. train -------------------------------------------------------------------------------------------------
-    from lfo_learner.progress import progress_bar
-    from lfo_learner.training import train_from_bags
+    from lfo_learner.learning.training import train_from_bags
+    from lfo_learner.tools.progress import progress_bar
 
     t0 = time.monotonic()
     model_path = out / "model.npz"
@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         live = monitor.close()
     if not pred.ok or not pred.files:
         return _fail("prediction run", pred, out)
-    from lfo_learner.dataset import load_traces
+    from lfo_learner.data.dataset import load_traces
     from lfo_learner.models.base import evaluate
     from lfo_learner.models.registry import make_model
 
@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
          f"{live['learner_status'].get('latency_p50_us', '?')} us ({time.monotonic() - t0:.1f} s)")
     plot = None
     if live["belief"] is not None and len(live["belief"]):
-        from lfo_learner.plots import belief_heatmap
+        from lfo_learner.tools.plots import belief_heatmap
         from lfo_msgs_py.contract import ACTIONS
 
         plot = belief_heatmap(live["belief"], live["actual"], live["predicted"], ACTIONS, out / "belief.png",
@@ -159,7 +159,7 @@ class _LiveMonitor:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
 
-        from lfo_learner.monitor import MonitorNode
+        from lfo_learner.nodes.monitor import MonitorNode
 
         for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR"):
             os.environ[k] = env[k]

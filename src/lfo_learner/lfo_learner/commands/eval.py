@@ -23,10 +23,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lfo_learner.bag.errors import BagError
-    from lfo_learner.dataset import load_traces
+    from lfo_learner.data.dataset import load_traces
     from lfo_learner.errors import LfoLearnerError
+    from lfo_learner.learning.training import load_with_spec
     from lfo_learner.models.base import evaluate
-    from lfo_learner.training import load_with_spec
 
     try:
         model, spec, info = load_with_spec(args.model)

@@ -43,10 +43,10 @@ def _bag_files(spec: str) -> list[Path]:
 
 def table1(args: argparse.Namespace) -> int:
     from lfo_learner.bag.errors import BagError
-    from lfo_learner.dataset import load_traces
-    from lfo_learner.experiment import COLUMNS, PAPER_TABLE1, group_by_expert, markdown_table, run_table1
+    from lfo_learner.data.dataset import load_traces
+    from lfo_learner.learning.experiments import COLUMNS, PAPER_TABLE1, group_by_expert, markdown_table, run_table1
     from lfo_learner.models.gru import gru_available
-    from lfo_learner.progress import progress_bar
+    from lfo_learner.tools.progress import progress_bar
 
     files = _bag_files(args.bags)
     if not files:
@@ -87,9 +87,9 @@ def table1(args: argparse.Namespace) -> int:
 
 
 def _plots(out: Path, tables: dict, folds: list, by_expert: dict, settings: list[str]) -> None:
-    from lfo_learner.experiment import setting_config
+    from lfo_learner.learning.experiments import setting_config
     from lfo_learner.models.registry import make_model
-    from lfo_learner.plots import accuracy_bars, belief_heatmap, loglik_curves
+    from lfo_learner.tools.plots import accuracy_bars, belief_heatmap, loglik_curves
     from lfo_msgs_py.contract import ACTIONS
 
     for s in settings:

@@ -25,7 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from rclpy.executors import SingleThreadedExecutor
 
-    from lfo_learner.monitor import MonitorNode, render
+    from lfo_learner.nodes.monitor import MonitorNode
+    from lfo_learner.tools.monitor_view import render
     from lfo_msgs_py import contract as C
     from lfo_msgs_py.node_support import init_rclpy
 
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"steps {st['steps']}, accuracy {st['accuracy']:.2f}%, oracle {st['oracle_accuracy']:.2f}%, "
               f"latency p50 {st['latency_p50_us']:.0f} us p99 {st['latency_p99_us']:.0f} us")
         if args.save_plot:
-            from lfo_learner.plots import belief_heatmap
+            from lfo_learner.tools.plots import belief_heatmap
 
             belief, actual, predicted = node.state.arrays()
             if belief.size == 0:

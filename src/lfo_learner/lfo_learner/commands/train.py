@@ -32,8 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from lfo_learner.bag.errors import BagError
     from lfo_learner.errors import LfoLearnerError
-    from lfo_learner.progress import progress_bar
-    from lfo_learner.training import model_config, train_from_bags
+    from lfo_learner.learning.training import model_config, train_from_bags
+    from lfo_learner.tools.progress import progress_bar
 
     overrides: dict = {}
     if args.states is not None:

@@ -12,7 +12,7 @@ Filter protocol, per step t of an episode::
     f.update(y_t)               # condition on the action the expert actually took
 
 Saving: ``get_config()`` / ``get_arrays()`` / ``set_arrays()`` expose the fitted state as plain numpy arrays + JSON
-(see :mod:`lfo_learner.model_io`), never pickle.
+(see :mod:`lfo_learner.models.io`), never pickle.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
-from lfo_learner.traces import Trace
+from lfo_learner.data.traces import Trace
 
 
 class Filter(ABC):

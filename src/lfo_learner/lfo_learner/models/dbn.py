@@ -74,11 +74,11 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from lfo_learner.data.traces import Trace, encode_x
 from lfo_learner.errors import ModelConfigError, TraceMismatchError
-from lfo_learner.models import forward_backward as fb
+from lfo_learner.models import inference as fb
 from lfo_learner.models.base import Filter, Model
 from lfo_learner.models.window import TraceModelMixin, check_positive_float, check_positive_int
-from lfo_learner.traces import Trace, encode_x
 
 __all__ = ["DBNModel", "IOHMM", "DBNFilter", "paper_config"]
 

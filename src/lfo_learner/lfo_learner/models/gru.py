@@ -15,10 +15,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from lfo_learner.data.traces import Trace
 from lfo_learner.errors import ModelUnavailableError, TraceMismatchError
 from lfo_learner.models.base import Filter, Model
 from lfo_learner.models.window import TraceModelMixin, check_positive_float, check_positive_int, feature_bits
-from lfo_learner.traces import Trace
 
 TORCH_REQUIREMENT = "torch==2.13.0"
 _WEIGHTS = ("weight_ih", "weight_hh", "bias_ih", "bias_hh", "out_weight", "out_bias")

@@ -14,6 +14,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from lfo_learner.data.traces import Trace
 from lfo_learner.errors import ModelConfigError
 from lfo_learner.models.base import Model
 from lfo_learner.models.window import (
@@ -25,7 +26,6 @@ from lfo_learner.models.window import (
     window_features,
     window_width,
 )
-from lfo_learner.traces import Trace
 
 _ACTIVATIONS = ("relu", "logistic", "tanh", "identity")
 _SOLVERS = ("lbfgs", "adam", "sgd")

@@ -15,10 +15,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from lfo_learner.data.traces import Trace
 from lfo_learner.errors import OracleDataError, TraceMismatchError
 from lfo_learner.models.base import Filter, Model
 from lfo_learner.models.window import TraceModelMixin
-from lfo_learner.traces import Trace
 
 
 def _normalise(p: np.ndarray, n_actions: int | None, where: str) -> np.ndarray:

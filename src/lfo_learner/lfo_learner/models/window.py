@@ -44,16 +44,16 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from lfo_learner.data.traces import Trace, check_compatible, encode_x
 from lfo_learner.errors import ModelConfigError, NotFittedError, TraceMismatchError
 from lfo_learner.models.base import Filter, Model
-from lfo_learner.traces import Trace, check_compatible, encode_x
 
 #: Context keys are int64 mixed-radix numbers; times n_actions they must stay below this.
 _KEY_LIMIT = 2**62
 
 
 class TraceModelMixin:
-    """What every lfo learner records about its training data (and :mod:`lfo_learner.model_io` saves).
+    """What every lfo learner records about its training data (and :mod:`lfo_learner.models.io` saves).
 
     ``x_cards_``, ``n_actions_``, ``feature_names_``, ``action_names_`` describe the traces the model was
     fitted on; a filter refuses perceptions that do not fit them instead of silently mis-indexing a table.

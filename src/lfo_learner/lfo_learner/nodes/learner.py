@@ -14,7 +14,7 @@ exit code 2, before any topic is touched.
 then conditions on the expert's ``/lfo/cmd_vel`` of step t when it arrives. It resets at each
 ``/lfo/episode``. ``/lfo/learner/status`` (``diagnostic_msgs/DiagnosticArray``, every ``status_period``)
 reports running accuracy, steps, every anomaly counter and latency. The pairing/ordering policy for late,
-missing, duplicated and out-of-order messages is :mod:`lfo_learner.online`'s (all counted, none fatal).
+missing, duplicated and out-of-order messages is :mod:`lfo_learner.learning.online`'s (all counted, none fatal).
 
 ``control`` mode: the learned model drives. It publishes its chosen action on ``/lfo/cmd_vel`` (so the
 simulator follows it) and conditions its belief on that action.
@@ -32,7 +32,7 @@ from typing import Sequence
 import numpy as np
 from rclpy.node import Node
 
-from lfo_learner.online import OnlineStepper, Outcome, Prediction
+from lfo_learner.learning.online import OnlineStepper, Outcome, Prediction
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.node_support import (
@@ -114,9 +114,9 @@ class LearnerNode(Node):
 
     # --- start-up ------------------------------------------------------------------------------------------
     def _load_or_train(self):
+        from lfo_learner.data.spec import FeatureSpec
         from lfo_learner.errors import LfoLearnerError
-        from lfo_learner.features import FeatureSpec
-        from lfo_learner.training import check_spec, load_with_spec, train_from_bags
+        from lfo_learner.learning.training import check_spec, load_with_spec, train_from_bags
 
         path = self.p["model_path"]
         bags = [b for b in self.p["train_bags"] if b]

@@ -3,7 +3,7 @@
 Prints the steps/s the simulator measured (from its first scan to its last applied action) per map, for
 each expert. Aim: >= 500 steps/s, so the paper's 35 traces of 1000 steps record in about a minute.
 
-    .venv/bin/python benchmarks/bench_lockstep.py [--steps 2000] [--json]
+    lfo bench lockstep [--steps 2000] [--json]
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import re
 import tempfile
 from pathlib import Path
 
-from lfo_learner.processes import NodeProcess, node_command, ros_env
+from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 
 
 def run(expert: str, map_name: str, steps: int, workdir: Path, domain: int) -> dict:
@@ -38,7 +38,8 @@ def run(expert: str, map_name: str, steps: int, workdir: Path, domain: int) -> d
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="lfo bench lockstep", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--experts", default="rnd,exp")
     ap.add_argument("--maps", default="8x8,32x32")

@@ -8,7 +8,7 @@ T x (EM iterations actually run) / wall seconds, best of ``repeats``, both measu
 variables are left as they are). Data: traces of 1000 steps with 8 binary features taking ~40 of the 256
 values (as a vacuum expert's perception does) and 5 actions drawn from a random LfODBN.
 
-Usage: ``python -m lfo_learner.bench_em [--json] [--iters N] [--repeats R]``.
+Usage: ``python -m lfo_learner.benchmarks.em [--json] [--iters N] [--repeats R]``.
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ from typing import Sequence
 
 import numpy as np
 
-from lfo_learner.models import forward_backward as fb
+from lfo_learner.data.synthetic import random_dbn_params, sample_traces
+from lfo_learner.data.traces import Trace
+from lfo_learner.models import inference as fb
 from lfo_learner.models.dbn import DBNModel
-from lfo_learner.synthetic import random_dbn_params, sample_traces
-from lfo_learner.traces import Trace
 
 DEFAULT_CASES: tuple[tuple[int, int], ...] = ((1000, 4), (1000, 16), (6000, 4), (6000, 16))
 

@@ -1,4 +1,4 @@
-"""Bags -> :class:`~lfo_learner.traces.Trace` objects, through a :class:`~lfo_learner.features.FeatureSpec`.
+"""Bags -> :class:`~lfo_learner.data.traces.Trace` objects, through a :class:`~lfo_learner.data.spec.FeatureSpec`.
 
 One pass over each bag reads the perception, action, expert-state and episode topics (log-time order),
 decodes the CDR with rosbags' generated deserialisers (from the bag's own message definitions, so other
@@ -37,8 +37,8 @@ from lfo_learner.bag.errors import (
 )
 from lfo_learner.bag.msgdefs import normalize_type, typestore_for
 from lfo_learner.bag.reader import BagReader, decode_string_cdr, merge_episodes
-from lfo_learner.features import FeatureSpec, default_spec
-from lfo_learner.traces import Trace
+from lfo_learner.data.spec import FeatureSpec, default_spec
+from lfo_learner.data.traces import Trace
 from lfo_msgs_py.contract import ACTIONS
 
 PathLike = str | os.PathLike[str]

@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lfo_learner.traces import Trace
+from lfo_learner.data.traces import Trace
 
 __all__ = ["DBNParams", "random_dbn_params", "sample_traces"]
 

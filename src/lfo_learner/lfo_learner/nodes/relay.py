@@ -1,7 +1,7 @@
 """A null learner for benchmarks: republishes each scan's stamp as a ``TwistStamped`` on the prediction topic.
 
 Same DDS path as the learner (``/lfo/scan`` in, ``/lfo/predicted/cmd_vel`` out, same QoS, a separate
-process), no model: the latency it adds is the floor any learner node pays. ``python -m lfo_learner.relay_node``.
+process), no model: the latency it adds is the floor any learner node pays. ``python -m lfo_learner.nodes.relay``.
 """
 
 from __future__ import annotations

@@ -16,15 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
-from lfo_learner.processes import NodeProcess, node_command, ros_env
+from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 
 
 def _train_bench_model(path: Path, n_states: int = 8, seed: int = 0) -> None:
     """A real LfODBN fitted on synthetic traces (8 binary features, 5 actions), saved like any model."""
-    from lfo_learner.features import default_spec
-    from lfo_learner.model_io import save_model
+    from lfo_learner.data.spec import default_spec
+    from lfo_learner.data.synthetic import random_dbn_params, sample_traces
+    from lfo_learner.models.io import save_model
     from lfo_learner.models.registry import make_model
-    from lfo_learner.synthetic import random_dbn_params, sample_traces
 
     rng = np.random.default_rng(seed)
     spec = default_spec()
@@ -161,7 +161,7 @@ def run(pings: int = 1000, rates: tuple[float, ...] = (250, 500, 1000, 2000, 400
         driver = _Driver()
         results: dict[str, float] = {}
         try:
-            relay = NodeProcess([sys.executable, "-m", "lfo_learner.relay_node"], name="relay", env=env,
+            relay = NodeProcess([sys.executable, "-m", "lfo_learner.nodes.relay"], name="relay", env=env,
                                 log_path=tmpd / "relay.log").start()
             try:
                 driver.wait_ready()

@@ -2,7 +2,7 @@
 
 Subscriptions are ``raw=True``: the CDR bytes go to the file untouched (no deserialize/serialize round
 trip). All file logic — one file per episode, routing by stamp, latched topics repeated per file, counts —
-lives in :class:`lfo_learner.recording.RecordingSession`; this node only feeds it.
+lives in :class:`lfo_learner.bag.routing.RecordingSession`; this node only feeds it.
 
 Stopping: SIGINT and SIGTERM always finish the file(s) (summary, index, statistics). Before closing, the
 node keeps taking messages until the topics have been quiet for ``drain_time`` seconds, so that what was
@@ -20,7 +20,7 @@ from typing import Sequence
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from lfo_learner.recording import RecordingSession
+from lfo_learner.bag.routing import RecordingSession
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.node_support import (
     EXIT_OK,

@@ -1,6 +1,6 @@
 """The training data of every learner: a :class:`Trace` is one episode of (x_t, y_t) pairs.
 
-Pure numpy. Traces come from bags (:mod:`lfo_learner.dataset`) or from synthetic generators in tests; the
+Pure numpy. Traces come from bags (:mod:`lfo_learner.data.dataset`) or from synthetic generators in tests; the
 learner never needs to know which, nor which robot produced them.
 """
 

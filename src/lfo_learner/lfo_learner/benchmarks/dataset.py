@@ -1,6 +1,6 @@
 """Benchmark: bag -> dataset loading throughput (steps/s) against a bare rosbags read of the same file.
 
-The file is a synthetic vacuum-world recording written by :func:`lfo_learner.dataset.write_bag` (per step
+The file is a synthetic vacuum-world recording written by :func:`lfo_learner.data.dataset.write_bag` (per step
 /clock, /lfo/scan, /lfo/cmd_vel, /lfo/expert/state; zstd chunks), so it has the shape of what the recorder
 writes. Measured in the same run, best of ``--repeats``:
 
@@ -12,7 +12,7 @@ writes. Measured in the same run, best of ``--repeats``:
 
 ``ratio`` = steps/s of lfo / limit (>= 1 means faster than the bare read).
 
-    PYTHONPATH=src/lfo_msgs_py:src/lfo_learner .venv/bin/python benchmarks/bench_dataset.py [--steps 20000] [--json]
+    lfo bench dataset [--steps 20000] [--json]
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lfo_learner.dataset import load_traces, write_bag
-from lfo_learner.features import FeatureSpec, default_spec
-from lfo_learner.traces import Trace
+from lfo_learner.data.dataset import load_traces, write_bag
+from lfo_learner.data.spec import FeatureSpec, default_spec
+from lfo_learner.data.traces import Trace
 from lfo_msgs_py import contract as C
 
 
@@ -70,7 +70,8 @@ def best_of(fn, repeats: int) -> tuple[float, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="lfo bench dataset", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=20000, help="steps in the bag (default 20000)")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=5)

@@ -11,11 +11,11 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
-from lfo_learner.features import FeatureSpec, default_spec
-from lfo_learner.model_io import load_model, save_model
+from lfo_learner.data.spec import FeatureSpec, default_spec
+from lfo_learner.data.traces import Trace
 from lfo_learner.models.base import Model
+from lfo_learner.models.io import load_model, save_model
 from lfo_learner.models.registry import make_model
-from lfo_learner.traces import Trace
 
 #: Recommended configuration per model kind (the "best" setting; chosen on training folds only, see README).
 #: The EM models' recommended values are their class defaults (|C| = 16, 50 iterations, 3 restarts kept by
@@ -60,7 +60,7 @@ def train_from_bags(bags: Iterable[str | os.PathLike], out: str | os.PathLike | 
                     config: dict[str, Any] | None = None, spec: FeatureSpec | str | None = None,
                     progress: Progress | None = None) -> tuple[Model, dict[str, Any]]:
     """Load traces from bags, fit, save to ``out`` (if given); returns (model, training metadata)."""
-    from lfo_learner.dataset import load_traces
+    from lfo_learner.data.dataset import load_traces
 
     fs = spec if isinstance(spec, FeatureSpec) else (FeatureSpec.load(spec) if spec else default_spec())
     bag_list = [str(b) for b in bags]

@@ -4,7 +4,7 @@ A driver (this process) publishes LaserScan messages round-robin on 4 topics at 
 seconds; the recorder (a real process) records them; the bag is counted. R doubles until a message is
 missing. Aim: at least 2 kHz in total. Prints figures (``--json`` for one JSON object).
 
-    .venv/bin/python benchmarks/bench_recorder.py [--seconds 3] [--json]
+    lfo bench recorder [--seconds 3] [--json]
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from lfo_learner.processes import NodeProcess, node_command, ros_env
+from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 
 TOPICS = [f"/bench/scan{i}" for i in range(4)]
 
@@ -56,7 +56,8 @@ def one_rate(rate: float, seconds: float, tmp: Path, env: dict, node, pubs) -> d
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="lfo bench recorder", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--start", type=float, default=500.0)
     ap.add_argument("--max", type=float, default=16000.0)

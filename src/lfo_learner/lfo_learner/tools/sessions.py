@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
 
-from lfo_learner.processes import NodeProcess, node_command, stop_all
+from lfo_learner.tools.processes import NodeProcess, node_command, stop_all
 
 
 @dataclass

@@ -1,6 +1,7 @@
 """Feature specs: a small data file saying which message fields become discrete features and actions.
 
-The learner never sees a message: :mod:`lfo_learner.dataset` turns bags into :class:`~lfo_learner.traces.Trace`
+The learner never sees a message: :mod:`lfo_learner.data.dataset` turns bags into
+:class:`~lfo_learner.data.traces.Trace`
 objects through a :class:`FeatureSpec`, so learning from another robot is writing a spec file (see the
 documented ``feature_specs/default.yaml``, which reproduces the paper's 8 binary scan features and 5 actions
 and agrees with :func:`lfo_msgs_py.codecs.scan_features` / :func:`~lfo_msgs_py.codecs.action_from_velocity`).

@@ -5,7 +5,7 @@ action of the 7th given x_t and the past (the argmax of the model's filter), and
 predictions over the 7 000 test steps. Settings:
 
 * ``paper``: the paper's own — |C| = 4, 20 EM iterations, one random start, no smoothing priors;
-* ``best``: our recommended defaults (:data:`lfo_learner.training.DEFAULTS`), the same for all experts,
+* ``best``: our recommended defaults (:data:`lfo_learner.learning.training.DEFAULTS`), the same for all experts,
   chosen on training folds only (|C| is picked by held-out likelihood *inside* the 6 training traces).
 
 The Oracle column predicts with the expert's own recorded distribution (its true internal state): the
@@ -24,7 +24,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from lfo_learner.traces import Trace
+from lfo_learner.data.traces import Trace
 
 ROWS = ("RND", "STR", "ZZ", "SEQ", "EXP")
 #: Column name -> model kind.
@@ -57,8 +57,8 @@ class FoldResult:
 
 def setting_config(setting: str, kind: str, seed: int = 0) -> dict[str, Any]:
     """Model configuration of a column in a setting (see the module docstring)."""
+    from lfo_learner.learning.training import model_config
     from lfo_learner.models.registry import model_params
-    from lfo_learner.training import model_config
 
     cfg = model_config(kind, setting=setting)
     params = model_params(kind)
