@@ -6,8 +6,8 @@ module costs nothing and needs no ROS environment).
 
 JSON payloads (``std_msgs/String``):
 
-* ``/lfo/episode``: ``{"id": str, "index": int, "map": str, "map_text": str, "expert": str, "seed": int,
-  "steps": int, "step_period": float, "start": [x, y], "vacuum_size": int, "start_stamp_ns": int}``
+* ``/lfo/episode``: an :class:`lfo_msgs_py.episode.Episode` (its fields, as JSON; :func:`encode_episode`,
+  :func:`decode_episode`)
 * ``/lfo/expert/state``: ``{"stamp_ns": int, "step": int, "episode": str, "expert": str, "state": {...},
   "probs": [p_up, p_down, p_left, p_right, p_stand], "action": int}``
 """
@@ -19,8 +19,7 @@ import math
 from typing import Any, Sequence
 
 from lfo_msgs_py.contract import ACTION_DELTAS, ACTIONS, FRAME_BASE, FRAME_MAP, STAND
-
-NS = 1_000_000_000
+from lfo_msgs_py.episode import NS, Episode, EpisodeError
 
 
 class CodecError(ValueError):
@@ -131,6 +130,21 @@ def decode_json(msg: Any) -> dict:
     if not isinstance(obj, dict):
         raise CodecError("JSON payload is not an object")
     return obj
+
+
+def encode_episode(episode: Episode):
+    """The ``std_msgs/String`` announcing an episode on ``/lfo/episode``."""
+    from std_msgs.msg import String
+
+    return String(data=episode.to_json())
+
+
+def decode_episode(msg: Any) -> Episode:
+    """The :class:`Episode` in an ``/lfo/episode`` message; :class:`CodecError` if it is not one."""
+    try:
+        return Episode.from_json(msg.data)
+    except EpisodeError as exc:
+        raise CodecError(str(exc)) from None
 
 
 # --- world visuals -----------------------------------------------------------------------------------------

@@ -1,13 +1,15 @@
 """Topic names, message types and QoS specifications of the /lfo contract.
 
 No rclpy import here: the bag reader and other pure cores need the names and type strings too. QoS is
-given as plain :class:`QosSpec` values; :func:`lfo_msgs_py.qos.qos_profile` turns them into rclpy profiles,
-and :meth:`QosSpec.to_rosbag2` into rosbag2's ``offered_qos_profiles`` form.
+given as plain :class:`~lfo_msgs_py.qos.QosSpec` values; :mod:`lfo_msgs_py.qos` holds every conversion of them
+(rclpy profiles, rosbag2's ``offered_qos_profiles``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from lfo_msgs_py.qos import QosSpec
 
 # --- actions -----------------------------------------------------------------------------------------------
 #: The five actions of the vacuum world, in the paper's order. Index = action id everywhere in lfo.
@@ -42,34 +44,6 @@ TOPIC_LEARNER_STATUS = "/lfo/learner/status"
 #: Frames.
 FRAME_BASE = "base_link"
 FRAME_MAP = "map"
-
-
-@dataclass(frozen=True)
-class QosSpec:
-    """A QoS profile as plain data (so cores can reason about it without rclpy)."""
-
-    reliability: str = "reliable"  # "reliable" | "best_effort"
-    durability: str = "volatile"  # "volatile" | "transient_local"
-    history: str = "keep_last"  # "keep_last" | "keep_all"
-    depth: int = 100
-
-    def to_rosbag2(self) -> dict:
-        """The dict rosbag2 writes into ``offered_qos_profiles`` (integer enums as rosbag2 does)."""
-        rel = {"reliable": 1, "best_effort": 2}[self.reliability]
-        dur = {"transient_local": 1, "volatile": 2}[self.durability]
-        hist = {"keep_last": 1, "keep_all": 2}[self.history]
-        never = {"sec": 9223372036, "nsec": 854775807}
-        return {
-            "history": hist,
-            "depth": self.depth,
-            "reliability": rel,
-            "durability": dur,
-            "deadline": dict(never),
-            "lifespan": dict(never),
-            "liveliness": 1,
-            "liveliness_lease_duration": dict(never),
-            "avoid_ros_namespace_conventions": False,
-        }
 
 
 #: Lock-step data: reliable, and deep enough (20 s at 500 steps/s) that a subscriber starved of CPU for a

@@ -12,20 +12,22 @@ from dataclasses import dataclass
 import numpy as np
 
 from lfo_msgs_py.codecs import step_stamp_ns
+from lfo_msgs_py.episode import Episode
 from lfo_sim.maps import MapSpec, format_map, load_map
 from lfo_sim.world import World
 
 
 @dataclass(frozen=True)
 class EpisodePlan:
-    """One episode of a session: its map (start already chosen), stamps and the JSON it is announced with."""
+    """One episode of a session: its map (start already chosen), stamps and the :class:`Episode` it is announced
+    with."""
 
     index: int
     spec: MapSpec
     steps: int
     first_step: int  # session-wide step number of this episode's step 0 (stamps never repeat)
     step_period: float
-    description: dict
+    description: Episode
 
     def stamp_ns(self, t: int) -> int:
         """Stamp of step t (0-based) of this episode."""
@@ -61,18 +63,18 @@ def plan_session(
             free = sorted(World(spec).reachable_positions())
             spec = dataclasses.replace(spec, start=tuple(free[int(rng.integers(len(free)))]))
         first = 1 + i * steps
-        desc = {
-            "id": f"{expert}-{spec.name}-{seed}-{i}",
-            "index": i,
-            "map": spec.name,
-            "map_text": format_map(spec),
-            "expert": expert,
-            "seed": seed,
-            "steps": steps,
-            "step_period": step_period,
-            "start": list(spec.start),
-            "vacuum_size": spec.vacuum_size,
-            "start_stamp_ns": step_stamp_ns(first, step_period),
-        }
+        desc = Episode(
+            id=f"{expert}-{spec.name}-{seed}-{i}",
+            index=i,
+            map=spec.name,
+            map_text=format_map(spec),
+            expert=expert,
+            seed=seed,
+            steps=steps,
+            step_period=step_period,
+            start=tuple(spec.start),
+            vacuum_size=spec.vacuum_size,
+            start_stamp_ns=step_stamp_ns(first, step_period),
+        )
         plans.append(EpisodePlan(i, spec, steps, first, step_period, desc))
     return plans

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from lfo_learner.bag.reader import BagReader
+from lfo_msgs_py.episode import SUMMARY_FIELDS
 
 NS = 1_000_000_000
 
@@ -47,11 +48,7 @@ def bag_info(path: str | os.PathLike[str]) -> dict[str, Any]:
                 for t in r.topics.values()
             ],
             "episodes": [
-                {
-                    k: e.get(k)
-                    for k in ("id", "index", "map", "expert", "seed", "steps", "step_period", "start_stamp_ns")
-                }
-                for e in episodes
+{k: e.get(k) for k in SUMMARY_FIELDS} for e in episodes
             ],
             "metadata_records": sorted({n for n, _ in r.metadata_records}),
         }

@@ -34,6 +34,9 @@ from lfo_learner.bag.errors import (
     TruncatedBagError,
     WrongProfileError,
 )
+from lfo_msgs_py.contract import TOPIC_EPISODE
+from lfo_msgs_py.episode import order_key
+from lfo_msgs_py.qos import parse_rosbag2_yaml, rosbag2_profiles
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -42,7 +45,7 @@ OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 
 FOOTER_SIZE = 1 + 8 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc
 #: Refuse chunks that claim to decompress to more than this (a flipped size byte must not allocate GiBs).
 MAX_CHUNK_BYTES = 1 << 30
-EPISODE_TOPIC = "/lfo/episode"
+EPISODE_TOPIC = TOPIC_EPISODE
 
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 _first = operator.itemgetter(0)
@@ -709,7 +712,7 @@ class BagReader:
                 counts[ch.topic] = counts.get(ch.topic, 0) + int(per_channel.get(cid, 0))
                 if ch.topic not in self._topics:
                     try:
-                        qos = _parse_qos(ch.metadata.get("offered_qos_profiles", ""))
+                        qos = parse_rosbag2_yaml(ch.metadata.get("offered_qos_profiles", ""))
                     except ValueError as exc:
                         raise BagFormatError(f"{p}: channel {ch.topic!r} has bad offered_qos_profiles: {exc}") from None
                     self._topics[ch.topic] = TopicInfo(
@@ -923,27 +926,10 @@ def _text(b: bytes) -> str:
         raise BagFormatError("message definition is not UTF-8") from None
 
 
-def _parse_qos(text: str) -> list[dict]:
-    if not text:
-        return []
-    try:
-        doc = yaml.load(text, Loader=_YAML_LOADER)
-    except yaml.YAMLError as exc:
-        raise ValueError(str(exc)) from None
-    if doc is None:
-        return []
-    if not isinstance(doc, list):
-        raise ValueError("not a YAML list")
-    return [d for d in doc if isinstance(d, dict)]
-
-
 def _qos_to_dict(q: Any) -> dict:
-    return {
-        "history": q.history.name.lower(),
-        "depth": int(q.depth),
-        "reliability": q.reliability.name.lower(),
-        "durability": q.durability.name.lower(),
-    }
+    """A rosbags ``Qos`` (enum members) in rosbag2's profile form."""
+    return rosbag2_profiles({"history": q.history.name.lower(), "depth": int(q.depth),
+                             "reliability": q.reliability.name.lower(), "durability": q.durability.name.lower()})[0]
 
 
 def _replace_count(t: TopicInfo, count: int) -> TopicInfo:
@@ -975,12 +961,5 @@ def merge_episodes(from_messages: Iterable[dict], lfo_info: dict[str, Any] | Non
         if key not in seen:
             seen.add(key)
             eps.append(ep)
-    eps.sort(key=lambda e: (_as_int(e.get("start_stamp_ns")), _as_int(e.get("index"))))
+    eps.sort(key=order_key)
     return eps
-
-
-def _as_int(v: Any) -> int:
-    try:
-        return int(v)
-    except (TypeError, ValueError):
-        return 0

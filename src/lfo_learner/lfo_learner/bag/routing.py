@@ -5,8 +5,8 @@ The recorder node is a thin rclpy shell: it subscribes with ``raw=True`` and cal
 
 Why routing is by stamp: DDS orders messages only within a topic, so the first scan of episode k+1 can
 arrive before the /lfo/episode message that announces it, and the last cmd_vel of episode k after it.
-A message therefore belongs to the episode whose interval ``[start_stamp_ns, start_stamp_ns + steps *
-step_period)`` holds its stamp; stamps come from the CDR bytes directly (types whose first field is a
+A message therefore belongs to the episode that holds its stamp (:meth:`lfo_msgs_py.episode.Episode.holds`);
+stamps come from the CDR bytes directly (types whose first field is a
 ``std_msgs/Header`` or ``builtin_interfaces/Time``: int32 sec + uint32 nanosec after the 4-byte
 encapsulation header), or from the JSON ``stamp_ns`` of /lfo/expert/state. Stamped messages beyond the
 newest announced episode wait in a bounded buffer; messages without a stamp go to the newest file.
@@ -38,13 +38,9 @@ from lfo_learner.bag.errors import BagFormatError
 from lfo_learner.bag.msgdefs import has_leading_stamp
 from lfo_learner.bag.reader import decode_string_cdr
 from lfo_learner.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
+from lfo_msgs_py.contract import TOPIC_EPISODE, TOPIC_EXPERT_STATE, TOPICS
+from lfo_msgs_py.episode import NS, Episode, EpisodeError
 
-try:
-    from lfo_msgs_py.contract import TOPIC_EPISODE, TOPIC_EXPERT_STATE, TOPICS
-except ImportError:  # pragma: no cover - lfo_msgs_py ships with lfo_learner
-    TOPIC_EPISODE, TOPIC_EXPERT_STATE, TOPICS = "/lfo/episode", "/lfo/expert/state", {}
-
-NS = 1_000_000_000
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
 
@@ -296,28 +292,17 @@ class RecordingSession:
             kind = self._stamp_kind[msg.type] = has_leading_stamp(msg.type)
         return stamp_from_cdr(msg.data) if kind else None
 
-    def _parse_episode(self, msg: _Msg) -> dict | None:
+    def _parse_episode(self, msg: _Msg) -> Episode | None:
         try:
-            ep = json.loads(decode_string_cdr(msg.data))
-            if not isinstance(ep, dict):
-                return None
-            start = int(ep["start_stamp_ns"])
-            steps = int(ep["steps"])
-            period = float(ep["step_period"])
-        except (BagFormatError, ValueError, TypeError, KeyError):
+            return Episode.from_json(decode_string_cdr(msg.data))
+        except (BagFormatError, EpisodeError):
             return None
-        if steps < 0 or period < 0:
-            return None
-        # half a period of margin, as the expert node uses: stamps are rounded, the next episode's first
-        # stamp may come out a nanosecond before start + steps * period
-        end = start + int(round((steps - 0.5) * period * NS)) if period > 0 else 2**63 - 1
-        ep["_interval"] = (start, max(end, start + 1))
-        return ep
 
     # --- routing ---------------------------------------------------------------------------------------
-    def _on_episode(self, msg: _Msg, ep: dict) -> None:
-        start, end = ep.pop("_interval")
-        key = str(ep.get("id", f"{start}"))
+    def _on_episode(self, msg: _Msg, episode: Episode) -> None:
+        start, end = episode.start_stamp_ns, episode.end_stamp_ns
+        key = episode.id or f"{start}"
+        ep = episode.to_dict()
         known = self._episode_ids.get(key)
         if known is not None:  # a re-delivered latched description: keep it with its episode
             w = known.writer if known.writer is not None and not known.closed else self._current

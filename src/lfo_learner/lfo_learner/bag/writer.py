@@ -33,6 +33,9 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 from lfo_learner.bag.errors import BagError, SchemaMismatchError
 from lfo_learner.bag.msgdefs import message_definition, normalize_type, type_hash
+from lfo_msgs_py.contract import TOPICS
+from lfo_msgs_py.qos import rosbag2_profiles as normalize_qos
+from lfo_msgs_py.qos import rosbag2_yaml as qos_yaml
 
 WRITER_VERSION = "0.1.0"
 LIBRARY = f"lfo_learner.bag/{WRITER_VERSION} ({LIBRARY_IDENTIFIER})"
@@ -43,98 +46,14 @@ DEFAULT_FLUSH_INTERVAL_NS = 1_000_000_000
 ROSBAG2_VERSION = 9
 ROS_DISTRO = "jazzy"
 
-_INFINITE = {"sec": 9223372036, "nsec": 854775807}
-_HISTORY = {0: "system_default", 1: "keep_last", 2: "keep_all", 3: "unknown"}
-_RELIABILITY = {0: "system_default", 1: "reliable", 2: "best_effort", 3: "unknown", 4: "best_available"}
-_DURABILITY = {0: "system_default", 1: "transient_local", 2: "volatile", 3: "unknown", 4: "best_available"}
-_LIVELINESS = {
-    0: "system_default",
-    1: "automatic",
-    2: "manual_by_node",
-    3: "manual_by_topic",
-    4: "unknown",
-    5: "best_available",
-}
-
 # mcap 1.6.0 has no public "close the current chunk now"; the private method is stable across 1.x.
 _FINALIZE_CHUNK = "_Writer__finalize_chunk"
 if not hasattr(Writer, _FINALIZE_CHUNK):  # pragma: no cover - guards an mcap upgrade
     raise ImportError("mcap.writer.Writer lost its chunk finaliser; lfo_learner.bag.writer needs updating")
 
 
-def _enum(value: Any, table: dict[int, str], default: str) -> str:
-    if value is None:
-        return default
-    if isinstance(value, bool):
-        raise ValueError(f"bad QoS enum value {value!r}")
-    if isinstance(value, int):
-        return table.get(value, "unknown")
-    s = str(value).strip().lower()
-    return s if s in table.values() else "unknown"
-
-
-def _duration(value: Any) -> dict[str, int]:
-    if isinstance(value, Mapping):
-        return {"sec": int(value.get("sec", 0)), "nsec": int(value.get("nsec", 0))}
-    return dict(_INFINITE)
-
-
-def normalize_qos(qos: Any) -> list[dict[str, Any]]:
-    """Any QoS form (QosSpec, rosbag2 dict with int or str enums, list, YAML string) to rosbag2 v9 dicts.
-
-    Version 9 (Jazzy) writes the policies as lower-case names (``keep_last``, ``reliable``, ...) in the order
-    ``rosbag2_storage`` encodes them; ints (version <= 8, and :meth:`QosSpec.to_rosbag2`) are converted.
-    """
-    if qos is None or qos == "":
-        return []
-    if hasattr(qos, "to_rosbag2"):
-        qos = qos.to_rosbag2()
-    if isinstance(qos, str):
-        try:
-            qos = yaml.safe_load(qos)
-        except yaml.YAMLError as exc:
-            raise ValueError(f"offered_qos_profiles is not YAML: {exc}") from None
-        if qos is None:
-            return []
-    if isinstance(qos, Mapping):
-        qos = [qos]
-    if not isinstance(qos, Sequence):
-        raise ValueError(f"QoS must be a dict, a list of dicts or a YAML string, not {type(qos).__name__}")
-    out: list[dict[str, Any]] = []
-    for p in qos:
-        if hasattr(p, "to_rosbag2"):
-            p = p.to_rosbag2()
-        if not isinstance(p, Mapping):
-            raise ValueError(f"QoS profile must be a dict, not {type(p).__name__}")
-        out.append(
-            {
-                "history": _enum(p.get("history"), _HISTORY, "keep_last"),
-                "depth": int(p.get("depth", 0) or 0),
-                "reliability": _enum(p.get("reliability"), _RELIABILITY, "reliable"),
-                "durability": _enum(p.get("durability"), _DURABILITY, "volatile"),
-                "deadline": _duration(p.get("deadline")),
-                "lifespan": _duration(p.get("lifespan")),
-                "liveliness": _enum(p.get("liveliness"), _LIVELINESS, "automatic"),
-                "liveliness_lease_duration": _duration(p.get("liveliness_lease_duration")),
-                "avoid_ros_namespace_conventions": bool(p.get("avoid_ros_namespace_conventions", False)),
-            }
-        )
-    return out
-
-
-def qos_yaml(profiles: list[dict[str, Any]]) -> str:
-    """The YAML string rosbag2 stores in a channel's ``offered_qos_profiles`` (``[]`` when none)."""
-    if not profiles:
-        return "[]"
-    return yaml.safe_dump(profiles, sort_keys=False, default_flow_style=False).rstrip("\n")
-
-
 def default_qos(topic: str) -> list[dict[str, Any]]:
     """The contract's QoS for a topic of the /lfo contract, else none (rosbag2 then writes an empty list)."""
-    try:
-        from lfo_msgs_py.contract import TOPICS
-    except ImportError:  # pragma: no cover - lfo_msgs_py is always installed with lfo_learner
-        return []
     t = TOPICS.get(topic)
     return normalize_qos(t.qos) if t is not None else []
 

@@ -40,6 +40,7 @@ from lfo_learner.bag.reader import BagReader, decode_string_cdr, merge_episodes
 from lfo_learner.data.spec import FeatureSpec, default_spec
 from lfo_learner.data.traces import Trace
 from lfo_msgs_py.contract import ACTIONS
+from lfo_msgs_py.episode import Episode, EpisodeError, order_key
 
 PathLike = str | os.PathLike[str]
 
@@ -227,11 +228,10 @@ def _split(
     meta_base: dict[str, Any],
     split_episodes: bool,
 ) -> list[Trace]:
-    usable = [e for e in episodes if _int_or_none(e.get("start_stamp_ns")) is not None]
-    usable.sort(key=lambda e: int(e["start_stamp_ns"]))
+    usable = sorted((e for e in episodes if _decodes(e)), key=order_key)
     groups: list[tuple[dict, np.ndarray]] = []
     if split_episodes and usable:
-        starts = np.array([int(e["start_stamp_ns"]) for e in usable], dtype=np.int64)
+        starts = np.array([order_key(e)[0] for e in usable], dtype=np.int64)
         which = np.searchsorted(starts, stamps, side="right") - 1  # -1: before the first episode
         for k in range(-1, len(usable)):
             idx = np.nonzero(which == k)[0]
@@ -284,11 +284,13 @@ def _oracle_order(spec: FeatureSpec) -> list[int] | None:
     return [ACTIONS.index(n) for n in spec.action_names]
 
 
-def _int_or_none(v: Any) -> int | None:
+def _decodes(description: Any) -> bool:
+    """True if a raw episode description is a valid :class:`Episode` (others cannot split a stream)."""
     try:
-        return int(v)
-    except (TypeError, ValueError):
-        return None
+        Episode.from_dict(description)
+    except EpisodeError:
+        return False
+    return True
 
 
 # --- the inverse: traces -> bag (synthetic demonstrations for tests, demos and benchmarks) ----------------
@@ -340,18 +342,18 @@ def write_bag(
             if tr.x.shape[1] != len(C.FEATURE_NAMES) or tr.n_actions != len(C.ACTIONS):
                 raise ValueError("write_bag writes vacuum-world traces: 8 binary features and 5 actions")
             start = step_stamp_ns(global_step, step_period)
-            ep = {
-                "id": str(tr.meta.get("id", f"ep{k:04d}")),
-                "index": int(tr.meta.get("index", k)),
-                "map": str(tr.meta.get("map", "synthetic")),
-                "expert": str(tr.meta.get("expert", "synthetic")),
-                "seed": int(tr.meta.get("seed", 0)),
-                "steps": len(tr),
-                "step_period": step_period,
-                "start_stamp_ns": start,
-            }
-            w.add_episode(ep)
-            w.write(C.TOPIC_EPISODE, string(json.dumps(ep, sort_keys=True)), start - 1000, start - 1000)
+            ep = Episode(
+                id=str(tr.meta.get("id", f"ep{k:04d}")),
+                index=int(tr.meta.get("index", k)),
+                map=str(tr.meta.get("map", "synthetic")),
+                expert=str(tr.meta.get("expert", "synthetic")),
+                seed=int(tr.meta.get("seed", 0)),
+                steps=len(tr),
+                step_period=step_period,
+                start_stamp_ns=start,
+            )
+            w.add_episode(ep.to_dict())
+            w.write(C.TOPIC_EPISODE, string(ep.to_json()), start - 1000, start - 1000)
             for t in range(len(tr)):
                 s = step_stamp_ns(global_step, step_period)
                 global_step += 1
@@ -383,8 +385,8 @@ def write_bag(
                     rec = {
                         "stamp_ns": s,
                         "step": t,
-                        "episode": ep["id"],
-                        "expert": ep["expert"],
+                        "episode": ep.id,
+                        "expert": ep.expert,
                         "state": (tr.expert_state[t].get("state", {}) if tr.expert_state else {}),
                         "probs": [float(p) for p in tr.oracle_probs[t]],
                         "action": int(tr.y[t]),

@@ -35,6 +35,7 @@ from rclpy.node import Node
 from lfo_learner.learning.online import OnlineStepper, Outcome, Prediction
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
+from lfo_msgs_py.message_types import MessageTypeError, load_message_type
 from lfo_msgs_py.node_support import (
     EXIT_OK,
     Param,
@@ -81,14 +82,13 @@ class LearnerNode(Node):
         self.action_names = list(self.spec.action_names)
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
         from geometry_msgs.msg import TwistStamped
-        from sensor_msgs.msg import LaserScan
         from std_msgs.msg import String
 
-        perception = self.spec.perception_topic
-        if self.spec.perception_type != "sensor_msgs/msg/LaserScan":
-            pkg, _, cls = self.spec.perception_type.split("/")
-            LaserScan = getattr(__import__(f"{pkg}.msg", fromlist=[cls]), cls)  # noqa: N806 - a message class
-        self.create_subscription(LaserScan, perception, self._on_scan, qos_profile(C.QOS_STREAM))
+        try:
+            perception_type = load_message_type(self.spec.perception_type)
+        except MessageTypeError as exc:
+            raise ParameterError(f"feature spec perception: {exc}") from None
+        self.create_subscription(perception_type, self.spec.perception_topic, self._on_scan, qos_profile(C.QOS_STREAM))
         self.create_subscription(String, C.TOPIC_EPISODE, self._on_episode, qos_profile(C.TOPIC_EPISODE))
         if self.control:
             self.pub_cmd = self.create_publisher(TwistStamped, C.TOPIC_CMD_VEL, qos_profile(C.TOPIC_CMD_VEL))
@@ -109,7 +109,7 @@ class LearnerNode(Node):
         self._waiting_since: tuple[int, float] | None = None
         self.get_logger().info(
             f"{self.p['mode']} mode, model {self.info.get('kind')} ({self._describe_model()}), "
-            f"perception {perception}"
+            f"perception {self.spec.perception_topic}"
         )
 
     # --- start-up ------------------------------------------------------------------------------------------
@@ -157,14 +157,12 @@ class LearnerNode(Node):
     # --- callbacks -----------------------------------------------------------------------------------------
     def _on_episode(self, msg) -> None:
         try:
-            desc = codecs.decode_json(msg)
-            start = int(desc["start_stamp_ns"])
-            end = start + int(round(int(desc["steps"]) * float(desc["step_period"]) * codecs.NS))
-        except (codecs.CodecError, KeyError, TypeError, ValueError) as exc:
+            desc = codecs.decode_episode(msg)
+        except codecs.CodecError as exc:
             self.bad_messages += 1
             self.get_logger().warning(f"ignoring a malformed episode description: {exc}")
             return
-        self.stepper.episode(start, end, str(desc.get("id", "")))
+        self.stepper.episode(desc.start_stamp_ns, desc.end_stamp_ns, desc.id)
 
     def _on_scan(self, msg) -> None:
         t0 = time.perf_counter()

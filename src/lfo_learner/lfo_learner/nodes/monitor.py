@@ -62,7 +62,7 @@ class MonitorNode(Node):
 
     def _on_episode(self, msg) -> None:
         try:
-            self.state.episodes.append(codecs.decode_json(msg))
+            self.state.episodes.append(codecs.decode_episode(msg))
         except codecs.CodecError:
             pass
 

@@ -11,6 +11,7 @@ All reading is :class:`lfo_learner.bag.reader.BagReader`; this file only schedul
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from typing import Sequence
@@ -23,6 +24,7 @@ from lfo_learner.bag.errors import BagError
 from lfo_learner.bag.reader import BagReader
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.codecs import ns_to_stamp
+from lfo_msgs_py.message_types import MessageTypeError, load_message_type
 from lfo_msgs_py.node_support import (
     EXIT_OK,
     Param,
@@ -32,7 +34,7 @@ from lfo_msgs_py.node_support import (
     run_node,
     wait_acked,
 )
-from lfo_msgs_py.qos import qos_from_rosbag2, qos_profile
+from lfo_msgs_py.qos import qos_profile, spec_of_profiles
 
 PARAMS: tuple[Param, ...] = (
     Param("bags", [""], "bag files or rosbag2 directories (also accepted as arguments before --ros-args)"),
@@ -94,12 +96,13 @@ class PlayerNode(Node):
         self.published = 0
 
     def _publisher(self, name: str, type_name: str, qos_profiles: list[dict]):
-        pkg, _, cls = type_name.split("/")
         try:
-            msg_type = getattr(__import__(f"{pkg}.msg", fromlist=[cls]), cls)
-        except (ImportError, AttributeError):
-            raise ParameterError(f"topic {name}: message type {type_name} is not installed") from None
-        profile = qos_from_rosbag2(qos_profiles[0]) if qos_profiles else qos_profile(C.QOS_STREAM)
+            msg_type = load_message_type(type_name)
+        except MessageTypeError as exc:
+            raise ParameterError(f"topic {name}: {exc}") from None
+        spec = spec_of_profiles(qos_profiles) or C.QOS_STREAM
+        # keep-last and deep: a player must not lose what a slow subscriber has not taken yet
+        profile = qos_profile(dataclasses.replace(spec, history="keep_last", depth=max(spec.depth, 1000)))
         return self.create_publisher(msg_type, name, profile)
 
     def _on_pause(self, _req, resp):

@@ -12,7 +12,6 @@ topic: nothing is lost silently.
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 from typing import Sequence
@@ -22,6 +21,7 @@ from rclpy.node import Node
 
 from lfo_learner.bag.routing import RecordingSession
 from lfo_msgs_py import contract as C
+from lfo_msgs_py.message_types import MessageTypeError, load_message_type
 from lfo_msgs_py.node_support import (
     EXIT_OK,
     Param,
@@ -30,7 +30,7 @@ from lfo_msgs_py.node_support import (
     declare_all,
     run_node,
 )
-from lfo_msgs_py.qos import qos_profile
+from lfo_msgs_py.qos import QosSpec, compatible_subscription, qos_profile
 
 PARAMS: tuple[Param, ...] = (
     Param("output_dir", "bags", "directory the bags are written to (created if missing)"),
@@ -94,22 +94,22 @@ class RecorderNode(Node):
             if name.startswith("/rosout") or name == "/parameter_events":
                 if name not in self.wanted:
                     continue
-            offered = [_qos_to_rosbag2(i.qos_profile) for i in self.get_publishers_info_by_topic(name)]
+            offered = [QosSpec.from_rclpy(i.qos_profile).to_rosbag2() for i in self.get_publishers_info_by_topic(name)]
             self._subscribe(name, types[0], offered or None)
 
     def _subscribe(self, name: str, type_name: str, qos: object) -> None:
-        pkg, _, cls = type_name.split("/")
         try:
-            msg_type = getattr(__import__(f"{pkg}.msg", fromlist=[cls]), cls)
-        except (ImportError, AttributeError):
-            self.get_logger().error(f"cannot record {name}: message type {type_name} is not installed")
+            msg_type = load_message_type(type_name)
+        except MessageTypeError as exc:
+            self.get_logger().error(f"cannot record {name}: {exc}")
             self.subs[name] = None
             return
         if name in C.TOPICS:
             spec = C.TOPICS[name].qos
-            profile = qos_profile(dataclasses.replace(spec, depth=max(spec.depth, self.p["queue_depth"])))
+            profile = qos_profile(spec.with_depth(max(spec.depth, self.p["queue_depth"])))
         else:
-            profile = _subscription_qos(qos, self.p["queue_depth"])
+            offered = [QosSpec.from_rosbag2(p) for p in (qos if isinstance(qos, list) else [])]
+            profile = qos_profile(compatible_subscription(offered, self.p["queue_depth"]))
         last_seq = [0]
 
         def callback(data: bytes, info: dict, _name: str = name, _type: str = type_name, _qos: object = qos) -> None:
@@ -151,27 +151,6 @@ def _stats_lines(stats: dict) -> list[str]:
     if files:
         lines.append(f"files: {', '.join(str(f) for f in files)}")
     return lines
-
-
-def _qos_to_rosbag2(q) -> dict:
-    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-
-    spec = C.QosSpec(
-        reliability="best_effort" if q.reliability == ReliabilityPolicy.BEST_EFFORT else "reliable",
-        durability="transient_local" if q.durability == DurabilityPolicy.TRANSIENT_LOCAL else "volatile",
-        depth=max(int(q.depth), 1),
-    )
-    return spec.to_rosbag2()
-
-
-def _subscription_qos(offered: object, depth: int):
-    """Subscribe compatibly with every offered profile: best effort if any publisher is, latched if all are."""
-    profiles = offered if isinstance(offered, list) else []
-    best_effort = any(p.get("reliability") == 2 for p in profiles)
-    latched = bool(profiles) and all(p.get("durability") == 1 for p in profiles)
-    spec = C.QosSpec(reliability="best_effort" if best_effort else "reliable",
-                     durability="transient_local" if latched else "volatile", depth=depth)
-    return qos_profile(spec)
 
 
 def main(args: Sequence[str] | None = None) -> int:

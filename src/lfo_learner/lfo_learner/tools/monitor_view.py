@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lfo_msgs_py import contract as C
+from lfo_msgs_py.episode import Episode
 
 
 @dataclass
@@ -33,7 +34,7 @@ class MonitorState:
     """Per-stamp join of scans, predictions, actual actions, beliefs and the expert's recorded distribution."""
 
     steps: dict[int, StepRecord] = field(default_factory=dict)
-    episodes: list[dict] = field(default_factory=list)
+    episodes: list[Episode] = field(default_factory=list)
     status: dict[str, str] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
@@ -126,7 +127,7 @@ def render(state: MonitorState, title: str = "lfo monitor"):
             belief_tbl.add_row(f"c{i}", "█" * int(round(30 * p)) + f" {p:.2f}")
     else:
         belief_tbl.add_row("(no hidden state)", "")
-    ep = state.episodes[-1].get("id", "") if state.episodes else ""
+    ep = state.episodes[-1].id if state.episodes else ""
     head = (f"episode {ep}   steps {st['steps']}   accuracy [bold]{st['accuracy']:.1f}%[/]   "
             f"oracle {st['oracle_accuracy']:.1f}%   latency p50 {st['latency_p50_us']:.0f} µs "
             f"p99 {st['latency_p99_us']:.0f} µs")

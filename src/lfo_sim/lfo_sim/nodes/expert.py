@@ -15,6 +15,7 @@ description waits (bounded) until the description does.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from collections import deque
 from typing import Sequence
@@ -23,6 +24,7 @@ from rclpy.node import Node
 
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
+from lfo_msgs_py.episode import Episode
 from lfo_msgs_py.node_support import (
     EXIT_OK,
     Param,
@@ -79,8 +81,8 @@ class ExpertNode(Node):
         self.pub_state = self.create_publisher(String, C.TOPIC_EXPERT_STATE, qos_profile(C.TOPIC_EXPERT_STATE))
         self.create_subscription(String, C.TOPIC_EPISODE, self._on_episode, qos_profile(C.TOPIC_EPISODE))
         self.create_subscription(LaserScan, C.TOPIC_SCAN, self._on_scan, qos_profile(C.TOPIC_SCAN))
-        self.episodes: dict[int, dict] = {}  # start stamp -> description
-        self.current: dict | None = None
+        self.episodes: dict[int, Episode] = {}  # start stamp -> description
+        self.current: Episode | None = None
         self.world: World | None = None
         self.next_t = 0
         self.pending: deque = deque()
@@ -92,14 +94,13 @@ class ExpertNode(Node):
     # --- episodes ------------------------------------------------------------------------------------------
     def _on_episode(self, msg) -> None:
         try:
-            desc = codecs.decode_json(msg)
-            start = int(desc["start_stamp_ns"])
-            int(desc["steps"]), float(desc["step_period"]), parse_map(desc["map_text"], desc.get("map", "?"))
-        except (codecs.CodecError, KeyError, TypeError, ValueError, MapError) as exc:
+            desc = codecs.decode_episode(msg)
+            parse_map(desc.map_text, desc.map or "?")
+        except (codecs.CodecError, MapError) as exc:
             self.counts["bad_episode"] += 1
             self.get_logger().error(f"ignoring a malformed episode description: {exc}")
             return
-        self.episodes[start] = desc
+        self.episodes[desc.start_stamp_ns] = desc
         pending, self.pending = self.pending, deque()
         for scan in pending:
             self._on_scan(scan)
@@ -117,21 +118,18 @@ class ExpertNode(Node):
             for scan in pending:
                 self._on_scan(scan)
 
-    def _episode_of(self, stamp: int) -> dict | None:
-        for start, desc in self.episodes.items():
-            period_ns = float(desc["step_period"]) * codecs.NS
-            if start <= stamp < start + int(desc["steps"]) * period_ns - period_ns / 2 + 1:
-                return desc
-        return None
+    def _episode_of(self, stamp: int) -> Episode | None:
+        return next((desc for desc in self.episodes.values() if desc.holds(stamp)), None)
 
-    def _begin(self, desc: dict) -> None:
-        spec = parse_map(desc["map_text"], desc.get("map", "?"))
-        spec = _with_start(spec, desc.get("start"))
+    def _begin(self, desc: Episode) -> None:
+        spec = parse_map(desc.map_text, desc.map or "?")
+        if desc.start is not None:
+            spec = dataclasses.replace(spec, start=(desc.start[0], desc.start[1]))
         self.world = World(spec)
         self.world.reset()
-        self.expert.reset(spec, int(desc.get("index", 0)))
+        self.expert.reset(spec, desc.index)
         self.current, self.next_t = desc, 0
-        self.get_logger().info(f"episode {desc.get('id')}: {self.expert.name} on {spec.name}")
+        self.get_logger().info(f"episode {desc.id}: {self.expert.name} on {spec.name}")
 
     # --- steps ---------------------------------------------------------------------------------------------
     def _on_scan(self, msg) -> None:
@@ -149,7 +147,7 @@ class ExpertNode(Node):
             return
         if desc is not self.current:
             self._begin(desc)
-        t = round((stamp - int(desc["start_stamp_ns"])) / (float(desc["step_period"]) * codecs.NS))
+        t = desc.step_of(stamp)
         if t < self.next_t:
             self.counts["late"] += 1
             self.get_logger().warning(f"ignoring a repeated or late scan of step {t} (next is {self.next_t})")
@@ -169,21 +167,13 @@ class ExpertNode(Node):
         state = self.expert.state()  # the state the distribution is drawn from (before the update)
         action, probs = self.expert.act(obs)
         self.pub_state.publish(codecs.encode_json({
-            "stamp_ns": stamp, "step": t, "episode": desc.get("id"), "expert": self.expert.name,
+            "stamp_ns": stamp, "step": t, "episode": desc.id, "expert": self.expert.name,
             "state": state, "probs": [float(p) for p in probs], "action": int(action),
         }))
         self.pub_cmd.publish(codecs.encode_action(action, stamp))
         self.world.step(action)
         self.next_t = t + 1
         self.counts["steps"] += 1
-
-
-def _with_start(spec, start):
-    import dataclasses
-
-    if start is None:
-        return spec
-    return dataclasses.replace(spec, start=(int(start[0]), int(start[1])))
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -25,6 +25,7 @@ from rclpy.node import Node
 
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
+from lfo_msgs_py.message_types import load_message_type
 from lfo_msgs_py.node_support import (
     EXIT_ERROR,
     EXIT_OK,
@@ -83,12 +84,12 @@ class SimulatorNode(Node):
             )
         except (MapError, ValueError, OSError) as exc:
             raise ParameterError(f"parameter 'map': {exc}") from None
-        self.pub_clock = self._pub(C.TOPIC_CLOCK, "rosgraph_msgs.msg", "Clock")
-        self.pub_scan = self._pub(C.TOPIC_SCAN, "sensor_msgs.msg", "LaserScan")
-        self.pub_pose = self._pub(C.TOPIC_POSE, "geometry_msgs.msg", "PoseStamped")
-        self.pub_map = self._pub(C.TOPIC_MAP, "nav_msgs.msg", "OccupancyGrid")
-        self.pub_dirt = self._pub(C.TOPIC_DIRT, "visualization_msgs.msg", "MarkerArray")
-        self.pub_episode = self._pub(C.TOPIC_EPISODE, "std_msgs.msg", "String")
+        self.pub_clock = self._pub(C.TOPIC_CLOCK)
+        self.pub_scan = self._pub(C.TOPIC_SCAN)
+        self.pub_pose = self._pub(C.TOPIC_POSE)
+        self.pub_map = self._pub(C.TOPIC_MAP)
+        self.pub_dirt = self._pub(C.TOPIC_DIRT)
+        self.pub_episode = self._pub(C.TOPIC_EPISODE)
         from geometry_msgs.msg import TwistStamped
 
         self.sub_cmd = self.create_subscription(
@@ -101,9 +102,9 @@ class SimulatorNode(Node):
         self.counts = {"steps": 0, "timeouts": 0, "stale": 0, "duplicates": 0}
         self.summaries: list[dict] = []
 
-    def _pub(self, topic: str, module: str, name: str):
-        msg_type = getattr(__import__(module, fromlist=[name]), name)
-        return self.create_publisher(msg_type, topic, qos_profile(topic))
+    def _pub(self, topic: str):
+        """A publisher of a contract topic, with the contract's type and QoS."""
+        return self.create_publisher(load_message_type(C.topic(topic).type), topic, qos_profile(topic))
 
     # --- subscriptions -------------------------------------------------------------------------------------
     def _on_cmd(self, msg) -> None:
@@ -184,8 +185,8 @@ class SimulatorNode(Node):
             codecs.encode_occupancy(plan.spec.width, plan.spec.height, world.occupied_rows_bottom_up(), stamp0)
         )
         self.pub_dirt.publish(codecs.encode_dirt_markers(sorted(world.dirt), stamp0))
-        self.pub_episode.publish(codecs.encode_json(plan.description))
-        self.get_logger().info(f"episode {plan.index}: {plan.description['id']} ({plan.steps} steps)")
+        self.pub_episode.publish(codecs.encode_episode(plan.description))
+        self.get_logger().info(f"episode {plan.index}: {plan.description.id} ({plan.steps} steps)")
         consecutive = 0
         path = [world.position]
         half = plan.spec.vacuum_size / 2.0
@@ -223,7 +224,7 @@ class SimulatorNode(Node):
                 self.stop.wait(max(0.0, tick - time.monotonic()))
         # One last clock tick closes the episode's time span for recorders and players.
         self.pub_clock.publish(_clock(plan.stamp_ns(plan.steps)))
-        summary = {"episode": plan.description["id"], "map": plan.spec.name,
+        summary = {"episode": plan.description.id, "map": plan.spec.name,
                    **summarize(plan.spec, path).to_dict(),
                    "steps_per_s": round(plan.steps / max(time.monotonic() - started, 1e-9), 1)}
         self.summaries.append(summary)
