@@ -14,12 +14,11 @@ from lfo_learner.bag.errors import (
     BagFormatError,
     MissingTopicError,
     SchemaMismatchError,
-    StampOrderError,
-    UnpairedStepsError,
 )
 from lfo_learner.bag.reader import BagReader
 from lfo_learner.bag.writer import BagWriter
 from lfo_learner.data.dataset import bag_paths, load_traces, write_bag
+from lfo_learner.data.errors import StampOrderError, UnpairedStepsError
 from lfo_learner.data.spec import default_spec
 from lfo_msgs_py import contract as C
 

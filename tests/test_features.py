@@ -13,10 +13,10 @@ import yaml
 from rosbags.typesys.base import Nodetype
 from test_bag_writer import TS, random_message, serialize
 
-from lfo_learner.bag.errors import FeatureSpecError, UnknownFeatureError
 from lfo_learner.bag.msgdefs import compile_field_reader, typestore_for
 from lfo_learner.bag.writer import BagWriter
 from lfo_learner.data.dataset import load_traces
+from lfo_learner.data.errors import FeatureSpecError, UnknownFeatureError
 from lfo_learner.data.spec import SPEC_DIR, FeatureSpec, FieldPath, default_spec, planar_actions
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C

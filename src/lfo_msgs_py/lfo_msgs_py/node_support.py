@@ -121,14 +121,19 @@ def declare_all(node: Any, params: Sequence[Param]) -> dict[str, Any]:
     return values
 
 
-def wants_help(args: Sequence[str] | None) -> bool:
-    """True if the command line asks for ``--help``/``-h`` outside the ``--ros-args`` section."""
+def has_flag(args: Sequence[str] | None, *flags: str) -> bool:
+    """True if the command line has one of ``flags`` outside the ``--ros-args`` section."""
     import sys
 
     argv = list(sys.argv[1:] if args is None else args)
     if "--ros-args" in argv:
         argv = argv[: argv.index("--ros-args")]
-    return any(a in ("-h", "--help") for a in argv)
+    return any(a in flags for a in argv)
+
+
+def wants_help(args: Sequence[str] | None) -> bool:
+    """True if the command line asks for ``--help``/``-h`` outside the ``--ros-args`` section."""
+    return has_flag(args, "-h", "--help")
 
 
 def print_help(executable: str, summary: str, params: Sequence[Param]) -> None:
@@ -204,3 +209,44 @@ def run_node(executable: str, summary: str, params: Sequence[Param], args: Seque
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+class BackgroundNode:
+    """An rclpy node in a context of its own, spun by a background thread, for a process that is not a node.
+
+    Why: ``lfo demo`` watches its own run (a monitor) and ``lfo bench latency`` drives the node it measures,
+    both from inside an ordinary command. A private context keeps their rclpy state apart from anything else
+    in the process, and ``close()`` stops the thread before shutting the context down (in that order, so the
+    executor never spins a destroyed node). ``on_spin`` runs after every spin step, in the spin thread.
+    """
+
+    def __init__(self, make_node: Any, period: float = 0.01, on_spin: Any = None) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = make_node(self.context)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._period = period
+        self._on_spin = on_spin
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self._executor.spin_once(timeout_sec=self._period)
+            if self._on_spin is not None:
+                self._on_spin()
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop.set()
+        self._thread.join(5)
+        self._executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)

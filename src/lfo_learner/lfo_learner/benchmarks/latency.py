@@ -43,35 +43,23 @@ class _Driver:
     """In-process rclpy node publishing scans/actions and timing prediction receipts."""
 
     def __init__(self) -> None:
-        import rclpy
         from geometry_msgs.msg import TwistStamped
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from sensor_msgs.msg import LaserScan
 
         from lfo_msgs_py import contract as C
+        from lfo_msgs_py.node_support import BackgroundNode
         from lfo_msgs_py.qos import qos_profile
 
-        self.ctx = Context()
-        rclpy.init(context=self.ctx)
-        self.node = Node("latency_driver", context=self.ctx)
+        self.received: dict[int, float] = {}
+        self.cond = threading.Condition()
+        self._bg = BackgroundNode(lambda ctx: Node("latency_driver", context=ctx), period=0.01)
+        self.node = self._bg.node
         self.pub_scan = self.node.create_publisher(LaserScan, C.TOPIC_SCAN, qos_profile(C.TOPIC_SCAN))
         self.pub_cmd = self.node.create_publisher(TwistStamped, C.TOPIC_CMD_VEL, qos_profile(C.TOPIC_CMD_VEL))
         self.sub = self.node.create_subscription(TwistStamped, C.TOPIC_PREDICTED_CMD_VEL, self._on_pred,
                                                  qos_profile(C.TOPIC_PREDICTED_CMD_VEL))
-        self.received: dict[int, float] = {}
-        self.cond = threading.Condition()
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
         self.rng = np.random.default_rng(0)
-
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.01)
 
     def _on_pred(self, msg) -> None:
         from lfo_msgs_py.codecs import stamp_to_ns
@@ -136,13 +124,7 @@ class _Driver:
         return False
 
     def close(self) -> None:
-        import rclpy
-
-        self._stop.set()
-        self.thread.join(5)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.ctx)
+        self._bg.close()
 
 
 def run(pings: int = 1000, rates: tuple[float, ...] = (250, 500, 1000, 2000, 4000), domain: int | None = None,

@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 PAPER_EXPERTS = ("rnd", "str", "zz", "seq", "exp")
-PAPER_MAPS = ("8x8", "8x8-2", "8x8-3", "8x8-4", "8x8-5", "32x32", "32x32-2")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("--out", default="bags", help="output directory (default bags/)")
     r.add_argument("--experts", default=",".join(PAPER_EXPERTS))
-    r.add_argument("--maps", default=",".join(PAPER_MAPS))
+    r.add_argument("--maps", default=None, help="comma-separated maps (default: the simulator's built-in seven)")
     r.add_argument("--steps", type=int, default=1000)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--force", action="store_true", help="replace existing bags of the same names")
@@ -35,12 +34,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def record(args: argparse.Namespace) -> int:
     from lfo_learner.tools.processes import ros_env
-    from lfo_learner.tools.sessions import run_session
+    from lfo_learner.tools.sessions import builtin_maps, run_session
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     experts = [e.strip().lower() for e in args.experts.split(",") if e.strip()]
-    maps = [m.strip() for m in args.maps.split(",") if m.strip()]
+    maps = [m.strip() for m in args.maps.split(",") if m.strip()] if args.maps else builtin_maps()
     names = [out / f"{e}-{m}-{args.seed}.mcap" for e in experts for m in maps]
     existing = [p for p in names if p.exists()]
     if existing and not args.force:

@@ -17,11 +17,8 @@ import json
 import random
 import shutil
 import sys
-import threading
 import time
 from pathlib import Path
-
-MAPS = ("8x8", "8x8-2", "8x8-3", "8x8-4", "8x8-5", "32x32", "32x32-2")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,10 +40,11 @@ def _say(msg: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lfo_learner.tools.processes import ros_env, shm_orphans, shm_segments
-    from lfo_learner.tools.sessions import run_session
+    from lfo_learner.tools.sessions import builtin_maps, run_session
 
-    if args.test_map not in MAPS:
-        print(f"lfo demo: --test-map must be one of {', '.join(MAPS)}", file=sys.stderr)
+    maps = builtin_maps()
+    if args.test_map not in maps:
+        print(f"lfo demo: --test-map must be one of {', '.join(maps)}", file=sys.stderr)
         return 2
     expert = args.expert.lower()
     out = Path(args.out)
@@ -56,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     domain = args.domain_id if args.domain_id is not None else random.SystemRandom().randint(100, 232)
     env = ros_env(domain_id=domain, log_dir=out / "logs" / "roslog")
     shm_before = shm_segments()
-    train_maps = [m for m in MAPS if m != args.test_map]
+    train_maps = [m for m in maps if m != args.test_map]
     t_start = time.monotonic()
     _say(f"ROS_DOMAIN_ID={domain}; expert {expert}; training maps {', '.join(train_maps)}; "
          f"held-out map {args.test_map}; output in {out}/")
@@ -155,33 +153,23 @@ class _LiveMonitor:
     def __init__(self, env: dict, every: int) -> None:
         import os
 
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
         from lfo_learner.nodes.monitor import MonitorNode
+        from lfo_msgs_py.node_support import BackgroundNode
 
         for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR"):
             os.environ[k] = env[k]
-        self.ctx = Context()
-        rclpy.init(context=self.ctx)
-        self.node = MonitorNode(name="demo_monitor", context=self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
         self.every = every
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
+        self._shown = 0
+        self._bg = BackgroundNode(lambda ctx: MonitorNode(name="demo_monitor", context=ctx), period=0.05,
+                                  on_spin=self._report)
+        self.node = self._bg.node
 
-    def _spin(self) -> None:
-        shown = 0
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-            st = self.node.state.stats()
-            if st["steps"] >= shown + self.every:
-                shown = st["steps"] - st["steps"] % self.every
-                print(f"       live: step {st['steps']:>5}  accuracy {st['accuracy']:5.1f}%  "
-                      f"oracle {st['oracle_accuracy']:5.1f}%", flush=True)
+    def _report(self) -> None:
+        st = self.node.state.stats()
+        if st["steps"] >= self._shown + self.every:
+            self._shown = st["steps"] - st["steps"] % self.every
+            print(f"       live: step {st['steps']:>5}  accuracy {st['accuracy']:5.1f}%  "
+                  f"oracle {st['oracle_accuracy']:5.1f}%", flush=True)
 
     def wait_steps(self, n: int, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -189,14 +177,8 @@ class _LiveMonitor:
             time.sleep(0.05)
 
     def close(self) -> dict:
-        import rclpy
-
-        self._stop.set()
-        self.thread.join(5)
+        self._bg.close()
         st = self.node.state.stats()
         belief, actual, predicted = self.node.state.arrays()
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.ctx)
         return {**st, "belief": belief, "actual": actual, "predicted": predicted,
                 "learner_status": dict(self.node.state.status)}

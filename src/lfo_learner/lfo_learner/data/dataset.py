@@ -32,11 +32,10 @@ from lfo_learner.bag.errors import (
     BagFormatError,
     MissingTopicError,
     SchemaMismatchError,
-    StampOrderError,
-    UnpairedStepsError,
 )
 from lfo_learner.bag.msgdefs import normalize_type, typestore_for
 from lfo_learner.bag.reader import BagReader, decode_string_cdr, merge_episodes
+from lfo_learner.data.errors import DataError, StampOrderError, UnpairedStepsError
 from lfo_learner.data.spec import FeatureSpec, default_spec
 from lfo_learner.data.traces import Trace
 from lfo_msgs_py.contract import ACTIONS
@@ -126,7 +125,7 @@ def load_bag(path: PathLike, spec: FeatureSpec, *, split_episodes: bool = True, 
                     expert_texts.append(decode_string_cdr(m.data))
                 elif m.topic == ep_topic:
                     episodes_msgs.append(_json(m.data, path, m.topic))
-            except BagError:
+            except (BagError, DataError):
                 raise
             except Exception as exc:  # struct.error, IndexError, rosbags' SerdeError on damaged CDR ...
                 raise BagFormatError(

@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from lfo_learner.bag.errors import FeatureSpecError, UnknownFeatureError
 from lfo_learner.bag.msgdefs import compile_field_reader, jazzy_typestore, normalize_type
+from lfo_learner.data.errors import FeatureSpecError, UnknownFeatureError
 from lfo_msgs_py.codecs import NS
 from lfo_msgs_py.contract import ACTION_DELTAS, ACTIONS, STAND
 

@@ -21,6 +21,18 @@ from typing import Mapping
 from lfo_learner.tools.processes import NodeProcess, node_command, stop_all
 
 
+def builtin_maps() -> list[str]:
+    """The simulator's built-in (the paper's seven) map names, asked of the simulator executable itself."""
+    import subprocess
+
+    exe = node_command("lfo_sim", "simulator")[0]
+    try:
+        out = subprocess.run([exe, "--list-maps"], capture_output=True, text=True, timeout=60, check=True).stdout
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise RuntimeError(f"cannot ask the simulator for its maps ({exe}): {exc}") from None
+    return [line.strip() for line in out.splitlines() if line.strip()]
+
+
 @dataclass
 class RunResult:
     """What one simulator session did."""

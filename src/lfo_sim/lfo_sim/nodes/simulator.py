@@ -33,12 +33,13 @@ from lfo_msgs_py.node_support import (
     ParameterError,
     StopFlag,
     declare_all,
+    has_flag,
     run_node,
     wait_acked,
 )
 from lfo_msgs_py.qos import qos_profile
 from lfo_sim.episode import summarize
-from lfo_sim.maps import MapError, map_names
+from lfo_sim.maps import MapError, builtin_map_names, map_names
 from lfo_sim.session import EpisodePlan, parse_map_list, plan_session
 from lfo_sim.world import World
 
@@ -239,7 +240,14 @@ def _clock(stamp_ns: int):
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """Entry point of ``ros2 run lfo_sim simulator`` and of the venv's ``simulator`` script."""
+    """Entry point of ``ros2 run lfo_sim simulator`` and of the venv's ``simulator`` script.
+
+    ``simulator --list-maps`` prints the built-in (the paper's) map names, one a line: how tools outside this
+    package (``lfo demo``, ``lfo dataset record``) learn them without importing the simulator.
+    """
+    if has_flag(args, "--list-maps"):
+        print("\n".join(builtin_map_names()))
+        return 0
     return run_node("simulator", SUMMARY + "\n\nmaps: " + ", ".join(map_names()), PARAMS, args, SimulatorNode,
                     body=lambda node, _stop: node.run())
 
