@@ -3,6 +3,10 @@
 Each run gets its own ROS_DOMAIN_ID, loopback-only discovery (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: unset,
 Fast DDS multicasts off the host) and a temporary ROS_LOG_DIR, set before anything imports rclpy so child
 processes inherit them. At the end the run must not have left Fast DDS shared-memory segments behind.
+
+The lfo packages are imported as installed (scripts/setup.sh, or a colcon install on PYTHONPATH), never from
+``src/`` put on ``sys.path``: the tests exercise what users run. Each package's pure unit tests live in its own
+``src/<pkg>/test/`` (run by ``colcon test`` too) and need none of this.
 """
 
 from __future__ import annotations
@@ -22,12 +26,6 @@ os.environ["ROS_LOG_DIR"] = _LOG_DIR
 os.environ["AMENT_PREFIX_PATH"] = sys.prefix
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(tempfile.gettempdir()) / "lfo-numba-cache"))
-
-REPO = Path(__file__).resolve().parent.parent
-for _pkg in ("lfo_msgs_py", "lfo_sim", "lfo_learner"):
-    _src = str(REPO / "src" / _pkg)
-    if _src not in sys.path:
-        sys.path.insert(0, _src)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -14,11 +14,20 @@ from pathlib import Path
 
 import pytest
 
+from lfo_msgs_py.contract import TOPICS
+
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("lfo_msgs_py", "lfo_sim", "lfo_learner")
 EXECUTABLES = {
     "lfo_sim": ("simulator", "expert"),
     "lfo_learner": ("recorder", "player", "learner", "lfo"),
+}
+#: Dependencies the import scan of tests/test_manifests.py cannot see (looked up at run time) or that are easy
+#: to forget; the scan checks the rest.
+EXTRA_EXEC_DEPENDS = {
+    "lfo_msgs_py": {"rcl_interfaces", "builtin_interfaces"},
+    "lfo_sim": {"nav_msgs", "visualization_msgs", "python3-numpy"},
+    "lfo_learner": {"lfo_sim", "std_srvs", "ament_index_python", "python3-numpy", "python3-yaml", "python3-sklearn"},
 }
 
 
@@ -35,6 +44,22 @@ def test_package_manifest_is_valid_format3_ament_python(pkg):
     assert "rclpy" in deps
     if pkg != "lfo_msgs_py":
         assert "lfo_msgs_py" in deps
+    assert {d.name for d in package.test_depends} >= {"python3-pytest"}  # colcon test runs src/<pkg>/test/
+    assert deps >= EXTRA_EXEC_DEPENDS[pkg]
+    if pkg in ("lfo_msgs_py", "lfo_learner"):  # defines the contract / records and replays all of it
+        assert deps >= {t.type.split("/")[0] for t in TOPICS.values()}
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_every_ros_exec_depend_is_an_installed_ros_package(pkg):
+    """What rosdep would resolve to a ROS package is found here the way ``ros2 run`` finds packages."""
+    from catkin_pkg.package import parse_package
+
+    index = Path(sys.prefix) / "share" / "ament_index" / "resource_index" / "packages"
+    ros_deps = {d.name for d in parse_package(str(REPO / "src" / pkg / "package.xml")).exec_depends
+                if not d.name.startswith("python3-")}
+    missing = sorted(d for d in ros_deps if not (index / d).is_file())
+    assert not missing, f"{pkg} depends on ROS packages not installed in {sys.prefix}: {missing}"
 
 
 @pytest.mark.parametrize("pkg", PACKAGES)
@@ -107,3 +132,24 @@ def test_colcon_built_node_starts_with_ros_args(colcon_install):
     assert "no-such-map" in proc.stderr and "8x8" in proc.stderr  # names the valid maps
     help_out = subprocess.run([str(exe), "--help"], env=env, capture_output=True, text=True, timeout=60)
     assert help_out.returncode == 0 and "step_period" in help_out.stdout
+
+
+def test_colcon_test_runs_the_package_test_dir(colcon_install):
+    """``colcon test`` of a package finds its ``test/`` dir and runs it with pytest (its dependencies from the
+    colcon install): real tests, all passing. colcon exits 0 on failing tests, so the JUnit file decides."""
+    import xml.etree.ElementTree as ET
+
+    base = colcon_install.parent
+    colcon = Path(sys.prefix) / "bin" / "colcon"
+    proc = subprocess.run(
+        [str(colcon), "--log-base", str(base / "log"), "test", "--base-paths", str(REPO / "src"),
+         "--build-base", str(base / "build"), "--install-base", str(colcon_install),
+         "--packages-select", "lfo_sim", "--event-handlers", "console_direct+"],
+        cwd=base, capture_output=True, text=True, timeout=300,
+    )
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    suite = ET.parse(base / "build" / "lfo_sim" / "pytest.xml").getroot()
+    suite = suite if suite.tag == "testsuite" else suite.find("testsuite")
+    assert int(suite.get("tests")) >= 50, out  # the world, map and expert unit tests, not a placeholder
+    assert (int(suite.get("failures")), int(suite.get("errors"))) == (0, 0), out

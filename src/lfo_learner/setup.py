@@ -13,7 +13,28 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
     ],
-    install_requires=["setuptools"],
+    # Python distributions only: the ROS packages (rclpy, the message packages, ...) are exec_depends in
+    # package.xml, found by rosdep or coming from the ros-jazzy-* wheels of requirements.txt; naming them here
+    # would break `pip check` and pkg_resources on a ROS install, where they have no distribution metadata.
+    # scripts/setup.sh installs with --no-deps (requirements.txt pins the versions), so this is metadata for
+    # pip users; tests/test_manifests.py checks it against the imports.
+    install_requires=[
+        "setuptools",
+        "lfo_msgs_py",
+        "lfo_sim",  # its simulator and expert executables (`lfo demo`), never imported
+        "numpy",
+        "PyYAML",
+        "scikit-learn",
+        "matplotlib",
+        "numba",
+        "mcap",
+        "zstandard",  # MCAP chunk compression (also a dependency of mcap)
+        "lz4",
+        "rosbags",
+        "rich",
+        "hmmlearn",  # `lfo bench em` compares against it
+    ],
+    extras_require={"test": ["pytest"], "gru": ["torch"]},  # "test": what colcon test runs with
     zip_safe=False,
     maintainer="lfo developers",
     maintainer_email="lfo@example.com",

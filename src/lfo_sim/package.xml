@@ -7,13 +7,16 @@
   <maintainer email="lfo@example.com">lfo developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every import of the package's modules has an entry here; tests/test_manifests.py checks it. -->
   <exec_depend>lfo_msgs_py</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
-  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <!-- The simulator publishes /lfo/map and /lfo/dirt, resolving their message classes from the contract's
+       type names at run time (no import statement names these two packages). -->
+  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 

@@ -1,0 +1,180 @@
+"""The recording session (``lfo_learner.bag.routing``): messages routed to one file per episode by stamp,
+under DDS-like cross-topic reordering, late messages, bounded buffers and name collisions; CDR stamps."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from bagutil import NS, TS, make_vacuum_traces, random_message, serialize
+
+from lfo_learner.bag.reader import BagReader
+from lfo_learner.bag.routing import RecordingSession, stamp_from_cdr
+from lfo_learner.data.dataset import load_traces, write_bag
+from lfo_learner.data.errors import UnpairedStepsError
+from lfo_msgs_py import contract as C
+
+
+def _episode_msg(ep: dict) -> bytes:
+    return serialize(TS.types["std_msgs/msg/String"](data=json.dumps(ep)), "std_msgs/msg/String")
+
+
+def _session_stream(n_eps: int = 3, steps: int = 20, period: float = 0.1, seed: int = 0):
+    """Messages of a simulated run as (topic, type, data, receive_ns), with DDS-like cross-topic reordering:
+    the first scan of episode k+1 arrives before its /lfo/episode message, the last cmd_vel of episode k after."""
+    traces = make_vacuum_traces(n_eps, steps, seed)
+    tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"lfo-src-{os.getpid()}-{seed}.mcap"
+    tmp.unlink(missing_ok=True)
+    write_bag(tmp, traces, step_period=period)
+    with BagReader(tmp) as r:
+        msgs = [(m.topic, m.type, m.data, m.log_time_ns) for m in r.messages()]
+    tmp.unlink()
+    grid = TS.types["nav_msgs/msg/OccupancyGrid"]
+    stream = []
+    recv = 0
+    ep_idx = -1
+    for topic, typ, data, _log in msgs:
+        if topic == C.TOPIC_EPISODE and ep_idx < 0:  # one latched map, published before the first episode
+            ep_idx += 1
+            start = json.loads(TS.deserialize_cdr(data, typ).data)["start_stamp_ns"]
+            # the map of the episode (latched), stamped with the episode start
+            hdr = TS.types["std_msgs/msg/Header"](
+                stamp=TS.types["builtin_interfaces/msg/Time"](sec=start // NS, nanosec=start % NS), frame_id="map"
+            )
+            m = random_message("nav_msgs/msg/OccupancyGrid", np.random.default_rng(ep_idx))
+            m = grid(header=hdr, info=m.info, data=np.zeros(4, dtype=np.int8))
+            stream.append([C.TOPIC_MAP, "nav_msgs/msg/OccupancyGrid", serialize(m, "nav_msgs/msg/OccupancyGrid")])
+        stream.append([topic, typ, data])
+    # reorder: each episode message (but the first) moves after the first scan of its episode, and the
+    # last cmd_vel of the previous episode moves after that episode message
+    keys = [float(i) for i in range(len(stream))]
+    ep_pos = [i for i, s in enumerate(stream) if s[0] == C.TOPIC_EPISODE]
+    for k in ep_pos[1:]:
+        j = next(i for i in range(k + 1, len(stream)) if stream[i][0] == C.TOPIC_SCAN)
+        c = max(i for i in range(k) if stream[i][0] == C.TOPIC_CMD_VEL)
+        keys[k], keys[c] = j + 0.5, j + 0.6
+    stream = [s for _k, s in sorted(zip(keys, stream), key=lambda ks: ks[0])]
+    for s in stream:
+        recv += 1000
+        s.append(recv)
+    return traces, [tuple(s) for s in stream]
+
+
+def _feed(session: RecordingSession, stream) -> None:
+    for topic, typ, data, recv in stream:
+        qos = C.TOPICS[topic].qos.to_rosbag2() if topic in C.TOPICS else None
+        session.on_message(topic, typ, qos, data, recv, recv - 7)
+
+
+def test_recording_routes_by_stamp_one_file_per_episode(tmp_path):
+    traces, stream = _session_stream()
+    session = RecordingSession(tmp_path, split="episode")
+    _feed(session, stream)
+    stats = session.close()
+    files = [Path(f) for f in stats["files"]]
+    assert [f.name for f in files] == ["zz-map0-0.mcap", "zz-map1-1.mcap", "zz-map0-2.mcap"]
+    assert stats["not_yet_written"] == {} and stats["pending"] == 0
+    assert stats["received"] == stats["written"]
+    assert stats["topics"][C.TOPIC_SCAN] == {"received": 60, "written": 60, "rewritten": 0}
+    assert stats["rewritten"][C.TOPIC_MAP] == 2  # the latched map repeated in files 2 and 3
+    for f, tr in zip(files, traces):
+        (got,) = load_traces(f)  # strict: every scan has its cmd_vel in the same file
+        assert (got.x == tr.x).all() and (got.y == tr.y).all() and got.meta["id"] == tr.meta["id"]
+        np.testing.assert_allclose(got.oracle_probs, tr.oracle_probs)
+        with BagReader(f) as r:
+            assert C.TOPIC_MAP in r.topics and r.topics[C.TOPIC_EPISODE].count == 1
+            assert [e["id"] for e in r.episodes] == [tr.meta["id"]]
+            m = next(r.messages([C.TOPIC_SCAN]))
+            assert m.publish_time_ns == m.log_time_ns - 7  # source time = publish time, receive = log time
+            assert r.topics[C.TOPIC_MAP].qos_profiles[0]["durability"] == "transient_local"
+
+
+def test_recording_session_split_and_name_collisions(tmp_path):
+    traces, stream = _session_stream(seed=1)
+    (tmp_path / "zz-map0-1.mcap").write_bytes(b"exists")
+    s = RecordingSession(tmp_path / "ep", split="episode", name_pattern="{expert}/{map}:{seed}")
+    _feed(s, stream)
+    names = [Path(f).name for f in s.close()["files"]]
+    assert names == ["zz_map0_1.mcap", "zz_map1_2.mcap", "zz_map0_3.mcap"]
+    s2 = RecordingSession(tmp_path / "ep", split="episode", name_pattern="{expert}/{map}:{seed}")
+    _feed(s2, stream[:5])
+    assert Path(s2.close()["files"][0]).name == "zz_map0_1-1.mcap"  # counter when the name exists
+
+    sess = RecordingSession(tmp_path / "sess", split="session", session_pattern="run-{start}.mcap")
+    _feed(sess, stream)
+    stats = sess.close()
+    (f,) = stats["files"]
+    assert Path(f).name.startswith("run-") and stats["received"] == stats["written"]
+    got = load_traces(f)
+    assert [len(t) for t in got] == [len(t) for t in traces]
+    assert all((a.x == b.x).all() and (a.y == b.y).all() for a, b in zip(got, traces))
+    with pytest.raises(ValueError):
+        RecordingSession(tmp_path, split="daily")
+
+
+def test_recording_buffer_is_bounded_and_close_writes_everything(tmp_path):
+    _traces, stream = _session_stream(n_eps=1, steps=30, seed=2)
+    no_episode = [s for s in stream if s[0] != C.TOPIC_EPISODE]
+    s = RecordingSession(tmp_path, split="episode", max_pending=10)
+    _feed(s, no_episode)  # stamps never get an episode: the buffer stays bounded
+    assert s.stats()["pending"] <= 10 and s.stats()["overflow"] > 0
+    stats = s.close()
+    assert stats["not_yet_written"] == {} and stats["unassigned"] <= 10
+    assert sum(stats["written"].values()) == len(no_episode)
+
+
+def test_recording_keeps_files_open_until_every_stream_has_passed_them(tmp_path):
+    """A cmd_vel arriving after the next episode began still lands in its own episode's file."""
+    traces, stream = _session_stream(seed=3)
+    s = RecordingSession(tmp_path, split="episode", max_open_files=1)
+    _feed(s, stream)
+    stats = s.close()
+    assert stats["late"] == 0
+    assert stats["received"] == stats["written"] and stats["not_yet_written"] == {}
+    for f, tr in zip(stats["files"], traces):
+        (got,) = load_traces(f)
+        assert (got.y == tr.y).all()
+
+
+def test_recording_absorbs_a_backlog_behind_the_announcements(tmp_path):
+    """Announcements (their own, quiet topic) overtake a long backlog of steps: nothing is misfiled."""
+    traces, stream = _session_stream(n_eps=4, steps=150, seed=4)
+    announcements = [m for m in stream if m[0] in (C.TOPIC_EPISODE, C.TOPIC_MAP)]
+    steps = [m for m in stream if m[0] not in (C.TOPIC_EPISODE, C.TOPIC_MAP)]
+    s = RecordingSession(tmp_path, split="episode", max_open_files=2)
+    _feed(s, announcements + steps)
+    stats = s.close()
+    assert stats["late"] == 0 and stats["received"] == stats["written"]
+    for f, tr in zip(stats["files"], traces):
+        (got,) = load_traces(f)
+        assert len(got) == len(tr) and (got.y == tr.y).all() and got.meta["id"] == tr.meta["id"]
+
+
+def test_recording_late_messages_go_to_an_open_file_and_are_counted(tmp_path):
+    """Truly late (its episode's file already closed, streams long past it): kept and counted."""
+    traces, stream = _session_stream(n_eps=3, steps=150, seed=5)
+    first_ep_cmd = next(i for i, m in enumerate(stream) if m[0] == C.TOPIC_CMD_VEL)
+    late = stream[first_ep_cmd]
+    s = RecordingSession(tmp_path, split="episode", max_open_files=1)
+    _feed(s, stream[:first_ep_cmd] + stream[first_ep_cmd + 1:] + [late])
+    stats = s.close()
+    assert stats["late"] == 1
+    assert stats["received"] == stats["written"] and stats["not_yet_written"] == {}
+    with pytest.raises(UnpairedStepsError):  # ... so episode 0's file misses that action
+        load_traces(stats["files"][0])
+
+
+def test_stamp_from_cdr_reads_both_endiannesses():
+    hdr = TS.types["std_msgs/msg/Header"](
+        stamp=TS.types["builtin_interfaces/msg/Time"](sec=12, nanosec=34), frame_id="f"
+    )
+    pose = TS.types["geometry_msgs/msg/PoseStamped"](
+        header=hdr, pose=random_message("geometry_msgs/msg/Pose", np.random.default_rng(0))
+    )
+    for little in (True, False):
+        data = bytes(TS.serialize_cdr(pose, "geometry_msgs/msg/PoseStamped", little_endian=little))
+        assert stamp_from_cdr(data) == 12 * NS + 34
+    assert stamp_from_cdr(b"\x00\x01") is None
