@@ -20,7 +20,8 @@ PAPER_MAPS = {  # name: (width, height, vacuum_size, dirt count)
     "32x32": (32, 32, 2, 7),
     "32x32-2": (32, 32, 2, 7),
 }
-XML_DIR = Path("/work/shared/reference/maps")
+#: The authors' maps, in the shared folder beside the repository (``../shared/reference/maps`` from its root).
+XML_DIR = Path(__file__).resolve().parents[3].parent / "shared" / "reference" / "maps"
 
 SMALL = """\
 name: small
@@ -59,7 +60,8 @@ def _xml_cells(obj) -> list[tuple[int, int]]:
     return [(int(cx - sx / 2) + i, int(cy - sy / 2) + j) for i in range(sx) for j in range(sy)]
 
 
-@pytest.mark.skipif(not XML_DIR.is_dir(), reason="authors' XML maps not present")
+@pytest.mark.skipif(not XML_DIR.is_dir() and not os.environ.get("CI"),
+                    reason="authors' XML maps not present (../shared/reference/maps); required in CI")
 @pytest.mark.parametrize("name", list(PAPER_MAPS))
 def test_paper_maps_match_authors_xml(name):
     """Independent re-reading of the XML (centre/size, y down) against our y-up cells."""
