@@ -8,7 +8,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "tests"]),
-    package_data={"lfo_sim": ["maps/*.txt"], "lfo_sim.diffdrive": ["rooms/*.txt"]},  # built-in maps and rooms
+    package_data={"lfo_sim": ["maps/*.txt"], "lfo_sim.diffdrive": ["rooms/*.txt", "README.md"]},  # built-in maps and rooms
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -31,5 +31,7 @@ setup(
             'simulator = lfo_sim.nodes.simulator:main',
             'expert = lfo_sim.nodes.expert:main'
         ],
+        # closed-loop worlds the learner finds without importing the simulator (lfo experiment closed-loop)
+        "lfo.worlds": ["grid = lfo_sim.closed_loop:GridEnv"],
     },
 )

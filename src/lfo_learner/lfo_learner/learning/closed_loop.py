@@ -1,0 +1,241 @@
+"""Closed loop: the learned model drives a world, and the expert's own run stands beside it.
+
+Pure Python (no rclpy). The world comes from a plug-in (entry-point group ``lfo.worlds``; lfo_sim registers
+``grid``), so the learner still never imports the simulator. The loop is the learner node's control mode
+without DDS: at each step the world's messages go through the feature spec (the same code the node uses),
+the model's filter predicts, the controller chooses an action, the filter is updated with the action that
+was *executed*, and the world steps. One DDS control run through the node gives the same steps (a test).
+
+Controllers (``policy``):
+
+* ``argmax``: the most likely action (ties: lowest index);
+* ``sample``: draw from the predicted distribution (seeded);
+* ``sharpen``: draw from the distribution raised to ``1 / temperature`` and renormalised (``temperature``
+  < 1 moves sampling toward argmax while keeping a way out of loops).
+
+Behaviour metrics (see :func:`drive`): ``agreement`` is the mean probability that the expert, its state
+updated with the learner's executed actions, gives the action the learner took; ``path_match_steps`` is, for
+a deterministic expert, the number of steps before the learned run first leaves the expert's own path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from lfo_learner.data.spec import FeatureSpec
+from lfo_learner.data.traces import Trace
+from lfo_learner.models.base import Model
+
+POLICIES: tuple[str, ...] = ("argmax", "sample", "sharpen")
+WORLD_GROUP = "lfo.worlds"
+
+
+class WorldNotFoundError(LookupError):
+    """No installed package provides a closed-loop world of that name."""
+
+
+def world_class(name: str) -> Any:
+    """The closed-loop environment class of a world (entry-point group ``lfo.worlds``)."""
+    from importlib.metadata import entry_points
+
+    eps = {ep.name: ep for ep in entry_points(group=WORLD_GROUP)}
+    if name not in eps:
+        known = ", ".join(sorted(eps)) or "none installed"
+        raise WorldNotFoundError(f"no closed-loop world {name!r} (worlds: {known})")
+    return eps[name].load()
+
+
+@dataclass
+class Controller:
+    """Chooses actions from the model's predicted distribution (see the module docstring)."""
+
+    policy: str = "argmax"
+    temperature: float = 0.5
+    seed: int = 0
+    rng: np.random.Generator = field(init=False)
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"unknown control policy {self.policy!r}; policies: {', '.join(POLICIES)}")
+        if not self.temperature > 0:
+            raise ValueError(f"temperature must be positive, got {self.temperature}")
+        self.rng = np.random.default_rng(self.seed)
+
+    def choose(self, probs: np.ndarray) -> int:
+        p = np.asarray(probs, dtype=float)
+        if self.policy == "argmax":
+            return int(np.argmax(p))
+        if self.policy == "sharpen":
+            logp = np.log(np.maximum(p, 1e-300)) / self.temperature
+            p = np.exp(logp - logp.max())
+        p = p / p.sum()
+        return int(min(np.searchsorted(np.cumsum(p), self.rng.random() * p.sum(), side="right"), len(p) - 1))
+
+
+@dataclass
+class Run:
+    """One closed-loop episode: what the learned model did, step by step, and the task metrics."""
+
+    actions: list[int]
+    probs: list[np.ndarray]
+    agreement_probs: list[float]
+    positions: list[Any]
+    task: dict[str, Any]
+    steps: int
+
+    @property
+    def agreement(self) -> float:
+        return float(np.mean(self.agreement_probs)) if self.agreement_probs else float("nan")
+
+
+def drive(model: Model, spec: FeatureSpec, env: Any, steps: int, controller: Controller,
+          on_step: Callable[[int, dict, np.ndarray, int], None] | None = None) -> Run:
+    """Let ``model`` drive ``env`` for ``steps`` steps (see the module docstring)."""
+    filt = model.make_filter()
+    filt.reset()
+    names = list(env.action_names)
+    to_env = [names.index(a) for a in spec.action_names]
+    actions: list[int] = []
+    probs_l: list[np.ndarray] = []
+    agree: list[float] = []
+    for t in range(int(steps)):
+        msgs = env.observe()
+        x = np.asarray(spec.features_from_msg(msgs[spec.perception_topic]), dtype=np.int64)
+        probs = np.asarray(filt.predict(x), dtype=float)
+        a = controller.choose(probs)
+        expert_p = env.expert_probs()
+        agree.append(float(expert_p[to_env[a]]))
+        if on_step is not None:
+            on_step(t, msgs, probs, a)
+        filt.update(a)
+        env.step_action(to_env[a])
+        actions.append(a)
+        probs_l.append(probs)
+    return Run(actions, probs_l, agree, list(env.positions), env.task_metrics(env.summary()), int(steps))
+
+
+def path_match_steps(learned_positions: Sequence[Any], expert_positions: Sequence[Any]) -> int:
+    """Steps before the learned path first differs from the expert's (both lists include the start)."""
+    n = min(len(learned_positions), len(expert_positions)) - 1
+    for t in range(n):
+        if tuple(learned_positions[t + 1]) != tuple(expert_positions[t + 1]):
+            return t
+    return max(n, 0)
+
+
+def expert_reference(env_cls: Any, map_name: Any, expert: str, steps: int, seed: int = 0) -> dict[str, Any]:
+    """The expert's own run on ``map_name``: task metrics, path, and whether the expert is deterministic."""
+    env = env_cls(map_name, expert, seed=seed)
+    rec = env.expert_run(steps)
+    positions = [tuple(p) for p in rec.positions.tolist()] + [tuple(rec.final_position)]
+    deterministic = bool(np.all(rec.probs.max(axis=1) >= 1.0 - 1e-12))
+    return {"task": env.task_metrics(rec.summary), "positions": positions, "deterministic": deterministic}
+
+
+def demonstration_traces(env_cls: Any, maps: Sequence[Any], expert: str, spec: FeatureSpec, steps: int,
+                         seed: int = 0) -> list[Trace]:
+    """Traces of the expert's own runs on ``maps``, read through the feature spec (development data)."""
+    traces = []
+    for k, m in enumerate(maps):
+        env = env_cls(m, expert, seed=seed)
+        xs, ys, ps = [], [], []
+        names = list(env.action_names)
+        from_env = [spec.action_names.index(n) for n in names]
+        cols = [names.index(n) for n in spec.action_names]
+        for _t in range(int(steps)):
+            msgs = env.observe()
+            xs.append(spec.features_from_msg(msgs[spec.perception_topic]))
+            a, p = env.expert_step()
+            ys.append(from_env[a])
+            ps.append(p[cols])
+        traces.append(Trace(np.asarray(xs, dtype=np.int64), np.asarray(ys, dtype=np.int64), spec.x_cards,
+                            spec.n_actions, feature_names=spec.feature_names, action_names=spec.action_names,
+                            oracle_probs=np.asarray(ps),
+                            meta={"map": getattr(m, "name", str(m)), "expert": expert, "id": f"dev-{k}"}))
+    return traces
+
+
+__all__ = ["POLICIES", "Controller", "Run", "WorldNotFoundError", "demonstration_traces", "drive",
+           "expert_reference", "path_match_steps", "world_class"]
+
+
+# --- the experiment -----------------------------------------------------------------------------------------
+@dataclass
+class ClosedLoopRow:
+    """One (expert, held-out map, policy, teach round) of ``lfo experiment closed-loop``."""
+
+    world: str
+    expert: str
+    map: str
+    policy: str
+    expert_run: dict[str, Any]
+    learned_run: dict[str, Any]
+    teach_round: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"world": self.world, "expert": self.expert, "map": self.map, "policy": self.policy,
+                "expert_run": self.expert_run, "learned_run": self.learned_run, "teach_round": self.teach_round}
+
+
+def run_fold(world: str, expert: str, test_map: str, train_traces: Sequence[Trace], spec: FeatureSpec,
+             steps: int, policies: Sequence[str], kind: str = "lfodbn", config: dict[str, Any] | None = None,
+             seed: int = 0, temperature: float = 0.5) -> list[ClosedLoopRow]:
+    """Train on ``train_traces``, drive ``test_map`` once per policy, and stand the expert's own run beside it."""
+    from lfo_learner.learning.training import train
+
+    env_cls = world_class(world)
+    model = train(list(train_traces), kind, config)
+    ref = expert_reference(env_cls, test_map, expert, steps, seed=seed)
+    rows = []
+    for policy in policies:
+        env = env_cls(test_map, expert, seed=seed)
+        run = drive(model, spec, env, steps, Controller(policy, temperature, seed))
+        learned = dict(run.task)
+        learned["agreement"] = run.agreement
+        learned["path_match_steps"] = (path_match_steps(run.positions, ref["positions"])
+                                       if ref["deterministic"] else None)
+        rows.append(ClosedLoopRow(world, expert, str(test_map), policy, dict(ref["task"]), learned))
+    return rows
+
+
+def _fold_job(args: tuple) -> list[dict[str, Any]]:
+    world, expert, test_map, train_traces, spec_dict, steps, policies, kind, config, seed, temperature = args
+    spec = FeatureSpec.from_dict(spec_dict)
+    rows = run_fold(world, expert, test_map, train_traces, spec, steps, policies, kind, config, seed, temperature)
+    return [r.to_dict() for r in rows]
+
+
+def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureSpec, *, world: str = "grid",
+                    steps: int = 1000, policies: Sequence[str] = ("sample",), kind: str = "lfodbn",
+                    config: dict[str, Any] | None = None, seed: int = 0, temperature: float = 0.5,
+                    workers: int | None = None, progress: Callable[[str, float], None] | None = None
+                    ) -> list[dict[str, Any]]:
+    """Leave-one-map-out closed loop per expert: every map is held out once (folds in parallel processes)."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = []
+    for expert, traces in traces_by_expert.items():
+        maps = [str(t.meta.get("map")) for t in traces]
+        for test_map in maps:
+            train_tr = [t for t, m in zip(traces, maps) if m != test_map]
+            jobs.append((world, expert, test_map, train_tr, spec.to_dict(), steps, tuple(policies), kind, config,
+                         seed, temperature))
+    n_workers = workers or min(len(jobs), os.cpu_count() or 1) or 1
+    rows: list[dict[str, Any]] = []
+    if n_workers <= 1:
+        for k, job in enumerate(jobs):
+            rows += _fold_job(job)
+            if progress:
+                progress(f"{job[1]} {job[2]}", (k + 1) / len(jobs))
+        return rows
+    with ProcessPoolExecutor(n_workers) as pool:
+        for k, out in enumerate(pool.map(_fold_job, jobs)):
+            rows += out
+            if progress:
+                progress(f"{jobs[k][1]} {jobs[k][2]}", (k + 1) / len(jobs))
+    return rows
