@@ -324,9 +324,20 @@ def test_gru_learns_repeat_last_action():
     assert evaluate(GRUModel(epochs=100).fit(train), test).accuracy > 80.0
 
 
+#: Makes ``import torch`` fail as if PyTorch were not installed. (Not ``sys.modules["torch"] = None``: scipy, which
+#: scikit-learn imports, reads ``sys.modules["torch"].Tensor`` whenever the key is present.)
+_NO_TORCH = (
+    "import sys\n"
+    "class _NoTorch:\n"
+    "    def find_spec(self, name, path=None, target=None):\n"
+    "        if name.split('.')[0] == 'torch':\n"
+    "            raise ModuleNotFoundError(\"No module named 'torch'\", name='torch')\n"
+    "sys.meta_path.insert(0, _NoTorch())\n"
+)
+
+
 def test_gru_module_imports_without_torch_and_says_how_to_install_it():
-    code = (
-        "import sys; sys.modules['torch'] = None\n"
+    code = _NO_TORCH + (
         "from lfo_learner.models.gru import GRUModel, gru_available\n"
         "from lfo_learner.errors import ModelUnavailableError\n"
         "from lfo_learner.data.traces import Trace\n"

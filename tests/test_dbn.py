@@ -67,6 +67,30 @@ def test_em_never_decreases_the_penalised_loglik(kind: str, prior: str, init: st
         assert m.data_loglik_history_[-1] == pytest.approx(m.score(traces), rel=1e-10)
 
 
+def _numpy_penalty(m: DBNModel, params: dict, tgroup: np.ndarray) -> float:
+    """The log prior part of J written out in numpy from the module docstring (an independent reference)."""
+    eps, a_e, a_t = float(m.pseudo_count), float(m.emit_prior), float(m.trans_prior)
+    pen = 0.0
+    if eps > 0:
+        pen += eps * float(np.log(params["start"]).sum() + np.log(params["emit"]).sum())
+        pen += eps * float(np.log(params["trans"]).sum())
+    if a_e > 0:
+        phi = params["phiE"][None]  # (1, A, K)
+        pen -= a_e * float(np.sum(phi * (np.log(phi) - np.log(params["emit"]))))
+    if a_t > 0:
+        phi = params["phiT"][tgroup]
+        pen -= a_t * float(np.sum(phi * (np.log(phi) - np.log(params["trans"]))))
+    return pen
+
+
+def _numpy_geo_mean(log_theta: np.ndarray, axis_ctx: int, axis_dist: int) -> np.ndarray:
+    """Normalised geometric mean over contexts (the phi-step), written out in numpy."""
+    mean = log_theta.mean(axis=axis_ctx)
+    dist_axis = axis_dist - 1 if axis_dist > axis_ctx else axis_dist
+    e = np.exp(mean - mean.max(axis=dist_axis, keepdims=True))
+    return e / e.sum(axis=dist_axis, keepdims=True)
+
+
 @pytest.mark.parametrize("kind", sorted(MODELS))
 def test_compiled_m_step_penalty_equals_the_numpy_definition(kind: str) -> None:
     _, traces = _data(kind, 4, 5, 60)
@@ -80,9 +104,30 @@ def test_compiled_m_step_penalty_equals_the_numpy_definition(kind: str) -> None:
         "phiE": m.emit_backoff_,
     }
     tgroup = m.trans_keys_ % m._n_fb
-    want = m._penalty(params, tgroup)
+    want = _numpy_penalty(m, params, tgroup)
     got = m.loglik_history_[-1] - m.data_loglik_history_[-1]
     assert got == pytest.approx(want, rel=1e-10)
+    # the penalty EM reports before its first M-step comes from the same kernel
+    assert m._penalty(params, tgroup) == pytest.approx(want, rel=1e-10)
+
+
+@pytest.mark.parametrize("kind", sorted(MODELS))
+def test_init_phi_step_equals_the_numpy_definition(kind: str) -> None:
+    """EM's starting point gets its back-off from the M-step's phi-step kernel: the normalised geometric mean."""
+    _, traces = _data(kind, 5, 5, 60)
+    m = MODELS[kind](n_states=3, n_iter=0, n_restarts=1).fit(traces)
+    tgroup = m.trans_keys_ % m._n_fb
+    params = {"emit": m.emit_table_, "trans": m.trans_table_, "phiE": np.zeros_like(m.emit_backoff_),
+              "phiT": np.zeros_like(m.trans_backoff_)}
+    m._phi_step(params, tgroup)
+    np.testing.assert_allclose(params["phiE"], _numpy_geo_mean(np.log(m.emit_table_), 0, 1), rtol=1e-12)
+    for g in range(m._n_fb):
+        sel = tgroup == g
+        if sel.any():
+            want = _numpy_geo_mean(np.log(m.trans_table_[sel]), 0, 2)
+            np.testing.assert_allclose(params["phiT"][g], want, rtol=1e-12)
+        else:  # a back-off group without contexts keeps its value
+            assert not params["phiT"][g].any()
 
 
 def test_theta_and_phi_steps_are_exact_block_maximisers() -> None:

@@ -134,6 +134,18 @@ def test_save_load_gives_identical_predictions(kind, tmp_path):
         assert sorted(n[:-4] for n in zf.namelist()) == sorted([META_KEY, *info["arrays"]])
 
 
+#: Makes ``import torch`` fail as if PyTorch were not installed. (Not ``sys.modules["torch"] = None``: scipy, which
+#: scikit-learn imports, reads ``sys.modules["torch"].Tensor`` whenever the key is present.)
+_NO_TORCH = (
+    "import sys\n"
+    "class _NoTorch:\n"
+    "    def find_spec(self, name, path=None, target=None):\n"
+    "        if name.split('.')[0] == 'torch':\n"
+    "            raise ModuleNotFoundError(\"No module named 'torch'\", name='torch')\n"
+    "sys.meta_path.insert(0, _NoTorch())\n"
+)
+
+
 def test_saved_gru_predicts_without_torch(tmp_path):
     _skip_unavailable("gru")
     model = make_model("gru", epochs=2, hidden=6).fit(TRAIN)
@@ -141,8 +153,7 @@ def test_saved_gru_predicts_without_torch(tmp_path):
     np.save(tmp_path / "x.npy", TEST.x)
     np.save(tmp_path / "y.npy", TEST.y)
     np.save(tmp_path / "expected.npy", model.predict_proba_trace(TEST))
-    code = (
-        "import sys; sys.modules['torch'] = None\n"
+    code = _NO_TORCH + (
         "import numpy as np\n"
         "from lfo_learner.models.io import load_model\n"
         "from lfo_learner.data.traces import Trace\n"

@@ -42,12 +42,19 @@ def _bag_files(spec: str) -> list[Path]:
 
 
 def table1(args: argparse.Namespace) -> int:
-    from lfo_learner.bag.errors import BagError
     from lfo_learner.data.dataset import load_traces
+    from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning.experiments import COLUMNS, PAPER_TABLE1, group_by_expert, markdown_table, run_table1
+    from lfo_learner.learning.training import SETTINGS
     from lfo_learner.models.gru import gru_available
     from lfo_learner.tools.progress import progress_bar
 
+    settings = [s.strip() for s in args.settings.split(",") if s.strip()]
+    unknown = [s for s in settings if s not in SETTINGS]
+    if unknown or not settings:
+        print(f"lfo experiment table1: unknown --settings {args.settings!r}; choose from {', '.join(SETTINGS)}",
+              file=sys.stderr)
+        return 2
     files = _bag_files(args.bags)
     if not files:
         print(f"lfo experiment table1: no bags in {args.bags} (record them: lfo dataset record)", file=sys.stderr)
@@ -55,14 +62,13 @@ def table1(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         traces = load_traces(files)
-    except BagError as exc:
+    except LfoLearnerError as exc:  # unreadable bags, and streams that do not make steps
         print(f"lfo experiment table1: {exc}", file=sys.stderr)
         return 2
     by_expert = group_by_expert(traces)
     columns = [c for c in COLUMNS if c != "GRU"]
     if not args.no_gru and gru_available():
         columns.append("GRU")
-    settings = [s.strip() for s in args.settings.split(",") if s.strip()]
     with progress_bar("table1", enabled=not args.json) as bar:
         tables, folds = run_table1(by_expert, settings=settings, columns=columns, seed=args.seed,
                                    workers=args.workers or None, progress=bar)

@@ -1,7 +1,8 @@
 """Train a model from bags and save it: the one code path behind ``lfo train`` and the learner node.
 
 Pure Python (no rclpy). ``DEFAULTS`` holds the configuration we recommend per model kind: ``lfo train``
-without model options uses it, and so does the **best** setting of ``lfo experiment table1``.
+without model options uses it, and so does the **best** setting of ``lfo experiment table1``. The **paper**
+setting of the EM models is :func:`lfo_learner.models.dbn.paper_config` (one definition, read here).
 """
 
 from __future__ import annotations
@@ -9,11 +10,11 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 from lfo_learner.data.spec import FeatureSpec, default_spec
 from lfo_learner.data.traces import Trace
-from lfo_learner.models.base import Model
+from lfo_learner.models.base import Model, Progress
 from lfo_learner.models.io import load_model, save_model
 from lfo_learner.models.registry import make_model
 
@@ -30,20 +31,23 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "gru": {},
 }
 
-#: The paper's setting for the EM models: |C| = 4, 20 iterations, one random start, plain ML CPTs.
-PAPER: dict[str, dict[str, Any]] = {
-    "lfodbn": {"n_states": 4, "n_iter": 20, "tol": 0.0, "n_restarts": 1, "emit_prior": 0.0, "trans_prior": 0.0,
-               "pseudo_count": 0.0, "init": "random", "unseen": "backoff"},
-    "iohmm": {"n_states": 4, "n_iter": 20, "tol": 0.0, "n_restarts": 1, "emit_prior": 0.0, "trans_prior": 0.0,
-              "pseudo_count": 0.0, "init": "random", "unseen": "backoff"},
-}
-
-Progress = Callable[[str, float], None]
+#: The settings :func:`model_config` knows.
+SETTINGS: tuple[str, ...] = ("best", "paper")
+#: Kinds whose paper setting differs from the best one: the EM models, whose paper setting is
+#: :func:`lfo_learner.models.dbn.paper_config` (|C| = 4, 20 iterations, one random start, plain ML CPTs).
+PAPER_KINDS: tuple[str, ...] = ("lfodbn", "iohmm")
 
 
 def model_config(kind: str, overrides: dict[str, Any] | None = None, setting: str = "best") -> dict[str, Any]:
     """The configuration of ``kind`` in a setting (``best`` or ``paper``), with explicit overrides on top."""
-    base = (PAPER if setting == "paper" else DEFAULTS).get(kind, DEFAULTS.get(kind, {}))
+    if setting not in SETTINGS:
+        raise ValueError(f"unknown setting {setting!r}; settings: {', '.join(SETTINGS)}")
+    if setting == "paper" and kind in PAPER_KINDS:
+        from lfo_learner.models.dbn import paper_config  # numba: imported only when an EM model is configured
+
+        base = paper_config()
+    else:
+        base = DEFAULTS.get(kind, {})
     cfg = dict(base)
     cfg.update({k: v for k, v in (overrides or {}).items() if v is not None})
     return cfg

@@ -63,28 +63,36 @@ of 7: five 8..16-cell maps with a 1x1 vacuum and two 20..32-cell maps with a 2x2
 expert, an expert seed per map), never on the evaluation maps: |C| = 16, 50 iterations, 3 restarts
 combined as a mixture; LfODBN alpha = 3 / 3 with the history init, IOHMM alpha = 10 / 10 with the random
 init, best restart (without Y_{t-1} in the transition the IOHMM needs more sharing). :func:`paper_config`
-gives the paper's setting.
+gives the paper's setting (the one definition: ``lfo train --setting paper`` and the paper setting of
+``lfo experiment table1`` read it too).
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
+from sklearn.base import clone
 
 from lfo_learner.data.traces import Trace, encode_x
 from lfo_learner.errors import ModelConfigError, TraceMismatchError
 from lfo_learner.models import inference as fb
-from lfo_learner.models.base import Filter, Model
-from lfo_learner.models.window import TraceModelMixin, check_positive_float, check_positive_int
+from lfo_learner.models.base import (
+    Filter,
+    Model,
+    Progress,
+    TraceModelMixin,
+    check_positive_float,
+    check_positive_int,
+)
+from lfo_learner.models.tables import lookup
 
 __all__ = ["DBNModel", "IOHMM", "DBNFilter", "paper_config"]
 
-Progress = Callable[[str, float], None] | None
-
-#: Hyper-parameters of the paper's runs (|C| = 4, 20 EM iterations, one start, plain ML CPTs).
+#: Hyper-parameters of the paper's runs (|C| = 4, 20 EM iterations, one start, plain ML CPTs), for LfODBN and
+#: IOHMM alike. ``combine`` is left at each class's default: with one restart there is nothing to combine.
 PAPER_CONFIG: dict[str, Any] = {
     "n_states": 4,
     "n_iter": 20,
@@ -95,12 +103,11 @@ PAPER_CONFIG: dict[str, Any] = {
     "pseudo_count": 0.0,
     "init": "random",
     "unseen": "backoff",
-    "combine": "best",
 }
 
 
 def paper_config() -> dict[str, Any]:
-    """Keyword arguments reproducing the paper's setting (for ``DBNModel(**paper_config())``)."""
+    """Keyword arguments reproducing the paper's setting (for ``DBNModel(**paper_config())`` or ``IOHMM``)."""
     return dict(PAPER_CONFIG)
 
 
@@ -141,15 +148,7 @@ def _normalize(a: np.ndarray, axis: int) -> np.ndarray:
     return a / a.sum(axis=axis, keepdims=True)
 
 
-def _geo_mean_dist(log_theta: np.ndarray, axis_ctx: int, axis_dist: int) -> np.ndarray:
-    """Normalised geometric mean over contexts: the exact phi-step (see the module docstring)."""
-    m = log_theta.mean(axis=axis_ctx)
-    dist_axis = axis_dist - 1 if axis_dist > axis_ctx else axis_dist
-    m = m - m.max(axis=dist_axis, keepdims=True)
-    return _normalize(np.exp(m), dist_axis)
-
-
-def _sub_progress(progress: Progress, lo: float, hi: float, prefix: str = "") -> Progress:
+def _sub_progress(progress: Progress | None, lo: float, hi: float, prefix: str = "") -> Progress | None:
     if progress is None:
         return None
     return lambda msg, frac: progress(prefix + msg, lo + (hi - lo) * float(min(max(frac, 0.0), 1.0)))
@@ -255,6 +254,7 @@ class DBNModel(TraceModelMixin, Model):
     """
 
     kind = "lfodbn"
+    _fitted_attributes = ("x_cards_", "n_actions_", "emit_table_")
 
     def __init__(
         self,
@@ -320,36 +320,12 @@ class DBNModel(TraceModelMixin, Model):
         if self.unseen not in ("nearest", "backoff"):
             raise ModelConfigError(f"unseen must be 'nearest' or 'backoff', got {self.unseen!r}")
 
-    def get_config(self) -> dict:
-        return {
-            "n_states": self.n_states if self.n_states == "auto" else int(self.n_states),
-            "action_feedback": bool(self.action_feedback),
-            "n_iter": int(self.n_iter),
-            "tol": float(self.tol),
-            "n_restarts": int(self.n_restarts),
-            "random_state": int(self.random_state),
-            "emit_prior": float(self.emit_prior),
-            "trans_prior": float(self.trans_prior),
-            "pseudo_count": float(self.pseudo_count),
-            "init": str(self.init),
-            "history_depths": [int(d) for d in self.history_depths],
-            "unseen": str(self.unseen),
-            "state_candidates": [int(c) for c in self.state_candidates],
-            "init_modes": int(self.init_modes),
-            "combine": str(self.combine),
-        }
-
-    def _clone(self, **changes: Any) -> DBNModel:
-        cfg = self.get_config()
-        cfg.update(changes)
-        return type(self)(**cfg)
-
     @property
     def _n_fb(self) -> int:
         return int(self.n_actions_) if self.action_feedback else 1
 
     # --- fit -----------------------------------------------------------------------------------------------
-    def fit(self, traces: Sequence[Trace], progress: Progress = None) -> DBNModel:
+    def fit(self, traces: Sequence[Trace], progress: Progress | None = None) -> DBNModel:
         t0 = time.perf_counter()
         self._validate()
         traces = list(traces)
@@ -381,7 +357,7 @@ class DBNModel(TraceModelMixin, Model):
             progress(f"done: |C|={self.n_states_}, loglik/step {self.data_loglik_history_[-1] / data.n_steps:.4f}", 1.0)
         return self
 
-    def _select_n_states(self, traces: list[Trace], progress: Progress) -> int:
+    def _select_n_states(self, traces: list[Trace], progress: Progress | None) -> int:
         """|C| with the best held-out log-likelihood per step (ties: the smaller |C|)."""
         rng = np.random.default_rng([int(self.random_state), 1])
         if len(traces) >= 2:
@@ -398,7 +374,7 @@ class DBNModel(TraceModelMixin, Model):
         best_k, best_score = cands[0], -np.inf
         for n, k in enumerate(cands):
             sub = _sub_progress(progress, n / len(cands), (n + 1) / len(cands), f"|C|={k}: ")
-            m = self._clone(n_states=k).fit(train, progress=sub)
+            m = clone(self).set_params(n_states=k).fit(train, progress=sub)
             score = m.score(held) / n_held
             self.state_scores_[k] = float(score)
             if score > best_score + 1e-9:
@@ -414,7 +390,7 @@ class DBNModel(TraceModelMixin, Model):
         ekeys, einv = np.unique(data.ekey, return_inverse=True)
         return tkeys, tctx, ekeys, einv.reshape(-1).astype(np.int64)
 
-    def _fit_em(self, data: _Data, K: int, progress: Progress) -> None:
+    def _fit_em(self, data: _Data, K: int, progress: Progress | None) -> None:
         A, G = int(self.n_actions_), self._n_fb
         tkeys, tctx, ekeys, ectx = self._contexts(data)
         tgroup = (tkeys % G).astype(np.int64)
@@ -495,17 +471,14 @@ class DBNModel(TraceModelMixin, Model):
         self._phi_step(params, tgroup)
         return params
 
-    def _phi_step(self, params: dict[str, np.ndarray], tgroup: np.ndarray) -> None:
-        """phi = normalised geometric mean of the context tables (exact maximiser of J given theta)."""
-        with np.errstate(divide="ignore"):
-            log_e = np.log(params["emit"])
-            log_t = np.log(params["trans"])
-        if len(log_e):
-            params["phiE"] = _geo_mean_dist(np.maximum(log_e, -700.0), axis_ctx=0, axis_dist=1)
-        for g in range(params["phiT"].shape[0]):
-            sel = tgroup == g
-            if sel.any():
-                params["phiT"][g] = _geo_mean_dist(np.maximum(log_t[sel], -700.0), axis_ctx=0, axis_dist=2)
+    @staticmethod
+    def _phi_step(params: dict[str, np.ndarray], tgroup: np.ndarray) -> None:
+        """phi = normalised geometric mean of the context tables (exact maximiser of J given theta), by the
+        M-step's own kernel. Emission tables are passed as (context, state, action), as in :meth:`_m_step`."""
+        n_e = len(params["emit"])
+        phi_e = fb.phi_step(params["emit"].transpose(0, 2, 1), np.zeros(n_e, dtype=np.int64), params["phiE"].T[None])
+        params["phiE"] = np.ascontiguousarray(phi_e[0].T)
+        params["phiT"] = fb.phi_step(params["trans"], tgroup, params["phiT"])
 
     def _m_step(
         self, params: dict[str, np.ndarray], cs: np.ndarray, ct: np.ndarray, ce: np.ndarray, tgroup: np.ndarray
@@ -527,24 +500,16 @@ class DBNModel(TraceModelMixin, Model):
         return pen + pe + pt
 
     def _penalty(self, params: dict[str, np.ndarray], tgroup: np.ndarray) -> float:
-        """log prior part of J (see the module docstring); 0 for plain ML."""
+        """log prior part of J (see the module docstring), by the kernel the M-step uses; 0 for plain ML."""
         eps, a_e, a_t = float(self.pseudo_count), float(self.emit_prior), float(self.trans_prior)
-        pen = 0.0
-        if eps > 0:
-            pen += eps * float(np.log(params["start"]).sum() + np.log(params["emit"]).sum())
-            pen += eps * float(np.log(params["trans"]).sum())
-        if a_e > 0:
-            phi = params["phiE"][None]  # (1, A, K)
-            pen -= a_e * float(np.sum(phi * (np.log(phi) - np.log(params["emit"]))))
-        if a_t > 0:
-            phi = params["phiT"][tgroup]
-            pen -= a_t * float(np.sum(phi * (np.log(phi) - np.log(params["trans"]))))
-        return pen
+        pen = eps * float(np.log(params["start"]).sum()) if eps > 0 else 0.0
+        n_e = len(params["emit"])
+        pen += fb.log_prior(
+            params["emit"].transpose(0, 2, 1), np.zeros(n_e, dtype=np.int64), params["phiE"].T[None], a_e, eps
+        )
+        return pen + fb.log_prior(params["trans"], tgroup, params["phiT"], a_t, eps)
 
     # --- inference on new traces -----------------------------------------------------------------------------
-    def _is_fitted(self) -> bool:
-        return hasattr(self, "emit_table_")
-
     def _tables_for(self, data: _Data) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per-step context tables for arbitrary traces: the fitted table where seen, the back-off otherwise."""
         mask = data.tkey >= 0
@@ -552,13 +517,13 @@ class DBNModel(TraceModelMixin, Model):
         tctx = np.full(len(data.tkey), -1, dtype=np.int64)
         tctx[mask] = tinv.reshape(-1)
         trans = self.trans_backoff_[(tk % self._n_fb)] if len(tk) else self.trans_backoff_[:1].copy()
-        pos, found = _lookup(self.trans_keys_, tk)
+        found, pos = lookup(self.trans_keys_, tk)
         trans[found] = self.trans_table_[pos[found]]
         for n in np.nonzero(~found)[0]:
             trans[n] = self.unseen_trans(int(tk[n]))
         ek, einv = np.unique(data.ekey, return_inverse=True)
         emit = np.repeat(self.emit_backoff_[None], len(ek), axis=0)
-        pos, found = _lookup(self.emit_keys_, ek)
+        found, pos = lookup(self.emit_keys_, ek)
         emit[found] = self.emit_table_[pos[found]]
         for n in np.nonzero(~found)[0]:
             emit[n] = self.unseen_emit(int(ek[n]))
@@ -763,53 +728,18 @@ class DBNModel(TraceModelMixin, Model):
         self.state_scores_ = {int(k): float(v) for k, v in zip(cands, scores)}
 
 
-class IOHMM(DBNModel):
-    """The IOHMM simplification: p(C_t | C_{t-1}, X_t), no dependence on the previous action."""
+class IOHMM(
+    DBNModel,
+    fixed={"action_feedback": False},
+    defaults={"emit_prior": 10.0, "trans_prior": 10.0, "init": "random", "combine": "best"},
+):
+    """The IOHMM simplification: p(C_t | C_{t-1}, X_t), no dependence on the previous action.
+
+    DBNModel's parameters without ``action_feedback`` (fixed False), with its own defaults: alpha = 10 / 10
+    (without Y_{t-1} in the transition it needs more sharing), the random init, the best restart.
+    """
 
     kind = "iohmm"
-
-    def __init__(
-        self,
-        n_states: int | str = 16,
-        n_iter: int = 50,
-        tol: float = 1e-5,
-        n_restarts: int = 3,
-        random_state: int = 0,
-        emit_prior: float = 10.0,
-        trans_prior: float = 10.0,
-        pseudo_count: float = 0.01,
-        init: str = "random",
-        history_depths: Sequence[int] = (1, 2, 3),
-        unseen: str = "nearest",
-        state_candidates: Sequence[int] = (2, 4, 8, 12, 16),
-        action_feedback: bool = False,
-        init_modes: int = 1,
-        combine: str = "best",
-    ) -> None:
-        if action_feedback:
-            raise ModelConfigError("IOHMM has no action feedback; use DBNModel (lfodbn) for that")
-        super().__init__(
-            n_states=n_states,
-            action_feedback=False,
-            n_iter=n_iter,
-            tol=tol,
-            n_restarts=n_restarts,
-            random_state=random_state,
-            emit_prior=emit_prior,
-            trans_prior=trans_prior,
-            pseudo_count=pseudo_count,
-            init=init,
-            history_depths=history_depths,
-            unseen=unseen,
-            state_candidates=state_candidates,
-            init_modes=init_modes,
-            combine=combine,
-        )
-
-    def get_config(self) -> dict:
-        cfg = super().get_config()
-        cfg.pop("action_feedback")
-        return cfg
 
 
 #: The paper's name for the full model.
@@ -817,15 +747,6 @@ LfODBN = DBNModel
 
 
 # --- helpers -----------------------------------------------------------------------------------------------
-def _lookup(keys: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Positions of ``query`` in sorted ``keys`` and whether each was found."""
-    if len(keys) == 0:
-        return np.zeros(len(query), dtype=np.int64), np.zeros(len(query), dtype=bool)
-    pos = np.searchsorted(keys, query)
-    posc = np.minimum(pos, len(keys) - 1)
-    return posc, keys[posc] == query
-
-
 def _block_diag(mats: list[np.ndarray]) -> np.ndarray:
     """Block-diagonal stack over the last two axes of same-shaped (..., K, K) arrays."""
     K = mats[0].shape[-1]

@@ -11,14 +11,14 @@ kept as numpy arrays and the filter steps the GRU in numpy, so a saved model pre
 from __future__ import annotations
 
 import time
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from lfo_learner.data.traces import Trace
 from lfo_learner.errors import ModelUnavailableError, TraceMismatchError
-from lfo_learner.models.base import Filter, Model
-from lfo_learner.models.window import TraceModelMixin, check_positive_float, check_positive_int, feature_bits
+from lfo_learner.models.base import Filter, Model, Progress, TraceModelMixin, check_positive_float, check_positive_int
+from lfo_learner.models.window import feature_bits
 
 TORCH_REQUIREMENT = "torch==2.13.0"
 _WEIGHTS = ("weight_ih", "weight_hh", "bias_ih", "bias_hh", "out_weight", "out_bias")
@@ -101,6 +101,7 @@ class GRUModel(TraceModelMixin, Model):
     """
 
     kind = "gru"
+    _fitted_attributes = ("x_cards_", "n_actions_", "out_bias_")
 
     def __init__(
         self,
@@ -128,17 +129,6 @@ class GRUModel(TraceModelMixin, Model):
         check_positive_float("clip", self.clip)
         check_positive_int("seed", self.seed, minimum=0)
         check_positive_int("threads", self.threads)
-
-    def get_config(self) -> dict:
-        return {
-            "hidden": int(self.hidden),
-            "epochs": int(self.epochs),
-            "lr": float(self.lr),
-            "chunk": int(self.chunk),
-            "clip": float(self.clip),
-            "seed": int(self.seed),
-            "threads": int(self.threads),
-        }
 
     def inputs(self, trace: Trace) -> np.ndarray:
         """GRU inputs of every step (T, D): bits of x_t and one-hot y_{t-1}."""
@@ -168,7 +158,7 @@ class GRUModel(TraceModelMixin, Model):
                 ms.append(m)
         return np.stack(xs), np.stack(ys), np.stack(ms), np.asarray(prev, dtype=np.int64)
 
-    def fit(self, traces: Sequence[Trace], progress: Any = None) -> GRUModel:
+    def fit(self, traces: Sequence[Trace], progress: Progress | None = None) -> GRUModel:
         """Truncated BPTT with stored states: every ``chunk``-step segment of every trace is one batch row,
         started from the state in which the previous epoch left the segment before it (zero at a trace start).
 
@@ -231,9 +221,6 @@ class GRUModel(TraceModelMixin, Model):
             "fit_seconds": time.perf_counter() - t0,
         }
         return self
-
-    def _is_fitted(self) -> bool:
-        return hasattr(self, "out_bias_")
 
     # --- prediction ----------------------------------------------------------------------------------------
     def _cell(self, gi: np.ndarray, h: np.ndarray) -> np.ndarray:

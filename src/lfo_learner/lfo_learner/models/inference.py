@@ -16,6 +16,10 @@ Scaling (Rabiner): alpha_t is normalised to sum 1 with factor c_t = p(y_t | x_1.
 log-likelihood is sum_t log c_t and beta is divided by the same factors, so gamma = alpha * beta and
 xi_t(i, j) = alpha_{t-1}(i) A_t(i, j) b_t(j) beta_t(j) / c_t exactly, in O(T K^2) without logs.
 
+The MAP M-step of :mod:`lfo_learner.models.dbn` is here too (:func:`map_table`: theta-step, phi-step and the
+log prior of the result), with its phi-step and log prior also callable alone (:func:`phi_step`,
+:func:`log_prior`) so that EM's starting point and its first objective value use the very same arithmetic.
+
 Numba functions are compiled on first call and cached on disk (``cache=True``) when a writable cache
 location exists; when none does they are compiled per process (slower start, same results). Call
 :func:`warmup` to pay the compile cost up front (benchmarks, long-running nodes).
@@ -36,6 +40,8 @@ __all__ = [
     "batch_predict",
     "soft_counts",
     "map_table",
+    "phi_step",
+    "log_prior",
     "warmup",
 ]
 
@@ -396,6 +402,75 @@ def soft_counts(
 
 
 @_jit
+def _log_rows(theta, logt):
+    """logt = log(theta), floored at log(1e-300) so a zero entry stays finite in the sums below."""
+    n, R, D = theta.shape
+    for c in range(n):
+        for r in range(R):
+            for d in range(D):
+                logt[c, r, d] = np.log(max(theta[c, r, d], 1e-300))
+
+
+@_jit
+def _phi_geo_mean(logt, group, phi_new):
+    """phi-step in place: per back-off group g with contexts, phi_new[g] = normalised exp(mean of their log rows);
+    groups without contexts keep their value."""
+    n, R, D = logt.shape
+    G = phi_new.shape[0]
+    logsum = np.zeros((G, R, D))
+    ng = np.zeros(G)
+    for c in range(n):
+        g = group[c]
+        ng[g] += 1.0
+        for r in range(R):
+            for d in range(D):
+                logsum[g, r, d] += logt[c, r, d]
+    for g in range(G):
+        if ng[g] == 0.0:
+            continue
+        for r in range(R):
+            mx = -np.inf
+            for d in range(D):
+                mx = max(mx, logsum[g, r, d] / ng[g])
+            tot = 0.0
+            for d in range(D):
+                v = np.exp(logsum[g, r, d] / ng[g] - mx)
+                phi_new[g, r, d] = v
+                tot += v
+            for d in range(D):
+                phi_new[g, r, d] /= tot
+
+
+@_jit
+def _log_prior(logt, group, phi, alpha, eps):
+    """eps * sum log theta - alpha * sum_contexts KL(phi_group || theta_context): the prior part of J."""
+    n, R, D = logt.shape
+    G = phi.shape[0]
+    pen = 0.0
+    if eps > 0.0:
+        for c in range(n):
+            for r in range(R):
+                for d in range(D):
+                    pen += eps * logt[c, r, d]
+    if alpha > 0.0:
+        plogp = np.zeros((G, R))
+        for g in range(G):
+            for r in range(R):
+                for d in range(D):
+                    pg = phi[g, r, d]
+                    if pg > 0.0:
+                        plogp[g, r] += pg * np.log(pg)
+        for c in range(n):
+            g = group[c]
+            for r in range(R):
+                cross = 0.0
+                for d in range(D):
+                    cross += phi[g, r, d] * logt[c, r, d]
+                pen -= alpha * (plogp[g, r] - cross)
+    return pen
+
+
+@_jit
 def _map_table(cnt, group, phi, alpha, eps, theta, phi_new):
     n, R, D = cnt.shape
     G = phi.shape[0]
@@ -440,58 +515,12 @@ def _map_table(cnt, group, phi, alpha, eps, theta, phi_new):
             else:  # no counts (or only underflowed ones) and no pseudo-counts: the back-off
                 for d in range(D):
                     theta[c, r, d] = phi_new[g, r, d]
-    # phi-step: normalised geometric mean of the group's context rows
     logt = np.empty((n, R, D))
-    for c in range(n):
-        for r in range(R):
-            for d in range(D):
-                logt[c, r, d] = np.log(max(theta[c, r, d], 1e-300))
-    if alpha > 0.0:
-        logsum = np.zeros((G, R, D))
-        ng = np.zeros(G)
-        for c in range(n):
-            g = group[c]
-            ng[g] += 1.0
-            for r in range(R):
-                for d in range(D):
-                    logsum[g, r, d] += logt[c, r, d]
-        for g in range(G):
-            if ng[g] == 0.0:
-                continue
-            for r in range(R):
-                mx = -np.inf
-                for d in range(D):
-                    mx = max(mx, logsum[g, r, d] / ng[g])
-                tot = 0.0
-                for d in range(D):
-                    v = np.exp(logsum[g, r, d] / ng[g] - mx)
-                    phi_new[g, r, d] = v
-                    tot += v
-                for d in range(D):
-                    phi_new[g, r, d] /= tot
+    _log_rows(theta, logt)
+    if alpha > 0.0:  # phi-step: normalised geometric mean of the group's context rows
+        _phi_geo_mean(logt, group, phi_new)
     # log prior of the new (theta, phi): eps * sum log theta - alpha * sum KL(phi || theta)
-    pen = 0.0
-    if eps > 0.0:
-        for c in range(n):
-            for r in range(R):
-                for d in range(D):
-                    pen += eps * logt[c, r, d]
-    if alpha > 0.0:
-        plogp = np.zeros((G, R))
-        for g in range(G):
-            for r in range(R):
-                for d in range(D):
-                    pg = phi_new[g, r, d]
-                    if pg > 0.0:
-                        plogp[g, r] += pg * np.log(pg)
-        for c in range(n):
-            g = group[c]
-            for r in range(R):
-                cross = 0.0
-                for d in range(D):
-                    cross += phi_new[g, r, d] * logt[c, r, d]
-                pen -= alpha * (plogp[g, r] - cross)
-    return pen
+    return _log_prior(logt, group, phi_new, alpha, eps)
 
 
 def map_table(
@@ -510,6 +539,29 @@ def map_table(
     phi_new = np.empty_like(phi)
     pen = _map_table(cnt, np.ascontiguousarray(group, dtype=np.int64), phi, float(alpha), float(eps), theta, phi_new)
     return theta, phi_new, float(pen)
+
+
+def _logt(theta: np.ndarray) -> np.ndarray:
+    theta = np.ascontiguousarray(theta, dtype=np.float64)
+    logt = np.empty_like(theta)
+    _log_rows(theta, logt)
+    return logt
+
+
+def phi_step(theta: np.ndarray, group: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """The phi-step of :func:`map_table` alone (how EM's starting point gets its back-off): for each group
+    g with contexts, the normalised geometric mean of ``theta[group == g]`` (n_ctx, R, D); other groups keep
+    ``phi`` (G, R, D). Returns the new phi."""
+    phi_new = np.array(phi, dtype=np.float64, order="C")
+    _phi_geo_mean(_logt(theta), np.ascontiguousarray(group, dtype=np.int64), phi_new)
+    return phi_new
+
+
+def log_prior(theta: np.ndarray, group: np.ndarray, phi: np.ndarray, alpha: float, eps: float) -> float:
+    """Prior part of J for one CPT: ``eps * sum log theta - alpha * sum_n KL(phi[group[n]] || theta[n])``, the
+    value :func:`map_table` returns for its result (same layouts)."""
+    phi = np.ascontiguousarray(phi, dtype=np.float64)
+    return float(_log_prior(_logt(theta), np.ascontiguousarray(group, dtype=np.int64), phi, float(alpha), float(eps)))
 
 
 def _as_batch(start, trans, emit, tctx, ectx, y, offsets):
@@ -607,3 +659,5 @@ def warmup() -> None:
     soft_counts(np.full((T, K), 0.5), z, z, z, off, 1, 1, 2)
     for alpha in (0.0, 1.0):
         map_table(np.ones((1, K, K)), np.zeros(1, dtype=np.int64), trans, alpha, 0.1)
+        log_prior(trans, np.zeros(1, dtype=np.int64), trans, alpha, 0.1)
+    phi_step(trans, np.zeros(1, dtype=np.int64), trans)

@@ -38,7 +38,7 @@ from lfo_learner.errors import (
     NotAModelFileError,
     UnsafeModelFileError,
 )
-from lfo_learner.models.base import Model
+from lfo_learner.models.base import Model, to_json_value
 from lfo_learner.models.registry import make_model, resolve_kind
 
 FORMAT = "lfo-model"
@@ -57,21 +57,6 @@ def lfo_version() -> str:
         return version("lfo_learner")
     except (ImportError, PackageNotFoundError):
         return "unknown"
-
-
-def _jsonable(value: Any) -> Any:
-    """Numpy scalars/arrays inside metadata to plain JSON values."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 def _model_description(model: Model) -> dict[str, Any]:
@@ -112,10 +97,10 @@ def save_model(
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "kind": kind,
-        "config": _jsonable(model.get_config()),
+        "config": to_json_value(model.get_config()),
         **_model_description(model),
-        "feature_spec": _jsonable(feature_spec),
-        "metadata": _jsonable(meta_data),
+        "feature_spec": to_json_value(feature_spec),
+        "metadata": to_json_value(meta_data),
         "arrays": sorted(arrays),
     }
     blob = np.frombuffer(json.dumps(meta, allow_nan=False).encode("utf-8"), dtype=np.uint8)

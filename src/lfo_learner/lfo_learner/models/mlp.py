@@ -16,16 +16,8 @@ import numpy as np
 
 from lfo_learner.data.traces import Trace
 from lfo_learner.errors import ModelConfigError
-from lfo_learner.models.base import Model
-from lfo_learner.models.window import (
-    TraceModelMixin,
-    WindowFilter,
-    check_positive_float,
-    check_positive_int,
-    feature_bits,
-    window_features,
-    window_width,
-)
+from lfo_learner.models.base import Model, Progress, TraceModelMixin, check_positive_float, check_positive_int
+from lfo_learner.models.window import WindowFilter, feature_bits, window_features, window_width
 
 _ACTIVATIONS = ("relu", "logistic", "tanh", "identity")
 _SOLVERS = ("lbfgs", "adam", "sgd")
@@ -91,6 +83,7 @@ class NNkModel(TraceModelMixin, Model):
     """
 
     kind = "nnk"
+    _fitted_attributes = ("x_cards_", "n_actions_", "classes_")
 
     def __init__(
         self,
@@ -134,18 +127,6 @@ class NNkModel(TraceModelMixin, Model):
         s = self.hidden_layer_sizes
         return [int(s)] if isinstance(s, (int, np.integer)) else [int(v) for v in s]
 
-    def get_config(self) -> dict:
-        return {
-            "k": int(self.k),
-            "hidden_layer_sizes": self._sizes(),
-            "activation": self.activation,
-            "solver": self.solver,
-            "alpha": float(self.alpha),
-            "max_iter": int(self.max_iter),
-            "learning_rate_init": float(self.learning_rate_init),
-            "seed": int(self.seed),
-        }
-
     @property
     def _bits_width(self) -> int:
         return feature_bits(np.zeros(len(self.x_cards_), dtype=np.int64), self.x_cards_).shape[1]
@@ -155,7 +136,7 @@ class NNkModel(TraceModelMixin, Model):
         return window_features(trace.x, trace.y, self.x_cards_, self.n_actions_, int(self.k))
 
     # --- fit -----------------------------------------------------------------------------------------------
-    def fit(self, traces: Sequence[Trace], progress: Any = None) -> NNkModel:
+    def fit(self, traces: Sequence[Trace], progress: Progress | None = None) -> NNkModel:
         from sklearn.exceptions import ConvergenceWarning
         from sklearn.neural_network import MLPClassifier
 
@@ -199,9 +180,6 @@ class NNkModel(TraceModelMixin, Model):
         if progress is not None:
             progress("done", 1.0)
         return self
-
-    def _is_fitted(self) -> bool:
-        return hasattr(self, "classes_")
 
     # --- prediction ----------------------------------------------------------------------------------------
     def _proba(self, inputs: np.ndarray) -> np.ndarray:
@@ -263,33 +241,7 @@ class NNkModel(TraceModelMixin, Model):
         self.estimator_ = None
 
 
-class NNModel(NNkModel):
-    """The paper's NN: MLP(x_t), one hidden layer of 10 units (NNk with k = 1)."""
+class NNModel(NNkModel, fixed={"k": 1}):
+    """The paper's NN: MLP(x_t), one hidden layer of 10 units (NNk with k = 1; NNk's other parameters)."""
 
     kind = "nn"
-
-    def __init__(
-        self,
-        hidden_layer_sizes: Sequence[int] = (10,),
-        activation: str = "relu",
-        solver: str = "adam",
-        alpha: float = 1e-4,
-        max_iter: int = 200,
-        learning_rate_init: float = 0.01,
-        seed: int = 0,
-    ) -> None:
-        super().__init__(
-            k=1,
-            hidden_layer_sizes=hidden_layer_sizes,
-            activation=activation,
-            solver=solver,
-            alpha=alpha,
-            max_iter=max_iter,
-            learning_rate_init=learning_rate_init,
-            seed=seed,
-        )
-
-    def get_config(self) -> dict:
-        cfg = super().get_config()
-        del cfg["k"]
-        return cfg

@@ -17,8 +17,7 @@ import numpy as np
 
 from lfo_learner.data.traces import Trace
 from lfo_learner.errors import OracleDataError, TraceMismatchError
-from lfo_learner.models.base import Filter, Model
-from lfo_learner.models.window import TraceModelMixin
+from lfo_learner.models.base import Filter, Model, Progress, TraceModelMixin
 
 
 def _normalise(p: np.ndarray, n_actions: int | None, where: str) -> np.ndarray:
@@ -75,17 +74,20 @@ class OracleFilter(Filter):
 
 
 class OracleModel(TraceModelMixin, Model):
-    """Predicts ``Trace.oracle_probs``; ``fit`` only records the feature/action description (optional)."""
+    """Predicts ``Trace.oracle_probs``; ``fit`` only records the feature/action description (optional).
+
+    No hyper-parameters, and no fit required (scikit-learn's ``requires_fit`` tag is off, so
+    ``check_is_fitted`` accepts an unfitted Oracle): what it predicts comes with each trace.
+    """
 
     kind = "oracle"
 
-    def __init__(self) -> None:
-        pass
+    def __sklearn_tags__(self) -> Any:
+        tags = super().__sklearn_tags__()
+        tags.requires_fit = False
+        return tags
 
-    def get_config(self) -> dict:
-        return {}
-
-    def fit(self, traces: Sequence[Trace], progress: Any = None) -> OracleModel:
+    def fit(self, traces: Sequence[Trace], progress: Progress | None = None) -> OracleModel:
         self._record_traces(traces)
         self.fit_stats_ = {"n_traces": len(traces), "n_steps": int(sum(len(t) for t in traces))}
         return self

@@ -90,18 +90,6 @@ def model_kinds() -> tuple[str, ...]:
     return tuple(_SPECS) + tuple(ALIASES)
 
 
-def available_model_kinds() -> tuple[str, ...]:
-    """The kinds whose implementation imports here (the GRU counts: loading one needs no torch)."""
-    out = []
-    for kind in model_kinds():
-        try:
-            MODEL_KINDS[kind]
-        except ModelUnavailableError:
-            continue
-        out.append(kind)
-    return tuple(out)
-
-
 def resolve_kind(kind: str) -> tuple[str, dict[str, Any]]:
     """(base kind, fixed hyper-parameters) of a kind or alias."""
     if kind in ALIASES:
@@ -113,14 +101,10 @@ def resolve_kind(kind: str) -> tuple[str, dict[str, Any]]:
 
 
 def model_params(kind: str) -> dict[str, Any]:
-    """Hyper-parameters a kind takes, with their defaults (aliases: without the fixed ones)."""
+    """Hyper-parameters a kind takes, with their defaults (``get_params`` of a default instance; aliases:
+    without the ones they fix)."""
     base, fixed = resolve_kind(kind)
-    sig = inspect.signature(MODEL_KINDS[base].__init__)
-    return {
-        name: (None if p.default is inspect.Parameter.empty else p.default)
-        for name, p in sig.parameters.items()
-        if name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and name not in fixed
-    }
+    return {name: v for name, v in MODEL_KINDS[base]().get_params(deep=False).items() if name not in fixed}
 
 
 def make_model(kind: str, **config: Any) -> Model:
@@ -139,11 +123,6 @@ def make_model(kind: str, **config: Any) -> Model:
     if unknown:
         allowed = ", ".join(p for p in accepted if p not in fixed) or "none"
         raise ModelConfigError(f"model kind {kind!r} takes no parameter {', '.join(unknown)}; it takes: {allowed}")
-    try:
-        model = cls(**{**config, **fixed})
-    except TypeError as exc:
-        raise ModelConfigError(f"model kind {kind!r}: {exc}") from exc
-    validate = getattr(model, "_validate", None)
-    if callable(validate):
-        validate()
+    model = cls().set_params(**{**config, **fixed})
+    model._validate()
     return model

@@ -1,8 +1,9 @@
 """Assumptions 1 and 2 of the paper as tabular Bayesian networks: BN = p(Y_t | X_t), BNk = p(Y_t | X_t, O_<t).
 
-Also home of what every supervised baseline shares: the bookkeeping mixin (:class:`TraceModelMixin`) and
-the input encodings of a time window (:func:`feature_bits`, :func:`window_features`) that NN/NNk and the
-GRU feed their networks.
+Also home of the input encodings of a time window (:func:`feature_bits`, :func:`window_features`) that
+NN/NNk and the GRU feed their networks, and of :class:`WindowFilter`, the online window BNk and NNk share.
+(The estimator base, the trace bookkeeping and the validators every model uses are in
+:mod:`lfo_learner.models.base`.)
 
 Smoothing and back-off (why: a leave-one-map-out test trace shows perception/action combinations that
 the six training traces never did, and a raw count table would predict 0/0 there). The context of BNk,
@@ -43,72 +44,22 @@ from collections import deque
 from typing import Any, Sequence
 
 import numpy as np
+from sklearn.base import clone
 
-from lfo_learner.data.traces import Trace, check_compatible, encode_x
-from lfo_learner.errors import ModelConfigError, NotFittedError, TraceMismatchError
-from lfo_learner.models.base import Filter, Model
+from lfo_learner.data.traces import Trace, encode_x
+from lfo_learner.errors import ModelConfigError, TraceMismatchError
+from lfo_learner.models.base import (
+    Filter,
+    Model,
+    Progress,
+    TraceModelMixin,
+    check_positive_float,
+    check_positive_int,
+)
+from lfo_learner.models.tables import lookup
 
 #: Context keys are int64 mixed-radix numbers; times n_actions they must stay below this.
 _KEY_LIMIT = 2**62
-
-
-class TraceModelMixin:
-    """What every lfo learner records about its training data (and :mod:`lfo_learner.models.io` saves).
-
-    ``x_cards_``, ``n_actions_``, ``feature_names_``, ``action_names_`` describe the traces the model was
-    fitted on; a filter refuses perceptions that do not fit them instead of silently mis-indexing a table.
-    """
-
-    x_cards_: tuple[int, ...]
-    n_actions_: int
-    feature_names_: tuple[str, ...]
-    action_names_: tuple[str, ...]
-    fit_stats_: dict
-
-    def _record_traces(self, traces: Sequence[Trace]) -> tuple[tuple[int, ...], int]:
-        cards, n_act = check_compatible(traces)
-        self.x_cards_ = tuple(cards)
-        self.n_actions_ = int(n_act)
-        self.feature_names_ = tuple(traces[0].feature_names)
-        self.action_names_ = tuple(traces[0].action_names)
-        return self.x_cards_, self.n_actions_
-
-    def _check_fitted(self) -> None:
-        if getattr(self, "x_cards_", None) is None or not self._is_fitted():
-            raise NotFittedError(f"this {type(self).__name__} is not fitted: call fit(traces) or load_model(path)")
-
-    def _is_fitted(self) -> bool:  # overridden by models with more state
-        return True
-
-    def _check_trace(self, trace: Trace) -> None:
-        if tuple(trace.x_cards) != tuple(self.x_cards_) or trace.n_actions != self.n_actions_:
-            raise TraceMismatchError(
-                f"trace has features {trace.x_cards} / {trace.n_actions} actions, the model was trained on "
-                f"{self.x_cards_} / {self.n_actions_}: use traces extracted with the model's feature spec"
-            )
-
-    def _check_x(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=np.int64).reshape(-1)
-        cards = np.asarray(self.x_cards_)
-        if x.shape != cards.shape or (x < 0).any() or (x >= cards).any():
-            raise TraceMismatchError(f"perception {x.tolist()} does not fit the model's features {self.x_cards_}")
-        return x
-
-
-def check_positive_int(name: str, value: Any, minimum: int = 1) -> int:
-    """Validate an integer hyper-parameter (bool is not an int here)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ModelConfigError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def check_positive_float(name: str, value: Any, allow_zero: bool = False) -> float:
-    """Validate a real hyper-parameter."""
-    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool) and np.isfinite(value)
-    if not ok or value < 0 or (value == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ModelConfigError(f"{name} must be a finite number {bound}, got {value!r}")
-    return float(value)
 
 
 # --- input encodings of the networks -----------------------------------------------------------------------
@@ -160,10 +111,6 @@ def window_features(x: np.ndarray, y: np.ndarray, x_cards: Sequence[int], n_acti
 BACKOFF_ORDERS: tuple[str, ...] = ("action_first", "perception_first")
 #: Candidates of ``alpha="auto"``.
 ALPHA_GRID: tuple[float, ...] = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
-
-
-def _alpha_config(alpha: float | str) -> float | str:
-    return alpha if alpha == "auto" else float(alpha)
 
 
 def context_elements(k: int, backoff: str = "action_first") -> list[tuple[bool, int]]:
@@ -247,6 +194,7 @@ class BNkModel(TraceModelMixin, Model):
     """
 
     kind = "bnk"
+    _fitted_attributes = ("x_cards_", "n_actions_", "counts_", "alpha_")
 
     def __init__(self, k: int = 2, alpha: float | str = "auto", backoff: str = "action_first") -> None:
         self.k = k
@@ -265,9 +213,6 @@ class BNkModel(TraceModelMixin, Model):
     def n_levels(self) -> int:
         """Number of back-off levels above the prior: 2k - 1."""
         return 2 * int(self.k) - 1
-
-    def get_config(self) -> dict:
-        return {"k": int(self.k), "alpha": _alpha_config(self.alpha), "backoff": self.backoff}
 
     def _elements(self) -> list[tuple[bool, int]]:
         return context_elements(int(self.k), self.backoff)
@@ -316,7 +261,7 @@ class BNkModel(TraceModelMixin, Model):
         np.add.at(counts, (inv.reshape(-1), ys), 1)
         return uk, counts
 
-    def fit(self, traces: Sequence[Trace], progress: Any = None) -> BNkModel:
+    def fit(self, traces: Sequence[Trace], progress: Progress | None = None) -> BNkModel:
         t0 = time.perf_counter()
         self._validate()
         _, A = self._record_traces(traces)
@@ -346,10 +291,7 @@ class BNkModel(TraceModelMixin, Model):
         for a in ALPHA_GRID:
             ll, n = 0.0, 0
             for i, held in enumerate(traces):
-                sub = type(self).__new__(type(self))
-                sub.__dict__.update(self.__dict__)
-                sub.alpha_ = a
-                sub._fit_counts([t for j, t in enumerate(traces) if j != i], None)
+                sub = clone(self).set_params(alpha=a).fit([t for j, t in enumerate(traces) if j != i])
                 p = sub.predict_proba_trace(held)
                 ll += float(np.sum(np.log(p[np.arange(len(held)), held.y])))
                 n += len(held)
@@ -357,7 +299,7 @@ class BNkModel(TraceModelMixin, Model):
         best = max(ALPHA_GRID, key=lambda a: (scores[a], -a))
         return best, scores
 
-    def _fit_counts(self, traces: Sequence[Trace], progress: Any) -> None:
+    def _fit_counts(self, traces: Sequence[Trace], progress: Progress | None) -> None:
         A = self.n_actions_
         self.prior_counts_ = np.zeros(A, dtype=np.int64)
         for tr in traces:
@@ -378,9 +320,6 @@ class BNkModel(TraceModelMixin, Model):
                 np.concatenate([tr.x_index() for tr in traces]), np.concatenate([tr.y for tr in traces]), A
             )
 
-    def _is_fitted(self) -> bool:
-        return hasattr(self, "counts_") and hasattr(self, "alpha_")
-
     # --- prediction ----------------------------------------------------------------------------------------
     def prior_proba(self) -> np.ndarray:
         """p_0(y) = (n(y) + alpha/A) / (N + alpha)."""
@@ -389,20 +328,11 @@ class BNkModel(TraceModelMixin, Model):
         a = self.alpha_
         return (self.prior_counts_ + a / A) / (self.prior_counts_.sum() + a)
 
-    @staticmethod
-    def _lookup(keys: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(found mask, row index) of query keys in a sorted key array."""
-        j = np.searchsorted(keys, query)
-        if not len(keys):
-            return np.zeros(np.shape(query), dtype=bool), np.zeros(np.shape(query), dtype=np.int64)
-        jj = np.minimum(j, len(keys) - 1)
-        return (j < len(keys)) & (keys[jj] == query), jj
-
     def _chain_one(self, xi: int, elems: Sequence[int]) -> np.ndarray:
         """Back-off chain for one step given its existing context elements (a prefix of e_1..e_L)."""
         p = self.prior_proba()
         if not elems and self.start_keys_ is not None:
-            found, j = self._lookup(self.start_keys_, np.array([xi]))
+            found, j = lookup(self.start_keys_, np.array([xi]))
             if found[0]:
                 n = self.start_counts_[j[0]]
                 p = (n + self.alpha_ * p) / (n.sum() + self.alpha_)
@@ -410,7 +340,7 @@ class BNkModel(TraceModelMixin, Model):
         key = 0
         for lvl, (e, stride) in enumerate(zip(elems, self._strides())):
             key += int(e) * stride
-            found, j = self._lookup(self.keys_[lvl], np.array([key]))
+            found, j = lookup(self.keys_[lvl], np.array([key]))
             if not found[0]:
                 break  # unseen here => every longer context is unseen too
             n = self.counts_[lvl][j[0]]
@@ -425,7 +355,7 @@ class BNkModel(TraceModelMixin, Model):
         p = np.tile(self.prior_proba(), (T, 1))
 
         def apply(rows: np.ndarray, key: np.ndarray, keys: np.ndarray, counts: np.ndarray) -> None:
-            found, j = self._lookup(keys, key)
+            found, j = lookup(keys, key)
             rows, n = rows[found], counts[j[found]].astype(np.float64)
             p[rows] = (n + self.alpha_ * p[rows]) / (n.sum(axis=1, keepdims=True) + self.alpha_)
 
@@ -496,13 +426,8 @@ class BNkModel(TraceModelMixin, Model):
         self.counts_ = [c for _, c in tables]
 
 
-class BNModel(BNkModel):
-    """The paper's BN: p(Y_t | X_t) over the joint perception value, shrunk toward p(Y) (BNk with k = 1)."""
+class BNModel(BNkModel, fixed={"k": 1, "backoff": "action_first"}):
+    """The paper's BN: p(Y_t | X_t) over the joint perception value, shrunk toward p(Y) (BNk with k = 1;
+    its only parameter is ``alpha``)."""
 
     kind = "bn"
-
-    def __init__(self, alpha: float | str = "auto") -> None:
-        super().__init__(k=1, alpha=alpha)
-
-    def get_config(self) -> dict:
-        return {"alpha": _alpha_config(self.alpha)}
