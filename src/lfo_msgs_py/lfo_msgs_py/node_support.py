@@ -168,6 +168,13 @@ def wait_acked(publishers: Sequence[Any], timeout_s: float = 5.0) -> list[str]:
     return [p.topic_name for p in publishers if not p.wait_for_all_acked(Duration(seconds=timeout_s))]
 
 
+def _first_line(exc: BaseException) -> str:
+    """rcl's messages end in ", at /path/file.c:123" and may span lines: the part a user can act on."""
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    text = text.removeprefix("failed to initialize rcl: ")
+    return text.split(", at /")[0].removesuffix(". Error: error not set")
+
+
 def run_node(executable: str, summary: str, params: Sequence[Param], args: Sequence[str] | None,
              factory: Any, body: Any = None, cleanup: Any = None) -> int:
     """The one ``main`` of every lfo node: ``--help``, rclpy without its signal handlers, exit codes.
@@ -185,7 +192,11 @@ def run_node(executable: str, summary: str, params: Sequence[Param], args: Seque
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    stop = init_rclpy(args)
+    try:
+        stop = init_rclpy(args)
+    except Exception as exc:  # rcl refuses the command line (e.g. "-p name:=" with no value): bad input
+        print(f"{executable}: bad --ros-args: {_first_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     node = None
     code = EXIT_OK
     try:

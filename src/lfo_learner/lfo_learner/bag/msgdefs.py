@@ -208,7 +208,8 @@ def typestore_for(definitions: dict[str, tuple[str, str]]) -> Typestore:
                 else:
                     types.update(get_types_from_idl(text))
         except Exception as exc:  # rosbags' TypesysError (and parser internals) on a damaged definition
-            raise BagFormatError(f"the message definition of {name} in the bag cannot be parsed: {exc}") from None
+            raise BagFormatError(f"the {encoding} message definition of {name} in the bag cannot be parsed: "
+                                 f"{_one_line(exc)}") from None
     merged = dict(jazzy.fielddefs)
     merged.update(types)
     store = get_typestore(Stores.EMPTY)
@@ -220,6 +221,12 @@ def typestore_for(definitions: dict[str, tuple[str, str]]) -> Typestore:
         _TYPESTORE_CACHE.clear()
     _TYPESTORE_CACHE[key] = store
     return store
+
+
+def _one_line(exc: BaseException, limit: int = 160) -> str:
+    """A parser's error in one short line (rosbags' IDL parser dumps its whole state, sets of tokens included)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 # --- reading only the fields one needs ---------------------------------------------------------------------
