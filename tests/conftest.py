@@ -30,24 +30,40 @@ os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(tempfile.gettempdir()) / "lfo-
 
 @pytest.fixture(scope="session", autouse=True)
 def _no_leftover_shm():
-    """Fail the run if it leaves Fast DDS shared-memory segments behind.
+    """Fail the run if a participant of its own is still alive at the end (a node never shut down).
 
-    Segments of dead participants (a deliberately SIGKILLed recorder) are removed with ``fastdds shm clean``
-    (and files no process uses), as a user would; what must not remain is a segment still held by this test
-    process or one of its children: a participant that was never shut down. Segments of other, unrelated
-    runs on the same machine (held by processes outside this tree) are not ours to judge.
+    What each node test leaves behind in /dev/shm is judged by :func:`_shm_per_test`, before anything is
+    cleaned. Here only segments still mapped by this process tree count (an unlinked "(deleted)" mapping is
+    not a leftover: its file is gone already); segments of other runs on the machine are not ours to judge.
     """
-    from lfo_learner.tools.processes import shm_clean, shm_segments
+    from lfo_learner.tools.processes import shm_segments
 
     before = shm_segments()
     yield
     import gc
 
     gc.collect()
-    if shm_segments() - before:
-        shm_clean()
     ours = {name for name, pids in _shm_users().items() if pids & _our_tree()} - before
     assert not ours, f"test run left Fast DDS shm segments held by its own processes: {sorted(ours)[:10]}"
+
+
+@pytest.fixture(autouse=True)
+def _shm_per_test(request):
+    """A node test must not leave Fast DDS shared-memory files that no process uses (orphans).
+
+    Orphans are compared before and after the test, with nothing cleaned in between: a child that exits
+    without tearing its participant down shows up here. A test that kills a participant on purpose (SIGKILL)
+    cleans its own orphans with ``shm_clean()`` right after, as a user would with ``fastdds shm clean``.
+    """
+    if request.node.get_closest_marker("ros") is None:
+        yield
+        return
+    from lfo_learner.tools.processes import shm_orphans, shm_segments
+
+    before = shm_segments()
+    yield
+    left = shm_orphans(before)
+    assert not left, f"{request.node.name} left orphaned Fast DDS shm files: {sorted(left)[:10]}"
 
 
 def _shm_users() -> dict[str, set[int]]:
@@ -57,6 +73,8 @@ def _shm_users() -> dict[str, set[int]]:
             continue
         try:
             for line in (proc / "maps").read_text().splitlines():
+                if line.endswith("(deleted)"):  # unlinked already: not a leftover
+                    continue
                 if "/dev/shm/fastrtps" in line or "/dev/shm/sem.fastrtps" in line:
                     users.setdefault(line.rsplit("/dev/shm/", 1)[1].split(" ")[0], set()).add(int(proc.name))
         except OSError:

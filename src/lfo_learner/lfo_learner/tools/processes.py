@@ -10,6 +10,7 @@ which then stops its children in order.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 SHM_DIR = Path("/dev/shm")
+_PORT_MUTEX = re.compile(r"sem\.fastrtps_port\d+_mutex")
 
 
 def find_executable(package: str, executable: str) -> str:
@@ -91,8 +93,13 @@ def shm_clean() -> None:
 
 
 def shm_orphans(before: set[str] = frozenset()) -> set[str]:
-    """Fast DDS files in /dev/shm, not in ``before``, that no live process uses: what a crashed run leaves."""
-    return shm_segments() - set(before) - _shm_in_use()
+    """Fast DDS files in /dev/shm, not in ``before``, that no live process uses: what a crashed run leaves.
+
+    The per-port mutexes (``sem.fastrtps_port<N>_mutex``) are left out: Fast DDS opens them by name and never
+    unlinks them, on purpose (every later participant on that port reuses them), so a clean run leaves them
+    too. Segments and port files of a participant that did not shut down (``fastrtps_*``) are what counts.
+    """
+    return {n for n in shm_segments() - set(before) - _shm_in_use() if not _PORT_MUTEX.fullmatch(n)}
 
 
 def _shm_in_use() -> set[str]:
