@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -73,15 +74,23 @@ def test_update_accepts_actions_the_expert_did_not_choose(name):
     e = registry.make_expert(name, seed=1)
     e.reset(spec)
     w = World(spec)
+    twin = registry.make_expert(name, seed=1)  # fed the very same steps: its state must follow identically
+    twin.reset(spec)
     rng = np.random.default_rng(9)
+    states = set()
     for _ in range(400):
         obs = w.observation()
         p = e.distribution(obs)
         assert abs(p.sum() - 1) < 1e-12
         a = int(rng.integers(5))  # a learner in control
         e.update(obs, a)
+        twin.update(obs, a)
         w.step(a)
-        assert isinstance(e.state(), dict)
+        state = e.state()
+        assert state == twin.state()
+        states.add(json.dumps(state, sort_keys=True))  # JSON-able, as /lfo/expert/state publishes it
+    if name in ("zz", "seq", "exp"):  # experts with memory: the executed actions move their state
+        assert len(states) > 1
 
 
 def test_sample_follows_the_distribution():
@@ -352,9 +361,25 @@ def test_plugins_from_env_var_and_entry_points(clean_registry, tmp_path, monkeyp
 
 
 def test_expert_copy_is_independent():
+    """A deep copy continues exactly like the original (same state and random stream), and apart from it."""
     spec = load_map("8x8")
-    e = registry.make_expert("str", seed=7)
+    e = registry.make_expert("rnd", seed=7)  # stochastic at every step: a shared or reset rng would show
     e.reset(spec)
+    w = World(spec)
+    for _ in range(20):
+        w.step(e.act(w.observation())[0])
     f = copy.deepcopy(e)
-    obs = World(spec).observation()
-    assert e.act(obs)[0] == f.act(obs)[0]
+    wf = copy.deepcopy(w)
+    frozen = (f.state(), f.rng.bit_generator.state)
+    ours = []
+    for _ in range(200):
+        a, _p = e.act(w.observation())
+        w.step(a)
+        ours.append(a)
+    assert (f.state(), f.rng.bit_generator.state) == frozen  # the original's steps did not touch the copy
+    theirs = []
+    for _ in range(200):
+        a, _p = f.act(wf.observation())
+        wf.step(a)
+        theirs.append(a)
+    assert theirs == ours and len(set(ours)) > 2
