@@ -147,6 +147,25 @@ def test_impossible_observation_stays_finite() -> None:
     B = np.array([[1.0, 0.5], [0.0, 1.0], [0.5, 0.5]])  # step 1 impossible in the only reachable state
     ll, gamma, xi = fb.forward_backward(start, A, B)
     assert np.isfinite(ll) and np.isfinite(gamma).all() and np.isfinite(xi).all()
+    # the impossible step carries no information: it must not erase the steps before it from the posteriors
+    np.testing.assert_allclose(gamma.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(xi.sum(axis=(1, 2)), 1.0, atol=1e-12)
+    np.testing.assert_allclose(gamma, [[1.0, 0.0]] * 3, atol=1e-12)  # state 0 is the only one reachable
+    np.testing.assert_allclose(xi.sum(axis=2), gamma[:-1], atol=1e-12)
+
+
+def test_impossible_observation_keeps_em_counts_whole() -> None:
+    """The batched E-step (what EM sums) agrees: every step contributes a whole unit of posterior mass."""
+    K = 2
+    start = np.array([1.0, 0.0])
+    trans = np.array([np.eye(K)])
+    emit = np.array([[[1.0, 0.5], [0.0, 0.5]]])  # emit[ctx, y, c]: y = 1 is impossible in state 0
+    y = np.array([0, 1, 0], dtype=np.int64)
+    ctx = np.zeros(3, dtype=np.int64)
+    counts = fb.batch_estep(start, trans, emit, ctx, ctx, y, np.array([0, 3]))
+    _ll, start_cnt, trans_cnt, emit_cnt, _per_trace = counts
+    assert start_cnt.sum() == pytest.approx(1.0) and trans_cnt.sum() == pytest.approx(2.0)
+    assert emit_cnt.sum() == pytest.approx(3.0)
 
 
 def test_hmm_special_case_matches_hmmlearn() -> None:

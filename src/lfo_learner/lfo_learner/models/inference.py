@@ -90,15 +90,16 @@ def _fb_single(start, A, B):
         for j in range(K):
             alpha[t, j] = prior[j] * B[t, j]
             s += alpha[t, j]
-        if not s > _TINY:
-            s = _TINY
+        if not s > _TINY:  # observation impossible in every reachable state: it carries no information
+            ll += np.log(_TINY)
+            s = -1.0  # flag for the backward pass: this step's likelihood is a constant
             for j in range(K):
                 alpha[t, j] = prior[j]
         else:
             for j in range(K):
                 alpha[t, j] /= s
+            ll += np.log(s)
         scale[t] = s
-        ll += np.log(s)
     gamma = np.empty((T, K))
     xi = np.zeros((max(T - 1, 0), K, K))
     beta = np.ones(K)
@@ -114,7 +115,7 @@ def _fb_single(start, A, B):
                 gamma[t, j] /= g
         if t > 0:
             for j in range(K):
-                w[j] = B[t, j] * beta[j] / scale[t]
+                w[j] = beta[j] if scale[t] < 0.0 else B[t, j] * beta[j] / scale[t]
             for i in range(K):
                 acc = 0.0
                 ai = alpha[t - 1, i]
@@ -191,7 +192,12 @@ def viterbi(start: np.ndarray, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray
 # --- batched over traces, contexts instead of per-step matrices (EM) --------------------------------------
 @_jit
 def _forward_pass(start, trans, emit, tctx, ectx, y, s, e, alpha, scale, prior):
-    """Scaled forward recursion of steps s..e-1 into alpha[0:e-s], scale[0:e-s]; returns the log-likelihood."""
+    """Scaled forward recursion of steps s..e-1 into alpha[0:e-s], scale[0:e-s]; returns the log-likelihood.
+
+    A step whose observation is impossible in every state (``sum prior * emit <= _TINY``) is treated as
+    uninformative: the belief is the prediction, the log-likelihood is charged ``log(_TINY)``, and ``scale``
+    is -1 there so the backward pass uses the same constant likelihood (every posterior row still sums to 1).
+    """
     K = start.shape[0]
     ll = 0.0
     for t in range(s, e):
@@ -215,14 +221,15 @@ def _forward_pass(start, trans, emit, tctx, ectx, y, s, e, alpha, scale, prior):
             alpha[r, j] = v
             sm += v
         if not sm > _TINY:  # observation impossible under every state: keep the predicted belief
-            sm = _TINY
+            ll += np.log(_TINY)
+            sm = -1.0  # flag for the backward pass: the step's likelihood is a constant there
             for j in range(K):
                 alpha[r, j] = prior[j]
         else:
             for j in range(K):
                 alpha[r, j] /= sm
+            ll += np.log(sm)
         scale[r] = sm
-        ll += np.log(sm)
     return ll
 
 
@@ -266,9 +273,13 @@ def _batch_estep(start, trans, emit, tctx, ectx, y, offsets, start_cnt, trans_cn
                     start_cnt[j] += alpha[0, j] * beta[j] * ig
             else:
                 tc = tctx[t]
-                inv = 1.0 / scale[r]
-                for j in range(K):
-                    w[j] = emit[ec, yy, j] * beta[j] * inv
+                if scale[r] < 0.0:  # impossible observation: constant likelihood, as in the forward pass
+                    for j in range(K):
+                        w[j] = beta[j]
+                else:
+                    inv = 1.0 / scale[r]
+                    for j in range(K):
+                        w[j] = emit[ec, yy, j] * beta[j] * inv
                 for i in range(K):
                     acc = 0.0
                     ai = alpha[r - 1, i]
