@@ -1,4 +1,5 @@
-"""Damaged bags either read or raise one of the typed bag errors: never another exception, never a hang.
+"""Damaged bags either read or raise one of the typed bag errors: never another exception, never a hang; and
+recovery of a damaged bag keeps only messages that are in the original, byte for byte.
 
 Seeded mutations of small valid bags: truncations at random offsets, bit flips, overwritten spans,
 inserted garbage records, duplicated spans. Two source bags: ours (zstd chunks with CRCs) and one without
@@ -14,13 +15,15 @@ import warnings
 
 import numpy as np
 import pytest
+from bagutil import make_vacuum_traces
+from mcap.reader import make_reader
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
-from test_bag_writer import make_vacuum_traces
 
 from lfo_learner.bag.errors import BagError
 from lfo_learner.bag.info import bag_info
 from lfo_learner.bag.reader import BagReader
+from lfo_learner.bag.recover import recover
 from lfo_learner.data.dataset import load_traces, write_bag
 
 CASES_PER_KIND = 40
@@ -136,3 +139,43 @@ def test_undamaged_sources_read(sources, tmp_path):
         p.write_bytes(data)
         _read_everything(p)
         assert [len(t) for t in load_traces(p)] == [15, 15]
+
+
+def _message_set(path) -> list[tuple]:
+    with open(path, "rb") as f:
+        return [
+            (c.topic, m.sequence, m.log_time, m.publish_time, m.data)
+            for _s, c, m in make_reader(f).iter_messages(log_time_order=False)
+        ]
+
+
+@pytest.mark.parametrize("kind", ["truncate", "bitflip", "overwrite", "garbage_record", "duplicate"])
+def test_recovery_of_a_damaged_bag_keeps_only_original_messages(sources, tmp_path, kind):
+    """Our bags have CRC-checked chunks: whatever the damage, nothing corrupt comes back, and the counts add up."""
+    seed = {"truncate": 1, "bitflip": 2, "overwrite": 3, "garbage_record": 4, "duplicate": 5}[kind]
+    rng = np.random.default_rng(seed * 100 + 7)
+    orig = tmp_path / "orig.mcap"
+    orig.write_bytes(sources["ours"])
+    original = _message_set(orig)
+    path, out = tmp_path / "damaged.mcap", tmp_path / "out.mcap"
+    old = signal.signal(signal.SIGALRM, _alarm)
+    try:
+        for case in range(CASES_PER_KIND // 2):
+            damaged = _mutate(sources["ours"], kind, rng)
+            path.write_bytes(damaged)
+            signal.alarm(CASE_TIMEOUT_S)
+            try:
+                rep = recover(path, out, overwrite=True)
+            except BagError:
+                continue
+            except _Hang:
+                pytest.fail(f"{kind} case {case}: recovery took more than {CASE_TIMEOUT_S} s")
+            finally:
+                signal.alarm(0)
+            got = _message_set(out)
+            assert set(got) <= set(original), f"{kind} case {case}: a recovered message is not in the original"
+            assert rep.kept_messages == len(got)
+            if rep.dropped_messages_exact and kind in ("truncate", "bitflip"):  # no message added or duplicated
+                assert rep.kept_messages + rep.dropped_messages == len(original), f"{kind} case {case}"
+    finally:
+        signal.signal(signal.SIGALRM, old)

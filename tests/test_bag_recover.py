@@ -1,5 +1,6 @@
 """Crash recovery: a bag cut anywhere (or missing only its summary) is rebuilt with every message of every
-complete chunk; the expected messages are computed with the mcap library, independently of our reader."""
+complete chunk; the expected messages are computed with the mcap library, independently of our reader.
+(Damage in the middle of a file: tests/test_bag_recover_resync.py.)"""
 
 from __future__ import annotations
 
@@ -9,10 +10,10 @@ import json
 import numpy as np
 import pytest
 import yaml
+from bagutil import make_vacuum_traces
 from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
-from test_bag_writer import make_vacuum_traces
 
 from lfo_learner.bag.errors import BagFormatError, TruncatedBagError
 from lfo_learner.bag.reader import BagReader
@@ -135,19 +136,24 @@ def test_recover_complete_file_and_refusals(bag, tmp_path):
 
 
 def test_recover_header_only_and_empty_files(tmp_path, bag):
-    for n in (0, 4, 12):
+    for n in (4, 12):
         src = tmp_path / f"h{n}.mcap"
         src.write_bytes(bag.read_bytes()[:n])
         rep = recover(src)
         assert rep.total_messages == 0
         with BagReader(rep.output) as r:
             assert r.message_count == 0
+    empty = tmp_path / "h0.mcap"  # nothing was recorded: an "empty recovered bag" would be a false success
+    empty.write_bytes(b"")
+    with pytest.raises(BagFormatError, match="empty"):
+        recover(empty)
+    assert not default_output(empty).exists()
 
 
-def test_recover_stops_at_a_corrupt_chunk(bag, tmp_path):
+def test_recover_keeps_the_chunks_after_a_corrupt_chunk(bag, tmp_path):
     chunks, _summary = _chunks(bag)
     data = bytearray(bag.read_bytes())
-    # flip a byte inside the compressed data of the third chunk: the first two chunks survive
+    # flip a byte inside the compressed data of the third chunk: every other chunk survives
     start_third = chunks[1][0]
     while data[start_third] != 0x06:  # skip message index records to the chunk record itself
         start_third += 9 + int.from_bytes(data[start_third + 1 : start_third + 9], "little")
@@ -155,6 +161,9 @@ def test_recover_stops_at_a_corrupt_chunk(bag, tmp_path):
     src = tmp_path / "flipped.mcap"
     src.write_bytes(bytes(data))
     rep = recover(src)
-    assert rep.chunks == 2
-    assert _messages(tmp_path / "flipped.recovered.mcap") == [m for _e, msgs in chunks[:2] for m in msgs]
-    assert "chunk" in rep.stop_reason
+    assert rep.chunks == len(chunks) - 1 and rep.dropped_chunks == 1
+    assert _messages(tmp_path / "flipped.recovered.mcap") == [
+        m for i, (_e, msgs) in enumerate(chunks) if i != 2 for m in msgs
+    ]
+    assert rep.dropped_messages == len(chunks[2][1]) and rep.dropped_messages_exact
+    assert [d["offset"] for d in rep.damaged] == [start_third] and "chunk" in rep.damaged[0]["reason"]

@@ -1,4 +1,4 @@
-"""Typed errors of the bag layer: every way a bag (or a feature spec applied to it) can be wrong.
+"""Typed errors of the bag layer: every way a bag can be wrong (what a spec makes of one: data.errors).
 
 Reading a damaged or unexpected bag must end in one of these, never in a bare ``struct.error`` or a hang,
 so the CLI can print one clear sentence and the nodes can decide what to do. All derive from
@@ -7,13 +7,17 @@ so the CLI can print one clear sentence and the nodes can decide what to do. All
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 
 from lfo_learner.errors import LfoLearnerError
 
 
 class BagError(LfoLearnerError):
-    """Base class of every bag and dataset error (a :class:`~lfo_learner.errors.LfoLearnerError`)."""
+    """Base class of every bag error (a :class:`~lfo_learner.errors.LfoLearnerError`)."""
+
+    #: The MCAP file the error is about, when the reader knows it (a rosbag2 directory holds several), so a
+    #: command can name the file to repair instead of the directory.
+    file: str | None = None
 
 
 class BagFormatError(BagError):
@@ -21,16 +25,25 @@ class BagFormatError(BagError):
 
 
 class TruncatedBagError(BagFormatError):
-    """The file ends before its footer: the recorder died (SIGKILL, power loss) before finishing it."""
+    """The file ends before its footer: the recorder died (SIGKILL, power loss) before finishing it.
 
-    def __init__(self, path: str, detail: str = "") -> None:
-        self.path = str(path)
+    ``recoverable=False`` for an empty file: nothing was written, so suggesting ``lfo bag recover`` (which
+    refuses it) would send the user in a circle.
+    """
+
+    def __init__(self, path: str, detail: str = "", *, recoverable: bool = True) -> None:
+        self.path = self.file = str(path)
         self.detail = detail
+        self.recoverable = recoverable
         extra = f" ({detail})" if detail else ""
-        super().__init__(
-            f"{self.path} is truncated{extra}: it has no complete summary/footer, probably because the recorder "
-            f"was killed. Rebuild it with: lfo bag recover {self.path}"
-        )
+        if recoverable:
+            msg = (
+                f"{self.path} is truncated{extra}: it has no complete summary/footer, probably because the recorder "
+                f"was killed. Rebuild it with: lfo bag recover {self.path}"
+            )
+        else:
+            msg = f"{self.path} is truncated{extra}: nothing was recorded in it, so there is nothing to recover"
+        super().__init__(msg)
 
 
 class WrongProfileError(BagFormatError):
@@ -56,73 +69,18 @@ class MissingTopicError(BagError):
         super().__init__(f"topic {topic!r} not found{where}; topics present: {listed}")
 
 
-class UnpairedStepsError(BagError):
-    """Perception and action messages that do not pair up by stamp."""
-
-    def __init__(
-        self,
-        n_perception: int,
-        n_action: int,
-        perception_stamps: Sequence[int] = (),
-        action_stamps: Sequence[int] = (),
-        perception_indices: Sequence[int] = (),
-        action_indices: Sequence[int] = (),
-        path: str = "",
-    ) -> None:
-        self.n_perception = n_perception
-        self.n_action = n_action
-        self.perception_stamps = list(perception_stamps)
-        self.action_stamps = list(action_stamps)
-        self.perception_indices = list(perception_indices)
-        self.action_indices = list(action_indices)
-        where = f" in {path}" if path else ""
-        parts = []
-        if n_perception:
-            parts.append(
-                f"{n_perception} perception message(s) without an action of the same stamp "
-                f"(indices {_head(perception_indices)}, stamps_ns {_head(perception_stamps)})"
-            )
-        if n_action:
-            parts.append(
-                f"{n_action} action message(s) without a perception of the same stamp "
-                f"(indices {_head(action_indices)}, stamps_ns {_head(action_stamps)})"
-            )
-        super().__init__(f"unpaired steps{where}: " + "; ".join(parts) + " (strict=False drops them)")
-
-
-class StampOrderError(BagError):
-    """Stamps of a topic that do not strictly increase in arrival order (a step repeated or reordered)."""
-
-
-class FeatureSpecError(BagError):
-    """A feature spec file that is malformed (missing keys, unknown rule)."""
-
-
-class UnknownFeatureError(FeatureSpecError):
-    """A feature spec names a field the message type does not have."""
-
-
 class SchemaMismatchError(BagError):
     """A topic in the bag has another type than the feature spec expects."""
 
-
-def _head(values: Sequence[int], n: int = 5) -> str:
-    vals = list(values)
-    shown = ", ".join(str(v) for v in vals[:n])
-    return f"[{shown}{', ...' if len(vals) > n else ''}]"
 
 
 __all__ = [
     "BagError",
     "BagFormatError",
-    "FeatureSpecError",
     "MissingSchemaError",
     "MissingTopicError",
     "SchemaMismatchError",
-    "StampOrderError",
     "TruncatedBagError",
-    "UnknownFeatureError",
     "UnknownTypeError",
-    "UnpairedStepsError",
     "WrongProfileError",
 ]

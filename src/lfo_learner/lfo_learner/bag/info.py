@@ -21,7 +21,7 @@ def bag_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Plain-data description of a bag (raises the typed bag errors on damage)."""
     with BagReader(path) as r:
         info = r.rosbag2_info or {}
-        compressions = sorted({c.compression or "none" for f in r._files for c in f.chunks})
+        compressions = sorted({c.compression or "none" for f in r.mcap_files for c in f.iter_chunks()})
         episodes = r.episodes
         return {
             "path": str(path),
@@ -47,9 +47,7 @@ def bag_info(path: str | os.PathLike[str]) -> dict[str, Any]:
                 }
                 for t in r.topics.values()
             ],
-            "episodes": [
-{k: e.get(k) for k in SUMMARY_FIELDS} for e in episodes
-            ],
+            "episodes": [{k: e.get(k) for k in SUMMARY_FIELDS} for e in episodes],
             "metadata_records": sorted({n for n, _ in r.metadata_records}),
         }
 

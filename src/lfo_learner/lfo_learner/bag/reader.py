@@ -15,17 +15,20 @@ from __future__ import annotations
 
 import heapq
 import json
+import mmap
 import operator
 import os
+import re
 import struct
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO, NamedTuple
 
 import yaml
+from mcap.opcode import Opcode
 
 from lfo_learner.bag.errors import (
     BagError,
@@ -39,9 +42,6 @@ from lfo_msgs_py.episode import order_key
 from lfo_msgs_py.qos import parse_rosbag2_yaml, rosbag2_profiles
 
 MAGIC = b"\x89MCAP0\r\n"
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
-OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
 FOOTER_SIZE = 1 + 8 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc
 #: Refuse chunks that claim to decompress to more than this (a flipped size byte must not allocate GiBs).
 MAX_CHUNK_BYTES = 1 << 30
@@ -53,8 +53,21 @@ _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 _OPLEN = struct.Struct("<BQ")
-_MSG_HEAD = struct.Struct("<HIQQ")
+_MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _CHUNK_HEAD = struct.Struct("<QQQI")
+#: Bytes before a message record's data: what the body of a message record must at least hold.
+MESSAGE_HEADER_SIZE = _MSG_HEAD.size
+#: Records that may follow one another in the data section; recovery resynchronises only at these.
+_RESYNC_OPS = frozenset(
+    int(op)
+    for op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK, Opcode.MESSAGE_INDEX, Opcode.METADATA,
+               Opcode.DATA_END)
+)
+#: Records that never sit inside a chunk: the only ones trusted after a damaged chunk (an uncompressed chunk's
+#: own message, schema and channel records must not come back as loose records).
+_OUTSIDE_CHUNK_OPS = frozenset(int(op) for op in (Opcode.CHUNK, Opcode.MESSAGE_INDEX, Opcode.METADATA, Opcode.DATA_END))
+#: Candidate record starts: one of the resync opcodes, then a length below 4 GiB (its upper 4 bytes are zero).
+_RESYNC_AT = re.compile(rb"(?=[\x03-\x07\x0c\x0f].{4}\x00\x00\x00\x00)", re.DOTALL)
 
 
 # --- plain data --------------------------------------------------------------------------------------------
@@ -100,16 +113,59 @@ class TopicInfo:
     definition: str = ""
 
 
-@dataclass
-class _ChunkRef:
+@dataclass(frozen=True, slots=True)
+class ChunkInfo:
+    """One chunk record of the data section, located and checked but not decompressed (mcap's ``Chunk``
+    without its data, named like its fields). ``offset``/``length`` span the whole record."""
+
     offset: int
-    start_ns: int
-    end_ns: int
-    usize: int
-    crc: int
+    length: int
+    message_start_time: int
+    message_end_time: int
+    uncompressed_size: int
+    uncompressed_crc: int
     compression: str
     data_offset: int
-    data_len: int
+    data_length: int
+
+
+class MessageRecord(NamedTuple):
+    """One MCAP message record as stored (mcap's ``Message``): channel id, sequence, times in ns, CDR bytes."""
+
+    channel_id: int
+    sequence: int
+    log_time: int
+    publish_time: int
+    data: bytes
+
+
+@dataclass
+class Damage:
+    """A span of the data section that a tolerant walk could not read, and what it is known to have held.
+
+    ``opcode`` is what the span's first record header claimed (None if not even that was readable);
+    ``kind`` is what the span most likely was: ``"chunk"`` (its opcode says so, or its body has a chunk's
+    shape: a flipped opcode bit must not hide a lost chunk), ``"message"``, ``"other"`` (a record that holds
+    no messages) or ``"unknown"``. A lost chunk's messages are counted from the message index records that
+    follow it; ``messages_known`` stays False when none survive, so a report can say "unknown" instead of a
+    wrong 0.
+    """
+
+    offset: int
+    end: int
+    reason: str
+    opcode: int | None
+    kind: str = "unknown"
+    messages: int = 0
+    messages_known: bool = True
+
+
+_KNOWN_OPS = frozenset(int(op) for op in Opcode)
+#: Data-section records that hold no messages (a damaged one loses none).
+_NO_MESSAGE_OPS = frozenset(
+    int(op)
+    for op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE_INDEX, Opcode.METADATA, Opcode.ATTACHMENT, Opcode.DATA_END)
+)
 
 
 # --- byte cursors ------------------------------------------------------------------------------------------
@@ -211,21 +267,6 @@ def decompress_chunk(compression: str, data: bytes, usize: int, crc: int) -> byt
     return raw
 
 
-def iter_chunk_records(raw: bytes) -> Iterator[tuple[int, int, int]]:
-    """(opcode, body start, body end) of each record inside decompressed chunk data."""
-    pos, n = 0, len(raw)
-    while pos < n:
-        if pos + 9 > n:
-            raise BagFormatError("corrupt chunk: record header runs past the chunk end")
-        op, ln = _OPLEN.unpack_from(raw, pos)
-        pos += 9
-        end = pos + ln
-        if end > n:
-            raise BagFormatError("corrupt chunk: record runs past the chunk end")
-        yield op, pos, end
-        pos = end
-
-
 def decode_string_cdr(data: bytes) -> str:
     """The ``data`` of a serialized ``std_msgs/String`` (either CDR endianness)."""
     if len(data) < 8 or data[0] != 0:
@@ -245,7 +286,14 @@ class McapFile:
     """Index of one MCAP file: header, summary, chunk list, metadata, standalone records.
 
     ``tolerant=False`` (reading) raises TruncatedBagError for a file without footer and BagFormatError
-    for anything corrupt; ``tolerant=True`` (recovery) stops at the first bad record and remembers why.
+    for anything corrupt. ``tolerant=True`` (recovery) records each damaged span in :attr:`damage` and
+    resynchronises at the next intact record (the end of the damaged one if its length still leads to a
+    record, else the next chunk or message record found by scanning), so every intact chunk stays listed.
+
+    Public API: :meth:`iter_chunks` (:class:`ChunkInfo`), :meth:`chunk_messages` (one chunk, log-time
+    order), :meth:`message_records` (everything, file order, as :class:`MessageRecord`), ``schemas``,
+    ``channels``, ``metadata``, ``statistics`` and, for recovery, ``damage``, ``summary_ok``,
+    ``chunk_index_offsets``, ``metadata_index`` and ``metadata_offsets``.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, tolerant: bool = False) -> None:
@@ -253,27 +301,42 @@ class McapFile:
         self.tolerant = tolerant
         self.schemas: dict[int, SchemaRec] = {}
         self.channels: dict[int, ChannelRec] = {}
-        self.chunks: list[_ChunkRef] = []
-        self.loose: list[tuple[int, int, bytes]] = []  # (offset, opcode, body) of records outside chunks
+        self._chunks: list[ChunkInfo] = []
+        self._loose: list[tuple[int, int, bytes]] = []  # (offset, opcode, body) of records outside chunks
         self.metadata: list[tuple[str, dict[str, str]]] = []
+        self.metadata_offsets: list[int] = []  # file offset of each entry of ``metadata``
         self.statistics: dict[str, Any] | None = None
         self.profile = ""
         self.library = ""
         self.has_footer = False
+        self.summary_ok = False  # a summary section was present and read without damage
+        self.summary_damage = ""  # why the summary was not used, if it was there
+        self.chunk_index_offsets: list[int] = []  # chunk offsets the summary lists (tolerant mode only)
+        self.metadata_index: list[tuple[int, str]] = []  # (offset, name) the summary lists (tolerant mode only)
+        self.damage: list[Damage] = []
         self.good_end = 0  # end offset of the last intact data-section record
         self.data_end = 0
         self.stop_reason = ""
         self.reached_data_end = False  # the walk ended at a DataEnd record (data section complete)
+        self._lost_chunk: Damage | None = None  # the damaged chunk the next message indexes belong to
+        self._mmap: mmap.mmap | None = None
         try:
             self._f: BinaryIO = open(self.path, "rb")  # noqa: SIM115 - closed in close()
         except IsADirectoryError:
-            raise BagFormatError(f"{self.path} is a directory, not an MCAP file") from None
+            raise BagFormatError(
+                f"{self.path} is a directory, not an MCAP file; name one of its .mcap files "
+                f"(lfo bag info {self.path} names a damaged one)"
+            ) from None
         try:
             self.size = os.fstat(self._f.fileno()).st_size
             self._open()
         except BaseException:
-            self._f.close()
+            self.close()
             raise
+        finally:
+            if self._mmap is not None:
+                self._mmap.close()
+                self._mmap = None
 
     def close(self) -> None:
         self._f.close()
@@ -288,6 +351,8 @@ class McapFile:
 
     def _open(self) -> None:
         head = self._f.read(8 + 9)
+        if not head and not self.tolerant:
+            raise TruncatedBagError(str(self.path), "empty file, 0 bytes", recoverable=False)
         if len(head) < 8:
             if MAGIC.startswith(head):
                 self._truncated_head(f"only {len(head)} bytes")
@@ -299,7 +364,7 @@ class McapFile:
             self._truncated_head("no complete header record")
             return
         op, ln = _OPLEN.unpack_from(head, 8)
-        if op != OP_HEADER:
+        if op != Opcode.HEADER:
             raise BagFormatError(f"{self.path}: first record is not an MCAP header (opcode {op:#x})")
         if 17 + ln > self.size:
             self._truncated_head("header record incomplete")
@@ -322,8 +387,8 @@ class McapFile:
                 if not self.data_start <= summary_start <= footer_pos:
                     self._bad("footer points outside the file")
                     summary_start = 0
-                else:
-                    self._summary(summary_start, summary_offset_start, summary_crc, footer_pos)
+                elif not self._summary(summary_start, summary_offset_start, summary_crc, footer_pos):
+                    summary_start = 0  # (tolerant) a damaged summary says nothing, not even where it starts
             data_end = summary_start or footer_pos
         self.data_end = data_end
         self._walk(self.data_start, data_end)
@@ -338,6 +403,7 @@ class McapFile:
     def _bad(self, msg: str) -> None:
         if not self.tolerant:
             raise BagFormatError(f"{self.path}: {msg}")
+        self.summary_damage = msg
 
     def _footer(self) -> tuple[int, int, int] | None:
         if self.size < 8 + 9 + FOOTER_SIZE + 8:
@@ -346,17 +412,18 @@ class McapFile:
         if tail[-8:] != MAGIC:
             return None
         op, ln = _OPLEN.unpack_from(tail, 0)
-        if op != OP_FOOTER or ln != 20:
+        if op != Opcode.FOOTER or ln != 20:
             return None
         return struct.unpack_from("<QQI", tail, 9)
 
-    def _summary(self, start: int, offset_start: int, crc: int, footer_pos: int) -> None:
+    def _summary(self, start: int, offset_start: int, crc: int, footer_pos: int) -> bool:
+        """Read the summary section; False (tolerant mode) if it is damaged."""
         blob = self._read_at(start, footer_pos - start)
         if crc:
             tail = self._read_at(footer_pos, 1 + 8 + 16)
             if zlib.crc32(tail, zlib.crc32(blob)) != crc:
                 self._bad("summary CRC mismatch")
-                return
+                return False
         pos, n = 0, len(blob)
         try:
             while pos < n:
@@ -367,102 +434,100 @@ class McapFile:
                 if body_end > n:
                     raise BagFormatError("summary record runs past the summary")
                 body = memoryview(blob)[body_start:body_end]
-                if op == OP_SCHEMA:
+                if op == Opcode.SCHEMA:
                     s = parse_schema(body)
                     self.schemas[s.id] = s
-                elif op == OP_CHANNEL:
+                elif op == Opcode.CHANNEL:
                     ch = parse_channel(body)
                     self.channels[ch.id] = ch
-                elif op == OP_STATISTICS:
-                    c = _Cur(body, what="statistics record")
-                    stats = {
-                        "message_count": c.u64(),
-                        "schema_count": c.u16(),
-                        "channel_count": c.u32(),
-                        "attachment_count": c.u32(),
-                        "metadata_count": c.u32(),
-                        "chunk_count": c.u32(),
-                        "message_start_time": c.u64(),
-                        "message_end_time": c.u64(),
-                    }
-                    m = c.u32()
-                    if m % 10:
-                        raise BagFormatError("corrupt statistics record")
-                    counts = {}
-                    for _ in range(m // 10):
-                        cid = c.u16()
-                        counts[cid] = c.u64()
-                    stats["channel_message_counts"] = counts
-                    self.statistics = stats
+                elif op == Opcode.STATISTICS:
+                    self.statistics = _parse_statistics(body)
+                elif self.tolerant and op == Opcode.CHUNK_INDEX:
+                    c = _Cur(body, what="chunk index record")
+                    c.u64(), c.u64()  # message start and end time
+                    self.chunk_index_offsets.append(c.u64())
+                elif self.tolerant and op == Opcode.METADATA_INDEX:
+                    c = _Cur(body, what="metadata index record")
+                    off, _ln = c.u64(), c.u64()
+                    self.metadata_index.append((off, c.str()))
                 pos = body_end
         except BagFormatError as exc:
             self._bad(str(exc))
             self.statistics = None
+            self.chunk_index_offsets, self.metadata_index = [], []
+            return False
+        self.summary_ok = True
+        return True
 
     def _walk(self, start: int, end: int) -> None:
-        """Index the data section: chunk headers, loose records; stop at DataEnd, footer or damage."""
+        """Index the data section: chunk headers, loose records; stop at DataEnd, footer or (reading) damage."""
         pos = start
         self.good_end = start
         f = self._f
         while pos < end:
-            if pos + 9 > end:
-                self._stop(pos, "truncated record header")
-                return
-            f.seek(pos)
-            hdr = f.read(9)
-            if len(hdr) != 9:
-                self._stop(pos, "truncated record header")
-                return
-            op, ln = _OPLEN.unpack_from(hdr, 0)
-            body_start = pos + 9
-            body_end = body_start + ln
-            if body_end > end:
-                self._stop(pos, f"record (opcode {op:#x}) runs past the end of the data")
-                return
-            if op == OP_DATA_END:
-                self.good_end = body_end
-                self.reached_data_end = True
-                self.stop_reason = "end of data section"
-                return
-            if op == OP_FOOTER:
-                self.stop_reason = "footer"
-                return
             try:
-                if op == OP_CHUNK:
-                    self._index_chunk(pos, body_start, ln)
-                elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_METADATA):
-                    body = self._read_at(body_start, ln)
-                    if op == OP_SCHEMA:
-                        s = parse_schema(body)
-                        self.schemas.setdefault(s.id, s)
-                    elif op == OP_CHANNEL:
-                        ch = parse_channel(body)
-                        self.channels.setdefault(ch.id, ch)
-                    elif op == OP_METADATA:
-                        self.metadata.append(parse_metadata(body))
-                    else:
-                        if ln < _MSG_HEAD.size:
-                            raise BagFormatError("corrupt message record: too short")
-                    self.loose.append((pos, op, body))
-                elif op in (OP_MESSAGE_INDEX, OP_ATTACHMENT, OP_HEADER) or op >= 0x80:
-                    pass  # indexes are rebuilt, attachments unused, 0x80+ are private records
-                else:
-                    raise BagFormatError(f"unexpected record opcode {op:#x} in the data section")
+                if pos + 9 > end:
+                    raise BagFormatError("truncated record header")
+                f.seek(pos)
+                hdr = f.read(9)
+                if len(hdr) != 9:
+                    raise BagFormatError("truncated record header")
+                op, ln = _OPLEN.unpack_from(hdr, 0)
+                body_start = pos + 9
+                body_end = body_start + ln
+                if body_end > end:
+                    raise BagFormatError(f"record (opcode {op:#x}) runs past the end of the data")
+                if op == Opcode.DATA_END:
+                    self.good_end = body_end
+                    self.reached_data_end = True
+                    self.stop_reason = "end of data section"
+                    return
+                if op == Opcode.FOOTER:
+                    self.stop_reason = "footer"
+                    return
+                self._take(op, pos, body_start, ln)
             except BagFormatError as exc:
                 if not self.tolerant:
                     raise BagFormatError(f"{self.path} at offset {pos}: {exc}") from None
-                self._stop(pos, str(exc))
-                return
+                pos = self._skip_damage(pos, end, str(exc))
+                continue
             pos = body_end
             self.good_end = pos
         self.stop_reason = self.stop_reason or "end of file"
 
-    def _stop(self, pos: int, reason: str) -> None:
-        if not self.tolerant:
-            raise BagFormatError(f"{self.path} at offset {pos}: {reason}")
-        self.stop_reason = f"{reason} at offset {pos}"
+    def _take(self, op: int, pos: int, body_start: int, ln: int) -> None:
+        """Index one data-section record that fits in the data section (BagFormatError if it is corrupt)."""
+        if op != Opcode.MESSAGE_INDEX:
+            self._lost_chunk = None  # message indexes follow their chunk directly: attribution ends here
+        if op == Opcode.CHUNK:
+            self._chunks.append(self._chunk_info(pos, body_start, ln))
+        elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.METADATA):
+            body = self._read_at(body_start, ln)
+            if op == Opcode.SCHEMA:
+                s = parse_schema(body)
+                self.schemas.setdefault(s.id, s)
+            elif op == Opcode.CHANNEL:
+                ch = parse_channel(body)
+                self.channels.setdefault(ch.id, ch)
+            elif op == Opcode.METADATA:
+                self.metadata.append(parse_metadata(body))
+                self.metadata_offsets.append(pos)
+            elif ln < MESSAGE_HEADER_SIZE:
+                raise BagFormatError("corrupt message record: too short")
+            self._loose.append((pos, op, body))
+        elif op == Opcode.MESSAGE_INDEX:
+            if self.tolerant:  # the index of a lost chunk tells how many messages it held
+                n = _message_index_entries(self._read_at(body_start, ln))
+                if self._lost_chunk is not None:
+                    self._lost_chunk.messages += n
+                    self._lost_chunk.messages_known = True
+        elif op in (Opcode.ATTACHMENT, Opcode.HEADER) or op >= 0x80:
+            pass  # attachments are unused, 0x80+ are private records
+        else:
+            raise BagFormatError(f"unexpected record opcode {op:#x} in the data section")
 
-    def _index_chunk(self, pos: int, body_start: int, ln: int) -> None:
+    def _chunk_info(self, pos: int, body_start: int, ln: int) -> ChunkInfo:
+        """The chunk record at ``pos``, its header checked (tolerant mode: its content too)."""
         if ln < _CHUNK_HEAD.size + 4 + 8:
             raise BagFormatError("corrupt chunk record: too short")
         head = self._read_at(body_start, min(ln, _CHUNK_HEAD.size + 4 + 256))
@@ -482,68 +547,210 @@ class McapFile:
             raise BagFormatError("corrupt chunk record: data runs past the record")
         if end_ns < start_ns:
             raise BagFormatError("corrupt chunk record: end time before start time")
-        ref = _ChunkRef(pos, start_ns, end_ns, usize, crc, compression, data_offset, data_len)
+        chunk = ChunkInfo(pos, 9 + ln, start_ns, end_ns, usize, crc, compression, data_offset, data_len)
         if self.tolerant:  # recovery keeps only chunks that decode; find out now
-            self.chunk_records(ref)
-        self.chunks.append(ref)
+            self._walk_chunk(chunk, None)
+        return chunk
+
+    # recovery: damaged spans and resynchronisation
+    def _skip_damage(self, pos: int, end: int, reason: str) -> int:
+        """Record the damaged span from ``pos``; return the offset of the next intact record (or ``end``).
+
+        Resumes at the damaged record's own end if a record starts there, else at the first intact record a
+        scan finds. Bytes between the record's own end and that one are a span of their own, classified by
+        their own header: an overwrite may have hit a message index and the chunk after it.
+        """
+        op, ln, kind = self._classify(pos, end)
+        body_end = pos + 9 + ln if ln is not None and pos + 9 + ln <= end else None
+        if body_end is not None and self._intact_at(body_end, end, kind != "chunk"):
+            nxt = body_end
+        else:
+            nxt = self._scan(pos + 1, end, kind != "chunk")
+        if body_end is not None and body_end < nxt:
+            self._add_damage(pos, body_end, reason, op, kind)
+            gop, _gln, gkind = self._classify(body_end, end)
+            self._add_damage(body_end, nxt, "unreadable record", gop, gkind)
+        else:
+            self._add_damage(pos, nxt, reason, op, kind)
+        return nxt
+
+    def _classify(self, pos: int, end: int) -> tuple[int | None, int | None, str]:
+        """(opcode, length, kind) of the possibly damaged record at ``pos`` (see :class:`Damage`)."""
+        hdr = self._read_at(pos, min(9, end - pos))
+        op = hdr[0] if hdr else None
+        ln = _U64.unpack_from(hdr, 1)[0] if len(hdr) == 9 else None
+        if op == Opcode.CHUNK or (ln is not None and self._chunk_shaped(pos, ln, end)):
+            kind = "chunk"
+        elif op == Opcode.MESSAGE:
+            kind = "message"
+        elif op in _NO_MESSAGE_OPS:
+            kind = "other"
+        else:
+            kind = "unknown"
+        return op, ln, kind
+
+    def _add_damage(self, pos: int, nxt: int, reason: str, op: int | None, kind: str) -> None:
+        d = Damage(pos, nxt, f"{reason} at offset {pos}", op, kind)
+        if self._lost_chunk is not None and kind != "chunk":  # the lost chunk's index may be (partly) in here
+            self._lost_chunk.messages_known = False
+        self._lost_chunk = None
+        if kind == "chunk":
+            d.messages_known = False  # until its message indexes turn up
+            self._lost_chunk = d
+        elif kind == "message":
+            d.messages = 1
+        elif kind == "unknown":
+            d.messages_known = False
+        self.damage.append(d)
+        if nxt >= self.data_end:
+            self.stop_reason = d.reason
+
+    def _chunk_shaped(self, pos: int, ln: int, end: int) -> bool:
+        """Whether the record body at ``pos`` is laid out like a chunk (whatever its opcode byte says)."""
+        if ln < _CHUNK_HEAD.size + 4 + 8 or pos + 9 + _CHUNK_HEAD.size + 4 > end:
+            return False
+        head = self._read_at(pos + 9, min(_CHUNK_HEAD.size + 4 + 4 + 8, end - pos - 9))
+        clen = _U32.unpack_from(head, _CHUNK_HEAD.size)[0]
+        name_at = _CHUNK_HEAD.size + 4
+        if clen not in (0, 3, 4) or name_at + clen + 8 > len(head):
+            return False
+        if head[name_at : name_at + clen] not in (b"", b"lz4", b"zstd"):
+            return False
+        (data_len,) = _U64.unpack_from(head, name_at + clen)
+        return name_at + clen + 8 + data_len == ln
+
+    def _scan(self, start: int, end: int, inner_ok: bool) -> int:
+        """Offset of the first record from ``start`` that checks out as intact, else ``end``."""
+        if start >= end:
+            return end
+        if self._mmap is None:
+            self._mmap = mmap.mmap(self._f.fileno(), 0, access=mmap.ACCESS_READ)
+        for m in _RESYNC_AT.finditer(self._mmap, start, end):
+            q = m.start()
+            if self._intact_at(q, end, inner_ok):
+                return q
+        return end
+
+    def _intact_at(self, q: int, end: int, inner_ok: bool) -> bool:
+        """Whether a plausible record starts at ``q`` (a chunk must decode; others must parse and be followed
+        by a plausible record header). ``inner_ok=False`` refuses kinds that also live inside chunks."""
+        if q == end:
+            return True
+        if q + 9 > end:
+            return False
+        op, ln = _OPLEN.unpack_from(self._read_at(q, 9), 0)
+        body_end = q + 9 + ln
+        if op not in _RESYNC_OPS or body_end > end or (not inner_ok and op not in _OUTSIDE_CHUNK_OPS):
+            return False
+        try:
+            if op == Opcode.CHUNK:
+                self._chunk_info(q, q + 9, ln)  # decoded, CRC checked: nothing more convincing
+                return True
+            if op == Opcode.DATA_END:
+                return ln == 4
+            if ln > MAX_CHUNK_BYTES:
+                return False
+            body = self._read_at(q + 9, ln)
+            if op == Opcode.MESSAGE_INDEX:
+                _message_index_entries(body)
+            elif op == Opcode.MESSAGE:
+                if ln < MESSAGE_HEADER_SIZE or (self.channels and _U16.unpack_from(body, 0)[0] not in self.channels):
+                    return False
+            elif op == Opcode.METADATA:
+                _parse_whole(body, "metadata record", lambda c: (c.str(), c.strmap()))
+            elif op == Opcode.SCHEMA:
+                _parse_whole(body, "schema record", lambda c: (c.u16(), c.str(), c.str(), c.bytes32()))
+            elif op == Opcode.CHANNEL:
+                _parse_whole(body, "channel record", lambda c: (c.u16(), c.u16(), c.str(), c.str(), c.strmap()))
+        except BagFormatError:
+            return False
+        if body_end == end:
+            return True
+        if body_end + 9 > end:
+            return False
+        nop, nln = _OPLEN.unpack_from(self._read_at(body_end, 9), 0)
+        return (nop in _KNOWN_OPS or nop >= 0x80) and body_end + 9 + nln <= end
 
     # chunk content
-    def chunk_raw(self, ref: _ChunkRef) -> bytes:
-        return decompress_chunk(ref.compression, self._read_at(ref.data_offset, ref.data_len), ref.usize, ref.crc)
+    def iter_chunks(self) -> Iterator[ChunkInfo]:
+        """The intact chunks, in file order."""
+        return iter(self._chunks)
 
-    def chunk_records(self, ref: _ChunkRef) -> list[tuple[int, bytes, int, int]]:
-        """(opcode, raw, body start, body end) of a chunk's records; registers schemas and channels it holds."""
-        raw = self.chunk_raw(ref)
-        out = []
-        for op, s, e in iter_chunk_records(raw):
-            if op == OP_SCHEMA:
-                sc = parse_schema(memoryview(raw)[s:e])
-                self.schemas.setdefault(sc.id, sc)
-            elif op == OP_CHANNEL:
-                ch = parse_channel(memoryview(raw)[s:e])
-                self.channels.setdefault(ch.id, ch)
-            elif op == OP_MESSAGE and e - s < _MSG_HEAD.size:
-                raise BagFormatError("corrupt message record in chunk: too short")
-            out.append((op, raw, s, e))
-        return out
+    def chunk_raw(self, chunk: ChunkInfo) -> bytes:
+        """A chunk's records, decompressed and CRC-checked."""
+        return decompress_chunk(
+            chunk.compression, self._read_at(chunk.data_offset, chunk.data_length), chunk.uncompressed_size,
+            chunk.uncompressed_crc,
+        )
 
-    def chunk_messages(self, ref: _ChunkRef, channel_ids: set[int] | None) -> list[tuple[int, int, int, int, bytes]]:
-        """(log_time, channel_id, publish_time, sequence, data) of a chunk's messages, sorted by log time.
+    def _walk_chunk(self, chunk: ChunkInfo, channel_ids: set[int] | None) -> list[tuple[int, int, int, int, bytes]]:
+        """The one walk over a chunk's records: (log_time, channel_id, publish_time, sequence, data) of its
+        messages in record order; registers the schemas and channels it holds; BagFormatError if corrupt.
 
-        The hot loop of reading: inlined record walk, one unpack per record header and per message header.
+        The hot loop of reading: one unpack per record header and per message header, opcodes as locals.
         """
-        raw = self.chunk_raw(ref)
-        out = []
+        raw = self.chunk_raw(chunk)
+        out: list[tuple[int, int, int, int, bytes]] = []
         append = out.append
-        unpack_oplen, unpack_msg = _OPLEN.unpack_from, _MSG_HEAD.unpack_from
-        lo, hi = ref.start_ns, ref.end_ns
+        unpack_oplen, unpack_msg, head = _OPLEN.unpack_from, _MSG_HEAD.unpack_from, MESSAGE_HEADER_SIZE
+        op_message, op_schema, op_channel = int(Opcode.MESSAGE), int(Opcode.SCHEMA), int(Opcode.CHANNEL)
+        lo, hi = chunk.message_start_time, chunk.message_end_time
         pos, n = 0, len(raw)
         while pos < n:
             if pos + 9 > n:
-                raise BagFormatError(f"{self.path}: corrupt chunk at {ref.offset}: record header past the chunk end")
+                raise BagFormatError(f"{self.path}: corrupt chunk at {chunk.offset}: record header past the chunk end")
             op, ln = unpack_oplen(raw, pos)
             s = pos + 9
             pos = s + ln
             if pos > n:
-                raise BagFormatError(f"{self.path}: corrupt chunk at {ref.offset}: record past the chunk end")
-            if op == OP_MESSAGE:
-                if ln < 22:
-                    raise BagFormatError(f"{self.path}: corrupt message record in chunk at {ref.offset}")
+                raise BagFormatError(f"{self.path}: corrupt chunk at {chunk.offset}: record past the chunk end")
+            if op == op_message:
+                if ln < head:
+                    raise BagFormatError(f"{self.path}: corrupt message record in chunk at {chunk.offset}")
                 cid, seq, lt, pt = unpack_msg(raw, s)
                 if lt < lo or lt > hi:
                     raise BagFormatError(
-                        f"{self.path}: corrupt chunk at {ref.offset}: message time outside the chunk's range"
+                        f"{self.path}: corrupt chunk at {chunk.offset}: message time outside the chunk's range"
                     )
                 if channel_ids is None or cid in channel_ids:
-                    append((lt, cid, pt, seq, raw[s + 22 : pos]))
-            elif op == OP_SCHEMA:
+                    append((lt, cid, pt, seq, raw[s + head : pos]))
+            elif op == op_schema:
                 sc = parse_schema(memoryview(raw)[s:pos])
                 self.schemas.setdefault(sc.id, sc)
-            elif op == OP_CHANNEL:
+            elif op == op_channel:
                 ch = parse_channel(memoryview(raw)[s:pos])
                 self.channels.setdefault(ch.id, ch)
+        return out
+
+    def chunk_messages(self, chunk: ChunkInfo, channel_ids: set[int] | None) -> list[tuple[int, int, int, int, bytes]]:
+        """(log_time, channel_id, publish_time, sequence, data) of a chunk's messages, sorted by log time."""
+        out = self._walk_chunk(chunk, channel_ids)
         out.sort(key=_first)
         return out
+
+    def _loose_messages(self) -> Iterator[tuple[int, MessageRecord]]:
+        """(offset, record) of the message records outside chunks."""
+        head = MESSAGE_HEADER_SIZE
+        for pos, op, body in self._loose:
+            if op == Opcode.MESSAGE:
+                cid, seq, lt, pt = _MSG_HEAD.unpack_from(body, 0)
+                yield pos, MessageRecord(cid, seq, lt, pt, body[head:])
+
+    def message_records(self) -> Iterator[MessageRecord]:
+        """Every message of the intact chunks and loose message records, in file order (what recovery copies).
+
+        A chunk's schemas and channels are registered before its first message is yielded.
+        """
+        loose = list(self._loose_messages())
+        k = 0
+        for chunk in self._chunks:
+            while k < len(loose) and loose[k][0] < chunk.offset:
+                yield loose[k][1]
+                k += 1
+            for lt, cid, pt, seq, data in self._walk_chunk(chunk, None):
+                yield MessageRecord(cid, seq, lt, pt, data)
+        for _pos, rec in loose[k:]:
+            yield rec
 
     def ensure_channels(self) -> None:
         """Make sure every channel and schema is known (files without summary keep them in chunks)."""
@@ -551,17 +758,15 @@ class McapFile:
             return
         counts: dict[int, int] = {}
         start, end = None, None
-        for ref in self.chunks:
-            for lt, cid, _pt, _seq, _d in self.chunk_messages(ref, None):
+        for chunk in self._chunks:
+            for lt, cid, _pt, _seq, _d in self._walk_chunk(chunk, None):
                 counts[cid] = counts.get(cid, 0) + 1
                 start = lt if start is None else min(start, lt)
                 end = lt if end is None else max(end, lt)
-        for _pos, op, body in self.loose:
-            if op == OP_MESSAGE:
-                cid, _seq, lt, _pt = _MSG_HEAD.unpack_from(body, 0)
-                counts[cid] = counts.get(cid, 0) + 1
-                start = lt if start is None else min(start, lt)
-                end = lt if end is None else max(end, lt)
+        for _pos, m in self._loose_messages():
+            counts[m.channel_id] = counts.get(m.channel_id, 0) + 1
+            start = m.log_time if start is None else min(start, m.log_time)
+            end = m.log_time if end is None else max(end, m.log_time)
         self.statistics = {
             "message_count": sum(counts.values()),
             "message_start_time": start or 0,
@@ -572,20 +777,60 @@ class McapFile:
     def sources(self, channel_ids: set[int] | None) -> list[_Source]:
         """Message sources (chunks and loose messages) for the merge, in file order."""
         out: list[_Source] = []
-        for ref in self.chunks:
-            out.append(_Source(ref.start_ns, ref.end_ns, self, ref, None))
-        for _pos, op, body in self.loose:
-            if op == OP_MESSAGE:
-                cid, seq, lt, pt = _MSG_HEAD.unpack_from(body, 0)
-                if channel_ids is None or cid in channel_ids:
-                    out.append(_Source(lt, lt, self, None, [(lt, cid, pt, seq, body[22:])]))
+        for chunk in self._chunks:
+            out.append(_Source(chunk.message_start_time, chunk.message_end_time, self, chunk, None))
+        for _pos, m in self._loose_messages():
+            if channel_ids is None or m.channel_id in channel_ids:
+                lt = m.log_time
+                out.append(_Source(lt, lt, self, None, [(lt, m.channel_id, m.publish_time, m.sequence, m.data)]))
         return out
+
+
+def _parse_statistics(body: bytes | memoryview) -> dict[str, Any]:
+    c = _Cur(body, what="statistics record")
+    stats: dict[str, Any] = {
+        "message_count": c.u64(),
+        "schema_count": c.u16(),
+        "channel_count": c.u32(),
+        "attachment_count": c.u32(),
+        "metadata_count": c.u32(),
+        "chunk_count": c.u32(),
+        "message_start_time": c.u64(),
+        "message_end_time": c.u64(),
+    }
+    m = c.u32()
+    if m % 10:
+        raise BagFormatError("corrupt statistics record")
+    counts = {}
+    for _ in range(m // 10):
+        cid = c.u16()
+        counts[cid] = c.u64()
+    stats["channel_message_counts"] = counts
+    return stats
+
+
+def _message_index_entries(body: bytes) -> int:
+    """How many messages a message index record lists (BagFormatError if its array does not fill it)."""
+    c = _Cur(body, what="message index record")
+    c.u16()
+    n = c.u32()
+    if n % 16 or c.p + n != len(body):
+        raise BagFormatError("corrupt message index record")
+    return n // 16
+
+
+def _parse_whole(body: bytes, what: str, parse: Callable[[_Cur], object]) -> None:
+    """Parse ``body`` with ``parse`` and insist it used every byte (how a resync candidate proves itself)."""
+    c = _Cur(body, what=what)
+    parse(c)
+    if c.p != len(body):
+        raise BagFormatError(f"corrupt {what}: trailing bytes")
 
 
 class _Source:
     __slots__ = ("start", "end", "file", "ref", "msgs")
 
-    def __init__(self, start: int, end: int, file: McapFile, ref: _ChunkRef | None, msgs: list | None) -> None:
+    def __init__(self, start: int, end: int, file: McapFile, ref: ChunkInfo | None, msgs: list | None) -> None:
         self.start, self.end, self.file, self.ref, self.msgs = start, end, file, ref, msgs
 
     def load(self, channel_ids: set[int] | None) -> list:
@@ -696,9 +941,13 @@ class BagReader:
     def _open_files(self, paths: list[Path]) -> None:
         counts: dict[str, int] = {}
         for p in paths:
-            mf = McapFile(p)
-            self._files.append(mf)
-            mf.ensure_channels()
+            try:
+                mf = McapFile(p)
+                self._files.append(mf)
+                mf.ensure_channels()
+            except BagError as exc:
+                exc.file = exc.file or str(p)
+                raise
             self.metadata_records.extend(mf.metadata)
             cmap: dict[int, tuple[str, str]] = {}
             per_channel = (mf.statistics or {}).get("channel_message_counts", {})
@@ -773,6 +1022,11 @@ class BagReader:
         self.close()
 
     # description
+    @property
+    def mcap_files(self) -> tuple[McapFile, ...]:
+        """The MCAP files this reader indexed (empty for bags read through rosbags), for chunk-level views."""
+        return tuple(self._files)
+
     @property
     def files(self) -> list[Path]:
         if self._rosbags is not None:

@@ -1,12 +1,18 @@
-"""Rebuild a complete, indexed MCAP file from one the recorder did not finish (SIGKILL, power loss).
+"""Rebuild a complete, indexed MCAP file from a damaged one: unfinished (SIGKILL, power loss) or corrupted.
 
 The writer hands every finished chunk to the OS, so a killed recording is a valid MCAP prefix: header,
 complete chunks (with their schemas and channels), message indexes, maybe metadata records, and a torn
-last record. :func:`recover` reads that prefix record by record (length-checked, chunk CRCs verified),
-stops cleanly at the first truncated or corrupt record, and writes a new file through
-:class:`~lfo_learner.bag.writer.BagWriter` with the same schemas, channels (QoS and type hash metadata
-included), messages (times and sequence numbers), the metadata records it could read, a recomputed
-``rosbag2`` record, and the ``lfo`` record (taken over, or rebuilt from the /lfo/episode messages).
+last record. A bit flip or an overwritten span damages one record in the middle instead. :func:`recover`
+reads the file record by record (length-checked, chunk CRCs verified) with a tolerant
+:class:`~lfo_learner.bag.reader.McapFile`, which steps over each damaged span to the next intact record, and
+writes a new file through :class:`~lfo_learner.bag.writer.BagWriter` with the same schemas, channels (QoS and
+type hash metadata included), messages (times and sequence numbers), the metadata records it could read, a
+recomputed ``rosbag2`` record, and the ``lfo`` record (taken over, or rebuilt from the /lfo/episode messages).
+
+Why the report counts losses from several sources: a lost chunk's messages are known only from what
+survives about it. In order of trust: the summary's statistics and chunk/metadata indexes (if the summary
+is intact), else the message index records that follow the lost chunk; when neither survives the count is
+a floor and ``dropped_messages_exact`` is False, never a silent 0.
 """
 
 from __future__ import annotations
@@ -17,51 +23,84 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mcap.opcode import Opcode
+
 from lfo_learner.bag.errors import BagFormatError
-from lfo_learner.bag.reader import (
-    _MSG_HEAD,
-    EPISODE_TOPIC,
-    OP_MESSAGE,
-    McapFile,
-    decode_string_cdr,
-)
+from lfo_learner.bag.reader import EPISODE_TOPIC, McapFile, decode_string_cdr
 from lfo_learner.bag.writer import BagWriter
 
 
 @dataclass
 class RecoverReport:
-    """What :func:`recover` kept and what it had to drop."""
+    """What :func:`recover` kept and what it had to drop (messages, chunks, metadata, bytes)."""
 
     source: str
     output: str
-    messages: dict[str, int] = field(default_factory=dict)
-    total_messages: int = 0
-    chunks: int = 0
+    messages: dict[str, int] = field(default_factory=dict)  # kept, per topic
+    kept_messages: int = 0
+    dropped_messages: int = 0  # known to be lost (a floor when dropped_messages_exact is False)
+    dropped_messages_exact: bool = True
+    dropped_unknown_channel: int = 0  # of dropped_messages: read, but their channel or schema was lost
+    kept_chunks: int = 0
+    dropped_chunks: int = 0
+    damaged: list[dict[str, Any]] = field(default_factory=list)  # one entry per damaged span
+    summary_state: str = ""  # "intact", "missing" or "damaged (why)": the summary is rebuilt in any case
+    data_section_complete: bool = True  # False: the file was cut, what followed the cut is unknown
     bytes_total: int = 0
     bytes_recovered: int = 0
     bytes_dropped: int = 0
-    dropped_messages: int = 0
     had_footer: bool = False
     stop_reason: str = ""
     episodes: int = 0
     metadata_kept: list[str] = field(default_factory=list)
+    metadata_rebuilt: list[str] = field(default_factory=list)
+    metadata_dropped: int = 0
+    metadata_dropped_names: list[str] = field(default_factory=list)  # those the summary's index names
+
+    @property
+    def total_messages(self) -> int:
+        """Messages in the recovered file (the name older callers use for :attr:`kept_messages`)."""
+        return self.kept_messages
+
+    @property
+    def chunks(self) -> int:
+        """Chunks recovered (the name older callers use for :attr:`kept_chunks`)."""
+        return self.kept_chunks
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return {**asdict(self), "total_messages": self.total_messages, "chunks": self.chunks}
 
     def summary(self) -> str:
         """Human-readable report, one fact per line."""
+        unknown = [f"in {n} damaged span(s) whose message indexes are lost"] if (
+            n := sum(1 for d in self.damaged if d["messages"] is None)
+        ) else []
+        if not self.data_section_complete:
+            unknown.append("after the point where the file was cut")
+        dropped = f"{self.dropped_messages} dropped" if self.dropped_messages_exact else (
+            f"{self.dropped_messages} dropped, plus an unknown number {' and '.join(unknown)}"
+        )
+        if self.dropped_unknown_channel:
+            dropped += f", {self.dropped_unknown_channel} of them on a lost channel/schema"
+        meta_dropped = str(self.metadata_dropped)
+        if self.metadata_dropped_names:
+            meta_dropped += f" ({', '.join(self.metadata_dropped_names)})"
         lines = [
             f"Recovered:         {self.source} -> {self.output}",
             f"Source state:      {'complete (had a footer)' if self.had_footer else 'unfinished (no footer)'}",
+            f"Summary:           {self.summary_state} (rebuilt)",
             f"Stopped at:        {self.stop_reason or 'end of file'}",
-            f"Chunks recovered:  {self.chunks}",
-            f"Messages:          {self.total_messages}"
-            + (f" ({self.dropped_messages} dropped: unknown channel/schema)" if self.dropped_messages else ""),
+            f"Chunks:            {self.kept_chunks} kept, {self.dropped_chunks} dropped",
+            f"Messages:          {self.kept_messages} kept, {dropped}",
             f"Bytes:             {self.bytes_recovered} of {self.bytes_total} kept, {self.bytes_dropped} dropped",
             f"Episodes:          {self.episodes}",
             f"Metadata kept:     {', '.join(self.metadata_kept) or '(none)'}",
+            f"Metadata rebuilt:  {', '.join(self.metadata_rebuilt) or '(none)'}",
+            f"Metadata dropped:  {meta_dropped}",
         ]
+        for d in self.damaged:
+            lost = "unknown" if d["messages"] is None else str(d["messages"])
+            lines.append(f"Damaged:           bytes {d['offset']}-{d['end']}: {d['reason']} ({lost} messages lost)")
         for topic, n in sorted(self.messages.items()):
             lines.append(f"  {topic}: {n}")
         return "\n".join(lines)
@@ -83,13 +122,15 @@ def recover(
 ) -> RecoverReport:
     """Rebuild ``path`` into ``out`` (default :func:`default_output`); see the module docstring.
 
-    Raises :class:`BagFormatError` (or a subclass) if ``path`` is not an MCAP file at all; any damage
-    after the header only shortens what is recovered.
+    Raises :class:`BagFormatError` (or a subclass) if ``path`` is empty or not an MCAP file at all; any
+    damage after the header only drops the damaged spans (each intact chunk after them is kept).
     """
     src = Path(path)
     dst = Path(out) if out is not None else default_output(src)
     if dst.resolve() == src.resolve():
         raise ValueError("recover writes a new file; choose an output path other than the input")
+    if src.is_file() and src.stat().st_size == 0:
+        raise BagFormatError(f"{src} is empty (0 bytes): nothing was recorded, there is nothing to recover")
     mf = McapFile(src, tolerant=True)
     report = RecoverReport(source=str(src), output=str(dst), bytes_total=mf.size, had_footer=mf.has_footer)
     tmp = dst.with_name(dst.name + ".part")
@@ -110,6 +151,7 @@ def recover(
                 report.metadata_kept.append(name)
             if lfo is not None:
                 report.metadata_kept.append("lfo")
+            report.metadata_rebuilt = ["rosbag2"] + ([] if lfo is not None else ["lfo"])
         finally:
             writer.close()
         if dst.exists() and not overwrite:
@@ -118,11 +160,58 @@ def recover(
     finally:
         mf.close()
         tmp.unlink(missing_ok=True)
-    report.bytes_recovered = mf.good_end
-    # bytes after an intact data section are the old summary: rebuilt, not lost
-    report.bytes_dropped = 0 if mf.reached_data_end else max(0, (mf.data_end or mf.size) - mf.good_end)
-    report.stop_reason = mf.stop_reason
+    _count_losses(mf, report)
     return report
+
+
+def _count_losses(mf: McapFile, report: RecoverReport) -> None:
+    """Fill in what was dropped, from the most trustworthy source that survived (see the module docstring)."""
+    report.stop_reason = mf.stop_reason
+    report.summary_state = (
+        "intact" if mf.summary_ok else f"damaged ({mf.summary_damage})" if mf.summary_damage else "missing"
+    )
+    report.bytes_dropped = sum(d.end - d.offset for d in mf.damage)
+    # bytes after an intact data section are the old summary: rebuilt, not lost
+    walk_end = mf.good_end if mf.reached_data_end else (mf.data_end or mf.size)
+    report.bytes_recovered = walk_end - report.bytes_dropped
+    report.damaged = [
+        {
+            "offset": d.offset,
+            "end": d.end,
+            "reason": d.reason,
+            "record": _record_name(d.opcode),
+            "kind": d.kind,
+            "messages": d.messages if d.messages_known else None,
+        }
+        for d in mf.damage
+    ]
+    kept_offsets = {c.offset for c in mf.iter_chunks()}
+    if mf.summary_ok and mf.chunk_index_offsets:
+        report.dropped_chunks = len(set(mf.chunk_index_offsets) - kept_offsets)
+    else:
+        report.dropped_chunks = sum(1 for d in mf.damage if d.kind == "chunk")
+    lost = sum(d.messages for d in mf.damage)
+    # without footer or DataEnd the file was cut: nothing says how much was recorded after the cut
+    report.data_section_complete = mf.has_footer or mf.reached_data_end
+    report.dropped_messages_exact = report.data_section_complete and all(d.messages_known for d in mf.damage)
+    if mf.summary_ok and mf.statistics is not None:  # the writer's own total: exact whatever else was lost
+        read = report.kept_messages + report.dropped_unknown_channel
+        lost = max(lost, int(mf.statistics["message_count"]) - read)
+        report.dropped_messages_exact = True
+    report.dropped_messages = report.dropped_unknown_channel + lost
+    if mf.summary_ok and mf.metadata_index:
+        kept = set(mf.metadata_offsets)
+        report.metadata_dropped_names = [name for off, name in mf.metadata_index if off not in kept]
+        report.metadata_dropped = len(report.metadata_dropped_names)
+    else:
+        report.metadata_dropped = sum(1 for d in mf.damage if d.opcode == Opcode.METADATA and d.kind == "other")
+
+
+def _record_name(opcode: int | None) -> str:
+    try:
+        return Opcode(opcode).name.lower() if opcode is not None else "unreadable"
+    except ValueError:
+        return f"opcode {opcode:#x}"
 
 
 def _copy(mf: McapFile, writer: BagWriter, report: RecoverReport) -> list[dict]:
@@ -147,11 +236,11 @@ def _copy(mf: McapFile, writer: BagWriter, report: RecoverReport) -> list[dict]:
     def emit(cid: int, seq: int, lt: int, pt: int, data: bytes) -> None:
         topic = topic_of(cid)
         if topic is None:
-            report.dropped_messages += 1
+            report.dropped_unknown_channel += 1
             return
         writer.write(topic, data, lt, pt, sequence=seq)
         report.messages[topic] = report.messages.get(topic, 0) + 1
-        report.total_messages += 1
+        report.kept_messages += 1
         if topic == EPISODE_TOPIC:
             try:
                 ep = json.loads(decode_string_cdr(data))
@@ -163,21 +252,9 @@ def _copy(mf: McapFile, writer: BagWriter, report: RecoverReport) -> list[dict]:
                     seen_eps.add(key)
                     episodes.append(ep)
 
-    # interleave chunks and loose records by file offset, like the original file
-    items: list[tuple[int, str, Any]] = [(ref.offset, "chunk", ref) for ref in mf.chunks]
-    items += [(pos, "loose", (op, body)) for pos, op, body in mf.loose if op == OP_MESSAGE]
-    items.sort(key=lambda it: it[0])
-    for _off, kind, obj in items:
-        if kind == "chunk":
-            report.chunks += 1
-            for op, raw, s, e in mf.chunk_records(obj):
-                if op == OP_MESSAGE:
-                    cid, seq, lt, pt = _MSG_HEAD.unpack_from(raw, s)
-                    emit(cid, seq, lt, pt, raw[s + 22 : e])
-        else:
-            _op, body = obj
-            cid, seq, lt, pt = _MSG_HEAD.unpack_from(body, 0)
-            emit(cid, seq, lt, pt, body[22:])
+    report.kept_chunks = sum(1 for _ in mf.iter_chunks())
+    for m in mf.message_records():
+        emit(m.channel_id, m.sequence, m.log_time, m.publish_time, m.data)
     return episodes
 
 
