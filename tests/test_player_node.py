@@ -69,3 +69,20 @@ def test_bad_bag_and_unknown_topic_exit_2(player, tmp_path):
     assert p2.wait(60) == 2 and "/no/such/topic" in p2.output()
     p3 = player({}, bags=(), name="p3")
     assert p3.wait(60) == 2 and "no bag given" in p3.output()
+
+
+def test_a_damaged_chunk_is_refused_at_start_up_in_one_line(player, tmp_path):
+    """One flipped bit inside a chunk's compressed data: refused before anything plays, with the repair command."""
+    from lfo_learner.bag.reader import McapFile
+
+    f = McapFile(BAG)
+    chunk = list(f.iter_chunks())[2]
+    f.close()
+    data = bytearray(BAG.read_bytes())
+    data[chunk.data_offset + chunk.data_length // 2] ^= 0x08
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    proc = player({"rate": 0.0}, bags=(str(damaged),))
+    assert proc.wait(60) == 2
+    out = proc.output()
+    assert "Traceback" not in out and "damaged span" in out and f"lfo bag recover {damaged}" in out

@@ -69,6 +69,7 @@ class PlayerNode(Node):
         try:
             for path in self.bags:
                 reader = BagReader(path)
+                _refuse_damaged(reader)
                 self.readers.append(reader)
                 for name, info in reader.topics.items():
                     if (only and name not in only) or name in self.pubs:
@@ -169,6 +170,24 @@ class PlayerNode(Node):
     def close(self) -> None:
         for r in self.readers:
             r.close()
+
+
+def _refuse_damaged(reader: BagReader) -> None:
+    """Refuse a bag with a damaged chunk at start-up, before anything is published (a half-played bag would
+    look like a stream with a silent gap): every chunk is decoded once now, and the damage named."""
+    from lfo_learner.bag.reader import McapFile
+
+    for f in reader.mcap_files:
+        check = McapFile(f.path, tolerant=True)
+        try:
+            if check.damage:
+                d = check.damage[0]
+                raise ParameterError(
+                    f"{f.path}: {len(check.damage)} damaged span(s), first at byte {d.offset} ({d.reason}); "
+                    f"the player refuses damaged bags: keep every intact chunk with "
+                    f"lfo bag recover {f.path} -o repaired.mcap")
+        finally:
+            check.close()
 
 
 def main(args: Sequence[str] | None = None) -> int:
