@@ -2,7 +2,9 @@
 # Set up lfo on a fresh machine: a venv at .venv/, the pinned packages, and the three ROS packages.
 #   scripts/setup.sh          runtime dependencies
 #   scripts/setup.sh --dev    plus the test-only ones (pytest, hmmlearn, colcon, ruff)
-# Idempotent: re-running only reinstalls our own three packages (seconds).
+# Then builds the typed interfaces (src/lfo_interfaces, tf2_msgs if missing) into .venv: scripts/build_interfaces.sh.
+# Idempotent: re-running only reinstalls our own three packages (seconds); the interface build is skipped
+# while its inputs are unchanged.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -42,6 +44,9 @@ if [ ! -e "$stamp" ]; then
   .venv/bin/python -c 'import rclpy, numpy, mcap, rosbags, sklearn' # fail loudly if the install did not take
   touch "$stamp"
 fi
+
+# Needs cmake and a C/C++ compiler (the first build takes about half a minute); fails loudly without them.
+bash scripts/build_interfaces.sh
 
 echo "[setup] installing lfo_msgs_py, lfo_sim, lfo_learner into .venv"
 rm -rf src/*/build src/*/*.egg-info  # a stale setuptools build dir would put deleted modules back

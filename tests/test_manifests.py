@@ -42,7 +42,8 @@ class Dep:
 
 _ROS_PACKAGES = (
     "rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "std_srvs", "sensor_msgs", "geometry_msgs",
-    "nav_msgs", "visualization_msgs", "diagnostic_msgs", "rosgraph_msgs", "ament_index_python",
+    "nav_msgs", "visualization_msgs", "diagnostic_msgs", "rosgraph_msgs", "ament_index_python", "lfo_interfaces",
+    "tf2_msgs",
 )
 _NO_KEY = "no rosdep key in rosdistro's rosdep/python.yaml (neither a system nor a -pip key)"
 #: Imported top-level module -> declaration. rosdep keys as rosdistro's rosdep/python.yaml spells them.

@@ -82,7 +82,8 @@ def colcon_install(tmp_path_factory):
     proc = subprocess.run(
         [str(colcon), "--log-base", str(base / "log"), "build", "--base-paths", str(REPO / "src"),
          "--build-base", str(base / "build"), "--install-base", str(base / "install"),
-         "--event-handlers", "console_direct+"],
+         # the rosidl package builds in scripts/setup.sh already, and tests/test_interfaces.py checks it
+         "--packages-skip", "lfo_interfaces", "--event-handlers", "console_direct+"],
         cwd=base, capture_output=True, text=True, timeout=300,
     )
     out = proc.stdout + proc.stderr
