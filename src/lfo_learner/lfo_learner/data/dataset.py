@@ -1,14 +1,27 @@
 """Bags -> :class:`~lfo_learner.data.traces.Trace` objects, through a :class:`~lfo_learner.data.spec.FeatureSpec`.
 
-One pass over each bag reads the perception, action, expert-state and episode topics (log-time order),
-decodes the CDR with rosbags' generated deserialisers (from the bag's own message definitions, so other
-robots' custom types work), and pairs perception and action by stamp: a scan and the cmd_vel with the
-same header stamp form one step. Stamps must strictly increase per topic (StampOrderError otherwise);
-unpaired messages raise UnpairedStepsError (how many, which stamps and indices) unless ``strict=False``,
-which drops them with a warning and records the counts in ``Trace.meta["unpaired_dropped"]``.
+One pass over each bag reads the spec's topics (log-time order), decodes the CDR with rosbags' generated
+deserialisers (from the bag's own message definitions, so other robots' custom types work), and makes steps:
+
+* ``pairing.by: stamp`` (version 1, the vacuum world): a scan and the cmd_vel with the same header stamp
+  form one step (a vectorised intersection of the stamps; ``tests/test_align.py`` checks it gives what
+  :class:`~lfo_learner.data.align.StepAligner` gives message by message). Stamps must strictly increase
+  per topic (StampOrderError otherwise).
+* ``pairing.by: time`` (version 2, any robot): each topic is decoded and discretised in bulk (reduced
+  slices on the stacked arrays), then the messages go through a :class:`StepAligner` in log-time order.
+
+Strict mode (the default) refuses, with one typed :class:`~lfo_learner.data.errors.DataError` naming how
+many and where: unpaired steps (UnpairedStepsError; by time NoActionStepsError), stale steps under
+``stale: error`` or with every perception stale (StaleStepError), commands in no action's bins
+(CommandOutOfBinsError). ``lenient=True`` (or the older ``strict=False``) drops them with a warning.
+Either way a trailing step without its action at the very end of an episode — what a recorder crash
+leaves — is dropped with a warning, and documented drops (``stale: drop``, a perception topic not heard
+yet, steps before the first command) are silent; ``feature_specs/README.md`` has the table of reasons.
+Each trace's ``meta["dropped"]`` counts its episode's dropped steps per reason;
+``meta["unpaired_dropped"]`` (by stamp, lenient) counts the bag's unpaired messages per topic.
 
 Traces are split by episode: the /lfo/episode records (or the ``lfo`` metadata record) give each
-episode's ``start_stamp_ns``; a step belongs to the last episode that started at or before its stamp.
+episode's ``start_stamp_ns``; a step belongs to the last episode that started at or before its time.
 Where /lfo/expert/state was recorded, ``oracle_probs`` (T, A) and ``expert_state`` (the JSON record per
 step) are filled in for the Oracle and for analysis.
 
@@ -21,27 +34,40 @@ from __future__ import annotations
 import json
 import os
 import warnings
+from collections import Counter
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from lfo_learner.bag.errors import (
-    BagError,
-    BagFormatError,
-    MissingTopicError,
-    SchemaMismatchError,
-)
-from lfo_learner.bag.msgdefs import normalize_type, typestore_for
+from lfo_learner.bag.errors import BagError, BagFormatError
+from lfo_learner.bag.msgdefs import compile_field_reader, normalize_type, typestore_for
 from lfo_learner.bag.reader import BagReader, decode_string_cdr, merge_episodes
-from lfo_learner.data.errors import DataError, StampOrderError, UnpairedStepsError
+from lfo_learner.data.align import StepAligner
+from lfo_learner.data.errors import (
+    CommandOutOfBinsError,
+    DataError,
+    NoActionStepsError,
+    NoCommandsError,
+    SpecTopicMissingError,
+    SpecTypeMismatchError,
+    StaleStepError,
+    StampOrderError,
+    UnfittedSpecError,
+    UnpairedStepsError,
+)
+from lfo_learner.data.fieldpath import stamp_value_ns
 from lfo_learner.data.spec import FeatureSpec, default_spec
 from lfo_learner.data.traces import Trace
 from lfo_msgs_py.contract import ACTIONS
 from lfo_msgs_py.episode import Episode, EpisodeError, order_key
 
 PathLike = str | os.PathLike[str]
+_CHUNK = 2048  # messages decoded at once (bounds memory for 360-beam scans)
+#: Drop reasons strict mode refuses (the rest are documented, counted drops).
+REFUSED = ("unpaired_perception", "unpaired_action", "no_action", "all_stale", "action_out_of_bins")
 
 
 def bag_paths(paths: PathLike | Iterable[PathLike]) -> list[Path]:
@@ -71,12 +97,25 @@ def load_traces(
     *,
     split_episodes: bool = True,
     strict: bool = True,
+    lenient: bool = False,
 ) -> list[Trace]:
-    """Read bags into traces (see the module docstring). Raises only :class:`BagError` subclasses on bad data."""
+    """Read bags into traces (see the module docstring). Raises BagError / DataError subclasses on bad data.
+
+    A spec with bins or clusters learned from data is fitted on these bags first (:func:`fit_spec`); the
+    fitted spec (what a model must store) is in each trace's ``meta["fitted_spec"]``.
+    """
     fs = _spec(spec)
+    files = bag_paths(paths)
+    fitted = None
+    if fs.needs_fit:
+        fs = fit_spec(files, fs)
+        fitted = fs.to_dict()
     traces: list[Trace] = []
-    for p in bag_paths(paths):
-        traces.extend(load_bag(p, fs, split_episodes=split_episodes, strict=strict))
+    for p in files:
+        traces.extend(load_bag(p, fs, split_episodes=split_episodes, strict=strict, lenient=lenient))
+    if fitted is not None:
+        for tr in traces:
+            tr.meta["fitted_spec"] = fitted
     return traces
 
 
@@ -88,58 +127,113 @@ def _spec(spec: FeatureSpec | PathLike | None) -> FeatureSpec:
     return FeatureSpec.load(spec)
 
 
-def load_bag(path: PathLike, spec: FeatureSpec, *, split_episodes: bool = True, strict: bool = True) -> list[Trace]:
+@dataclass
+class _Drops:
+    """Dropped steps of one bag: time, reason, and (by stamp) the message index within its topic."""
+
+    times: list[int] = field(default_factory=list)
+    reasons: list[str] = field(default_factory=list)
+    indices: list[int] = field(default_factory=list)
+    example: Any = None  # a command value outside every bin
+
+    def add(self, t: int, reason: str, index: int = -1) -> None:
+        self.times.append(int(t))
+        self.reasons.append(reason)
+        self.indices.append(int(index))
+
+
+def _check_topics(reader: BagReader, spec: FeatureSpec, path: Path) -> None:
+    topics = reader.topics
+    for topic in spec.topics:
+        role = "action (command) topic" if topic == spec.action.topic else "perception topic"
+        if topic not in topics:
+            raise SpecTopicMissingError(topic, topics, str(path), role)
+        have, want = normalize_type(topics[topic].type), spec.topic_type(topic)
+        if have != want:
+            raise SpecTypeMismatchError(f"{path}: topic {topic} has type {have}, the feature spec expects {want}")
+
+
+def load_bag(
+    path: PathLike,
+    spec: FeatureSpec,
+    *,
+    split_episodes: bool = True,
+    strict: bool = True,
+    lenient: bool = False,
+) -> list[Trace]:
     """The traces of one bag."""
     path = Path(path)
+    lenient = lenient or not strict
+    if spec.needs_fit:
+        raise UnfittedSpecError(f"feature spec {spec.name!r} has bins or clusters not learned yet: use fit_spec")
     with BagReader(path) as reader:
+        _check_topics(reader, spec, path)
         topics = reader.topics
-        for topic, want in ((spec.perception_topic, spec.perception_type), (spec.action.topic, spec.action.type)):
-            if topic not in topics:
-                raise MissingTopicError(topic, topics, str(path))
-            have = normalize_type(topics[topic].type)
-            if have != want:
-                raise SchemaMismatchError(f"{path}: topic {topic} has type {have}, the feature spec expects {want}")
         store = typestore_for(reader.definitions)
         spec.validate(store)
         es_topic = spec.expert_state_topic if spec.expert_state_topic in topics else None
         ep_topic = spec.episode_topic if spec.episode_topic in topics else None
-        wanted = {spec.perception_topic, spec.action.topic} | {t for t in (es_topic, ep_topic) if t}
-        perc, act = _StampSeries(spec.perception_topic, path), _StampSeries(spec.action.topic, path)
-        p_rows: list[tuple] = []
-        a_raws: list[Any] = []
         expert_texts: list[str] = []
         episodes_msgs: list[dict] = []
-        read_p, read_a = spec.perception_reader(store), spec.action_reader(store)
-        p_topic, a_topic = spec.perception_topic, spec.action.topic
-        for m in reader.messages(wanted):
-            try:
-                if m.topic == p_topic:
-                    stamp, raw = read_p(m.data)
-                    perc.add(stamp)
-                    p_rows.append(raw)
-                elif m.topic == a_topic:
-                    stamp, raw = read_a(m.data)
-                    act.add(stamp)
-                    a_raws.append(raw)
-                elif m.topic == es_topic:
-                    expert_texts.append(decode_string_cdr(m.data))
-                elif m.topic == ep_topic:
-                    episodes_msgs.append(_json(m.data, path, m.topic))
-            except (BagError, DataError):
-                raise
-            except Exception as exc:  # struct.error, IndexError, rosbags' SerdeError on damaged CDR ...
-                raise BagFormatError(
-                    f"{path}: cannot decode a {m.topic} message at {m.log_time_ns} ns ({type(exc).__name__}: {exc})"
-                ) from None
+        drops = _Drops()
+        if spec.pairing.by == "stamp":
+            stamps, xs, ys, unpaired = _read_by_stamp(reader, spec, store, es_topic, ep_topic, expert_texts,
+                                                      episodes_msgs, drops, path)
+        else:
+            stamps, xs, ys = _read_by_time(reader, spec, store, es_topic, ep_topic, expert_texts, episodes_msgs,
+                                           drops, path)
+            unpaired = {}
         episodes = merge_episodes(episodes_msgs, reader.lfo_info)
+    usable = sorted((e for e in episodes if _decodes(e)), key=order_key) if split_episodes else []
+    _mark_trailing(stamps, drops, usable)
+    _refuse_or_warn(drops, spec, lenient, unpaired, path)
+    n_trailing = drops.reasons.count("trailing")
+    if n_trailing:
+        warnings.warn(
+            f"{path}: dropped {n_trailing} trailing step(s) without an action at the end of an episode "
+            "(the recorder stopped before the reply)",
+            stacklevel=3,
+        )
     expert = _expert_records(expert_texts, path, es_topic or "")
+    meta_base: dict[str, Any] = {"bag": str(path), "feature_spec": spec.name}
+    if unpaired and lenient:
+        meta_base["unpaired_dropped"] = unpaired
+    return _split(stamps, xs, ys, expert, episodes, spec, meta_base, split_episodes, drops)
+
+
+def _decode_error(path: Path, topic: str, t: int, exc: Exception) -> BagFormatError:
+    return BagFormatError(f"{path}: cannot decode a {topic} message at {t} ns ({type(exc).__name__}: {exc})")
+
+
+# --- pairing by stamp (vectorised) ---------------------------------------------------------------------------
+def _read_by_stamp(reader, spec, store, es_topic, ep_topic, expert_texts, episodes_msgs, drops, path):
+    wanted = {spec.perception_topic, spec.action.topic} | {t for t in (es_topic, ep_topic) if t}
+    perc, act = _StampSeries(spec.perception_topic, path), _StampSeries(spec.action.topic, path)
+    p_rows: list[tuple] = []
+    a_raws: list[Any] = []
+    read_p, read_a = spec.perception_reader(store), spec.action_reader(store)
+    p_topic, a_topic = spec.perception_topic, spec.action.topic
+    for m in reader.messages(wanted):
+        try:
+            if m.topic == p_topic:
+                stamp, raw = read_p(m.data)
+                perc.add(stamp)
+                p_rows.append(raw)
+            elif m.topic == a_topic:
+                stamp, raw = read_a(m.data)
+                act.add(stamp)
+                a_raws.append(raw)
+            elif m.topic == es_topic:
+                expert_texts.append(decode_string_cdr(m.data))
+            elif m.topic == ep_topic:
+                episodes_msgs.append(_json(m.data, path, m.topic))
+        except (BagError, DataError):
+            raise
+        except Exception as exc:  # struct.error, IndexError, rosbags' SerdeError on damaged CDR ...
+            raise _decode_error(path, m.topic, m.log_time_ns, exc) from None
     x_all = spec.features_from_raw(p_rows)
     y_all = spec.actions_from_raw(a_raws)
-    stamps, xs, ys, dropped = _pair(perc, act, x_all, y_all, strict, path)
-    meta_base: dict[str, Any] = {"bag": str(path), "feature_spec": spec.name}
-    if dropped:
-        meta_base["unpaired_dropped"] = dropped
-    return _split(stamps, xs, ys, expert, episodes, spec, meta_base, split_episodes)
+    return _pair(perc, act, x_all, y_all, a_raws, drops)
 
 
 class _StampSeries:
@@ -157,6 +251,246 @@ class _StampSeries:
                 f"stamp {s[-1]} ns (message {len(s) - 1}); stamps must strictly increase per topic"
             )
         s.append(stamp)
+
+
+def _pair(
+    perc: _StampSeries, act: _StampSeries, x_all: np.ndarray, y_all: np.ndarray, a_raws: list, drops: _Drops
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, int]]:
+    ps = np.asarray(perc.stamps, dtype=np.int64)
+    as_ = np.asarray(act.stamps, dtype=np.int64)
+    common, pi, ai = np.intersect1d(ps, as_, assume_unique=True, return_indices=True)
+    p_miss = np.setdiff1d(np.arange(len(ps)), pi)
+    a_miss = np.setdiff1d(np.arange(len(as_)), ai)
+    for i in p_miss.tolist():
+        drops.add(ps[i], "unpaired_perception", i)
+    for i in a_miss.tolist():
+        drops.add(as_[i], "unpaired_action", i)
+    ys = y_all[ai]
+    bad = ys < 0
+    if bad.any():
+        for k in np.nonzero(bad)[0].tolist():
+            drops.add(common[k], "action_out_of_bins")
+        drops.example = a_raws[int(ai[np.nonzero(bad)[0][0]])]
+    keep = ~bad
+    unpaired = {"perception": int(len(p_miss)), "action": int(len(a_miss))} if len(p_miss) or len(a_miss) else {}
+    return common[keep], x_all[pi][keep], ys[keep], unpaired
+
+
+# --- pairing by time (bulk decode, then the aligner) ---------------------------------------------------------
+def _read_by_time(reader, spec, store, es_topic, ep_topic, expert_texts, episodes_msgs, drops, path):
+    topics = spec.topics
+    tidx = {t: i for i, t in enumerate(topics)}
+    order: list[int] = []
+    logs: dict[str, list[int]] = {t: [] for t in topics}
+    datas: dict[str, list[bytes]] = {t: [] for t in topics}
+    wanted = set(topics) | {t for t in (es_topic, ep_topic) if t}
+    for m in reader.messages(wanted):
+        i = tidx.get(m.topic)
+        if i is not None:
+            order.append(i)
+            logs[m.topic].append(m.log_time_ns)
+            datas[m.topic].append(m.data)
+        elif m.topic == es_topic:
+            expert_texts.append(decode_string_cdr(m.data))
+        elif m.topic == ep_topic:
+            episodes_msgs.append(_json(m.data, path, m.topic))
+    if not datas[spec.action.topic]:
+        raise NoCommandsError(f"{path}: no messages on the command topic {spec.action.topic}: no actions to learn")
+    times: dict[str, list[int]] = {}
+    parts: dict[str, list[Any]] = {}
+    for t in topics:
+        if t == spec.action.topic:
+            times[t], raws = _action_values(spec, store, datas[t], logs[t], path)
+            ys = spec.actions_from_raw(raws)
+            if (ys < 0).any():
+                drops.example = raws[int(np.nonzero(ys < 0)[0][0])]
+            parts[t] = ys.tolist()
+        else:
+            times[t], cols = _topic_values(spec, store, t, datas[t], logs[t], path)
+            parts[t] = [tuple(r) for r in spec.discretize_topic(t, cols).tolist()] if datas[t] else []
+        datas[t] = []
+    aligner = StepAligner(spec, store, strict=True)
+    pos = [0] * len(topics)
+    steps = []
+    push = aligner.push_part
+    all_logs = [logs[t] for t in topics]
+    all_times = [times[t] for t in topics]
+    all_parts = [parts[t] for t in topics]
+    try:
+        for i in order:
+            k = pos[i]
+            pos[i] = k + 1
+            out = push(topics[i], all_times[i][k], all_parts[i][k], all_logs[i][k])
+            if out:
+                steps.extend(out)
+        steps.extend(aligner.flush())
+    except StampOrderError as exc:
+        raise StampOrderError(f"{path}: {exc}") from None
+    ok_t, ok_x, ok_y = [], [], []
+    for s in steps:
+        if s.dropped is None:
+            ok_t.append(s.time_ns)
+            ok_x.append(s.x)
+            ok_y.append(s.y)
+        else:
+            drops.add(s.time_ns, s.dropped, s.index)
+    nf = len(spec.features)
+    return (np.asarray(ok_t, dtype=np.int64), np.asarray(ok_x, dtype=np.int64).reshape(len(ok_t), nf),
+            np.asarray(ok_y, dtype=np.int64))
+
+
+def _topic_values(spec: FeatureSpec, store: Any, topic: str, datas: list[bytes], logs: list[int], path: Path):
+    """(times, raw feature columns) of a perception topic's messages, decoded in bulk."""
+    src = spec.source_of(topic)
+    idx = spec.features_of(topic)
+    feats = [spec.features[i] for i in idx]
+    stamp_paths = [src.stamp.steps] if src.stamp is not None else []
+    fast = None
+    if not any(f.reduction is not None for f in feats):
+        fast = compile_field_reader(store, src.type, [*stamp_paths, *(f.field.steps for f in feats)])
+    times: list[int] = []
+    cols: list[list[Any]] = [[] for _ in feats]
+    ns = len(stamp_paths)
+    for start in range(0, len(datas), _CHUNK):
+        chunk = datas[start:start + _CHUNK]
+        try:
+            if fast is not None:
+                rows = [fast(d) for d in chunk]
+                if ns:
+                    times.extend(int(r[0]) for r in rows)
+                for j in range(len(feats)):
+                    cols[j].extend(r[ns + j] for r in rows)
+            else:
+                msgs = [store.deserialize_cdr(d, src.type) for d in chunk]
+                if src.stamp is not None:
+                    get = src.stamp.getter()
+                    times.extend(stamp_value_ns(get(m)) for m in msgs)
+                for j, c in enumerate(spec.topic_columns(topic, msgs)):
+                    cols[j].extend(c)
+        except (BagError, DataError):
+            raise
+        except Exception as exc:  # noqa: BLE001 - damaged CDR
+            raise _decode_error(path, topic, logs[start], exc) from None
+    return (times if ns else list(logs)), cols
+
+
+def _action_values(spec: FeatureSpec, store: Any, datas: list[bytes], logs: list[int], path: Path):
+    read = spec.action_reader(store)
+    times: list[int] = []
+    raws: list[Any] = []
+    for k, d in enumerate(datas):
+        try:
+            st, raw = read(d)
+        except (BagError, DataError):
+            raise
+        except Exception as exc:  # noqa: BLE001 - damaged CDR
+            raise _decode_error(path, spec.action.topic, logs[k], exc) from None
+        times.append(logs[k] if st is None else st)
+        raws.append(raw)
+    return times, raws
+
+
+# --- learned bins and clusters -------------------------------------------------------------------------------
+def fit_spec(paths: PathLike | Iterable[PathLike], spec: FeatureSpec | PathLike | None = None) -> FeatureSpec:
+    """The spec with its learned bins (quantiles over the topics' messages) and action clusters fitted on
+    these bags; the spec itself if it learns nothing. Store ``fitted.to_dict()`` with the model."""
+    fs = _spec(spec)
+    if not fs.needs_fit:
+        return fs
+    need = [i for i, f in enumerate(fs.features) if f.needs_fit]
+    columns: dict[int, list] = {i: [] for i in need}
+    raws: list[Any] = []
+    for p in bag_paths(paths):
+        with BagReader(p) as reader:
+            _check_topics(reader, fs, p)
+            store = typestore_for(reader.definitions)
+            fs.validate(store)
+            topics = {fs.features[i].topic or fs.perception_topic for i in need} | {fs.action.topic}
+            datas: dict[str, list[bytes]] = {t: [] for t in topics}
+            logs: dict[str, list[int]] = {t: [] for t in topics}
+            for m in reader.messages(topics):
+                datas[m.topic].append(m.data)
+                logs[m.topic].append(m.log_time_ns)
+            for t in topics:
+                if t == fs.action.topic:
+                    raws.extend(_action_values(fs, store, datas[t], logs[t], p)[1])
+                    continue
+                _times, cols = _topic_values(fs, store, t, datas[t], logs[t], p)
+                for i, c in zip(fs.features_of(t), cols):
+                    if i in columns:
+                        columns[i].extend(c)
+    return fs.fit({i: np.asarray(c, dtype=np.float64) for i, c in columns.items()}, raws)
+
+
+# --- drops: trailing steps, strict refusals, warnings --------------------------------------------------------
+def _episode_of(times: np.ndarray, usable: Sequence[dict]) -> np.ndarray:
+    if not usable:
+        return np.zeros(len(times), dtype=np.int64)
+    starts = np.array([order_key(e)[0] for e in usable], dtype=np.int64)
+    return np.searchsorted(starts, times, side="right") - 1
+
+
+def _mark_trailing(kept: np.ndarray, drops: _Drops, usable: Sequence[dict]) -> None:
+    """The last step of an episode, dropped for want of its action, becomes ``trailing`` (not refused)."""
+    cand = [k for k, r in enumerate(drops.reasons) if r in ("unpaired_perception", "no_action", "trailing")]
+    if not cand:
+        return
+    d_times = np.asarray(drops.times, dtype=np.int64)
+    all_times = np.concatenate([np.asarray(kept, dtype=np.int64), d_times])
+    ep_all = _episode_of(all_times, usable)
+    last: dict[int, int] = {}
+    for e, t in zip(ep_all.tolist(), all_times.tolist()):
+        if t > last.get(e, -(1 << 62)):
+            last[e] = t
+    ep_d = ep_all[len(kept):]
+    seen = Counter(drops.times)
+    for k in cand:
+        if drops.times[k] == last[int(ep_d[k])] and seen[drops.times[k]] == 1:
+            drops.reasons[k] = "trailing"
+        elif drops.reasons[k] == "trailing":
+            drops.reasons[k] = "no_action"
+
+
+def _refuse_or_warn(drops: _Drops, spec: FeatureSpec, lenient: bool, unpaired: dict[str, int], path: Path) -> None:
+    reasons = drops.reasons
+    refused = set(REFUSED) | ({"stale"} if spec.pairing.stale == "error" else set())
+    bad = [k for k, r in enumerate(reasons) if r in refused]
+    if not bad:
+        return
+    if not lenient:
+        def pick(*names: str) -> list[int]:
+            return [k for k in bad if reasons[k] in names]
+
+        p, a = pick("unpaired_perception"), pick("unpaired_action")
+        if p or a:
+            raise UnpairedStepsError(
+                len(p), len(a), [drops.times[k] for k in p], [drops.times[k] for k in a],
+                [drops.indices[k] for k in p], [drops.indices[k] for k in a], str(path),
+            )
+        if pick("no_action"):
+            k = pick("no_action")
+            raise NoActionStepsError(len(k), [drops.times[i] for i in k], str(path))
+        if pick("all_stale"):
+            k = pick("all_stale")
+            raise StaleStepError(len(k), [drops.times[i] for i in k],
+                                 "every perception topic is older than its max_age (a sensor stopped?)", str(path))
+        if pick("stale"):
+            k = pick("stale")
+            raise StaleStepError(len(k), [drops.times[i] for i in k],
+                                 "a perception is older than its max_age (pairing.stale: error)", str(path))
+        k = pick("action_out_of_bins")
+        raise CommandOutOfBinsError(len(k), [drops.times[i] for i in k], drops.example, str(path))
+    if unpaired:
+        warnings.warn(
+            f"{path}: dropped {unpaired['perception']} perception and {unpaired['action']} action message(s) "
+            "without a partner of the same stamp",
+            stacklevel=4,
+        )
+    others = {r: sum(1 for k in bad if reasons[k] == r) for r in sorted({reasons[k] for k in bad})}
+    others.pop("unpaired_perception", None)
+    others.pop("unpaired_action", None)
+    if others:
+        warnings.warn(f"{path}: dropped steps (lenient): {others}", stacklevel=4)
 
 
 def _expert_records(texts: list[str], path: Path, topic: str) -> dict[int, dict]:
@@ -194,29 +528,6 @@ def _json(data: bytes, path: Path, topic: str) -> dict:
     return obj
 
 
-def _pair(
-    perc: _StampSeries, act: _StampSeries, x_all: np.ndarray, y_all: np.ndarray, strict: bool, path: Path
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, int]]:
-    ps = np.asarray(perc.stamps, dtype=np.int64)
-    as_ = np.asarray(act.stamps, dtype=np.int64)
-    common, pi, ai = np.intersect1d(ps, as_, assume_unique=True, return_indices=True)
-    n_p, n_a = len(ps) - len(common), len(as_) - len(common)
-    dropped: dict[str, int] = {}
-    if n_p or n_a:
-        p_miss = np.setdiff1d(np.arange(len(ps)), pi)
-        a_miss = np.setdiff1d(np.arange(len(as_)), ai)
-        if strict:
-            raise UnpairedStepsError(
-                n_p, n_a, ps[p_miss].tolist(), as_[a_miss].tolist(), p_miss.tolist(), a_miss.tolist(), str(path)
-            )
-        warnings.warn(
-            f"{path}: dropped {n_p} perception and {n_a} action message(s) without a partner of the same stamp",
-            stacklevel=3,
-        )
-        dropped = {"perception": int(n_p), "action": int(n_a)}
-    return common, x_all[pi], y_all[ai], dropped
-
-
 def _split(
     stamps: np.ndarray,
     xs: np.ndarray,
@@ -226,9 +537,11 @@ def _split(
     spec: FeatureSpec,
     meta_base: dict[str, Any],
     split_episodes: bool,
+    drops: _Drops | None = None,
 ) -> list[Trace]:
     usable = sorted((e for e in episodes if _decodes(e)), key=order_key)
     groups: list[tuple[dict, np.ndarray]] = []
+    group_ep: list[int | None] = []  # episode index of each group (-1: before the first), None: all
     if split_episodes and usable:
         starts = np.array([order_key(e)[0] for e in usable], dtype=np.int64)
         which = np.searchsorted(starts, stamps, side="right") - 1  # -1: before the first episode
@@ -236,14 +549,19 @@ def _split(
             idx = np.nonzero(which == k)[0]
             if len(idx):
                 groups.append((dict(usable[k]) if k >= 0 else {}, idx))
+                group_ep.append(k)
     else:
         meta: dict[str, Any] = (
             dict(episodes[0]) if len(episodes) == 1 else ({"episodes": list(episodes)} if episodes else {})
         )
         groups.append((meta, np.arange(len(stamps))))
+        group_ep.append(None)
     traces = []
     order = _oracle_order(spec)
-    for meta, idx in groups:
+    d_ep = _episode_of(np.asarray(drops.times, dtype=np.int64), usable if split_episodes else []) if drops else None
+    if d_ep is not None and not (split_episodes and usable):
+        d_ep[:] = 0
+    for g, (meta, idx) in enumerate(groups):
         st = stamps[idx]
         recs = [expert.get(int(s)) for s in st]
         oracle, states = None, None
@@ -257,6 +575,14 @@ def _split(
                 except (KeyError, TypeError, ValueError):
                     oracle = None
         m = {**meta, **meta_base}
+        if drops is not None and drops.reasons and d_ep is not None:
+            k_ep = group_ep[g]
+            counts: dict[str, int] = {}
+            for r, e in zip(drops.reasons, d_ep.tolist()):
+                if k_ep is None or e == k_ep:
+                    counts[r] = counts.get(r, 0) + 1
+            if counts:
+                m["dropped"] = counts
         if any(r is None for r in recs) and any(r is not None for r in recs):
             m["expert_state_missing"] = int(sum(r is None for r in recs))
         traces.append(

@@ -6,8 +6,9 @@ a feature spec. All derive from :class:`DataError`, a :class:`~lfo_learner.error
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
+from lfo_learner.bag.errors import MissingTopicError, SchemaMismatchError
 from lfo_learner.errors import LfoLearnerError
 
 
@@ -57,8 +58,66 @@ class UnpairedStepsError(DataError):
         super().__init__(f"unpaired steps{where}: " + "; ".join(parts) + " (strict=False drops them)")
 
 
+class SpecVersionError(FeatureSpecError):
+    """A feature spec of a version this lfo does not read, or using keys its declared version lacks."""
+
+
+class UnfittedSpecError(FeatureSpecError):
+    """A spec with bins or clusters learned from data, used before they were learned (``fit_spec``)."""
+
+
 class StampOrderError(DataError):
     """Stamps of a topic that do not strictly increase in arrival order (a step repeated or reordered)."""
+
+
+class SpecTopicMissingError(DataError, MissingTopicError):
+    """A topic the feature spec needs (perception, command) is not in the bag; ``role`` says which."""
+
+    def __init__(self, topic: str, present: Iterable[str], path: str = "", role: str = "") -> None:
+        MissingTopicError.__init__(self, topic, present, path)
+        if role:
+            self.args = (f"{self.args[0]} (it is the feature spec's {role})",)
+
+
+class SpecTypeMismatchError(DataError, SchemaMismatchError):
+    """A topic of the bag has another type than the feature spec says."""
+
+
+class StaleStepError(DataError):
+    """Steps whose perceptions are older than their ``max_age`` (policy ``stale: error``, or all stale)."""
+
+    def __init__(self, n: int, times_ns: Sequence[int], detail: str, path: str = "") -> None:
+        self.n, self.times_ns = n, list(times_ns)
+        where = f" in {path}" if path else ""
+        super().__init__(f"{n} stale step(s){where} at times_ns {_head(times_ns)}: {detail} (lenient drops them)")
+
+
+class CommandOutOfBinsError(DataError):
+    """Command values that fall in no action of a ``bins`` action rule (or are NaN)."""
+
+    def __init__(self, n: int, times_ns: Sequence[int], example: object, path: str = "") -> None:
+        self.n, self.times_ns = n, list(times_ns)
+        where = f" in {path}" if path else ""
+        super().__init__(
+            f"{n} command(s){where} outside every action's bins (times_ns {_head(times_ns)}, e.g. {example}); "
+            "widen the bins or add an action (lenient drops them)"
+        )
+
+
+class NoCommandsError(DataError):
+    """The bag has the spec's command topic but not one message on it: there is nothing to learn from."""
+
+
+class NoActionStepsError(DataError):
+    """Steps of a time-aligned spec with no command in their window (and no held command to fall back on)."""
+
+    def __init__(self, n: int, times_ns: Sequence[int], path: str = "") -> None:
+        self.n, self.times_ns = n, list(times_ns)
+        where = f" in {path}" if path else ""
+        super().__init__(
+            f"unpaired steps{where}: {n} step(s) with no command in their window (times_ns {_head(times_ns)}); "
+            "set pairing.action.fallback: hold, or lenient drops them"
+        )
 
 
 def _head(values: Sequence[int], n: int = 5) -> str:
@@ -67,4 +126,18 @@ def _head(values: Sequence[int], n: int = 5) -> str:
     return f"[{shown}{', ...' if len(vals) > n else ''}]"
 
 
-__all__ = ["DataError", "FeatureSpecError", "StampOrderError", "UnknownFeatureError", "UnpairedStepsError"]
+__all__ = [
+    "CommandOutOfBinsError",
+    "DataError",
+    "FeatureSpecError",
+    "NoActionStepsError",
+    "NoCommandsError",
+    "SpecTopicMissingError",
+    "SpecTypeMismatchError",
+    "SpecVersionError",
+    "StaleStepError",
+    "StampOrderError",
+    "UnfittedSpecError",
+    "UnknownFeatureError",
+    "UnpairedStepsError",
+]

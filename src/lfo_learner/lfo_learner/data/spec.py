@@ -1,35 +1,41 @@
 """Feature specs: a small data file saying which message fields become discrete features and actions.
 
 The learner never sees a message: :mod:`lfo_learner.data.dataset` turns bags into
-:class:`~lfo_learner.data.traces.Trace`
-objects through a :class:`FeatureSpec`, so learning from another robot is writing a spec file (see the
-documented ``feature_specs/default.yaml``, which reproduces the paper's 8 binary scan features and 5 actions
-and agrees with :func:`lfo_msgs_py.codecs.scan_features` / :func:`~lfo_msgs_py.codecs.action_from_velocity`).
+:class:`~lfo_learner.data.traces.Trace` objects through a :class:`FeatureSpec` (and
+:class:`~lfo_learner.data.align.StepAligner` makes the steps), so learning from another robot is writing a
+spec file (see the documented ``feature_specs/default.yaml``, which reproduces the paper's 8 binary scan
+features and 5 actions and agrees with :func:`lfo_msgs_py.codecs.scan_features` /
+:func:`~lfo_msgs_py.codecs.action_from_velocity`, and ``feature_specs/turtlebot3.yaml`` for a real robot).
 
-Field paths look like ``twist.linear.x`` or ``ranges[0]``; they are checked against the message type's
-definition (from the bag, or rosbags' Jazzy typestore) and a name the type lacks raises
-:class:`~lfo_learner.bag.errors.UnknownFeatureError` naming it. Specs are YAML or JSON.
+Field paths look like ``twist.linear.x``, ``ranges[0]`` or ``ranges[350:10]`` (a slice, reduced by ``reduce``);
+they are checked against the message type's definition (from the bag, or rosbags' Jazzy typestore) and a
+name the type lacks raises :class:`~lfo_learner.data.errors.UnknownFeatureError` naming it. Specs are YAML
+or JSON, ``version: 1`` (one perception topic, exact-stamp pairing) or ``version: 2`` (see the README beside
+the specs). Bins and clusters learned from data are written back by :meth:`FeatureSpec.fit`, so
+``FeatureSpec.from_dict(spec.to_dict())`` (what a model file stores) discretises the same way.
 """
 
 from __future__ import annotations
 
 import json
 import operator
-import re
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
-from lfo_learner.bag.msgdefs import compile_field_reader, jazzy_typestore, normalize_type
-from lfo_learner.data.errors import FeatureSpecError, UnknownFeatureError
-from lfo_msgs_py.codecs import NS
-from lfo_msgs_py.contract import ACTION_DELTAS, ACTIONS, STAND
+from lfo_learner.bag.msgdefs import compile_field_reader, normalize_type
+from lfo_learner.data.actions import V2_RULES, ActionSpec, planar_actions
+from lfo_learner.data.errors import FeatureSpecError, SpecVersionError, UnfittedSpecError, UnknownFeatureError
+from lfo_learner.data.fieldpath import FieldPath, stamp_value_ns
+from lfo_learner.data.pairing import Pairing, Source
+from lfo_learner.data.reduce import Reduction, clean_rows, reduce_clean, slice_indices
 
 SPEC_DIR = Path(__file__).resolve().parent / "feature_specs"
+VERSIONS = (1, 2)
 _OPS: dict[str, Callable[[Any, Any], Any]] = {
     ">=": operator.ge,
     ">": operator.gt,
@@ -38,95 +44,13 @@ _OPS: dict[str, Callable[[Any, Any], Any]] = {
     "==": operator.eq,
     "!=": operator.ne,
 }
-_PATH_TOKEN = re.compile(r"\.?([A-Za-z_][A-Za-z0-9_]*)|\[(-?\d+)\]")
-
-
-# --- field paths -------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class FieldPath:
-    """A path into a message: attribute names and integer indices (``header.stamp``, ``ranges[0]``)."""
-
-    text: str
-    steps: tuple[str | int, ...]
-
-    @classmethod
-    def parse(cls, text: str) -> FieldPath:
-        if not isinstance(text, str) or not text.strip():
-            raise FeatureSpecError(f"field path must be a non-empty string, not {text!r}")
-        s = text.strip()
-        steps: list[str | int] = []
-        pos = 0
-        while pos < len(s):
-            m = _PATH_TOKEN.match(s, pos)
-            if not m or (pos == 0 and s.startswith(".")) or (m.group(1) and pos > 0 and s[pos] != "."):
-                raise FeatureSpecError(f"bad field path {text!r} near {s[pos:]!r} (use a.b.c and x[0])")
-            steps.append(m.group(1) if m.group(1) is not None else int(m.group(2)))
-            pos = m.end()
-        if not isinstance(steps[0], str):
-            raise FeatureSpecError(f"field path {text!r} must start with a field name")
-        return cls(s, tuple(steps))
-
-    def getter(self) -> Callable[[Any], Any]:
-        """A fast accessor; errors name the path (UnknownFeatureError)."""
-        steps = self.steps
-
-        def get(msg: Any) -> Any:
-            v = msg
-            try:
-                for st in steps:
-                    v = getattr(v, st) if isinstance(st, str) else v[st]
-            except AttributeError:
-                raise UnknownFeatureError(f"field {self.text!r} not found in {type(msg).__name__}") from None
-            except (IndexError, TypeError):
-                raise UnknownFeatureError(f"field {self.text!r}: index out of range or not a sequence") from None
-            return v
-
-        return get
-
-    def resolve(self, type_name: str, store: Any = None) -> tuple[str, Any]:
-        """Walk the type definition; returns (leaf kind, leaf desc). UnknownFeatureError if a step is wrong."""
-        store = store if store is not None else jazzy_typestore()
-        t = normalize_type(type_name)
-        if t not in store.fielddefs:
-            raise UnknownFeatureError(f"type {t} is unknown, cannot check field {self.text!r}")
-        desc: Any = ("NAME", t)
-        where = t
-        for st in self.steps:
-            kind = desc[0] if isinstance(desc[0], str) else desc[0].name
-            if isinstance(st, str):
-                if kind != "NAME":
-                    raise UnknownFeatureError(f"field {self.text!r}: {where} has no fields (it is not a message)")
-                fields = store.fielddefs[desc[1]][1]
-                names = [f[0] for f in fields]
-                if st not in names:
-                    raise UnknownFeatureError(
-                        f"field {self.text!r}: {desc[1]} has no field {st!r} (fields: {', '.join(names)})"
-                    )
-                desc = fields[names.index(st)][1]
-                where = f"{where}.{st}"
-            else:
-                if kind not in ("ARRAY", "SEQUENCE"):
-                    raise UnknownFeatureError(f"field {self.text!r}: {where} is not an array, cannot index [{st}]")
-                size = desc[1][1]
-                if kind == "ARRAY" and not -size <= st < size:
-                    raise UnknownFeatureError(f"field {self.text!r}: index {st} out of range for {where}[{size}]")
-                desc = desc[1][0]
-                where = f"{where}[{st}]"
-        kind = desc[0] if isinstance(desc[0], str) else desc[0].name
-        return kind, desc[1]
-
-
-def stamp_value_ns(v: Any) -> int:
-    """A stamp field's value in ns: a builtin_interfaces/Time (sec, nanosec) or an integer of ns."""
-    if hasattr(v, "sec"):
-        return int(v.sec) * NS + int(v.nanosec)
-    return int(v)
+_LIMIT_FIELDS = ("range_min", "range_max")
 
 
 # --- features ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Feature:
-    """One discrete feature: a field and a rule (threshold -> 2 values, bins -> len+1, values -> len)."""
+    """One discrete feature: a field (or a reduced slice) and a rule (threshold -> 2, bins -> len+1, values)."""
 
     name: str
     field: FieldPath
@@ -135,14 +59,21 @@ class Feature:
     value: float = 0.0
     bins: tuple[float, ...] = ()
     values: tuple[Any, ...] = ()
+    topic: str | None = None  # None: the spec's first perception topic
+    reduction: Reduction | None = None
+    quantiles: int = 0  # > 0: bins learned from the data (quantiles - 1 edges), empty until fitted
 
     @property
     def card(self) -> int:
         if self.rule == "threshold":
             return 2
         if self.rule == "bins":
-            return len(self.bins) + 1
+            return self.quantiles if self.quantiles else len(self.bins) + 1
         return len(self.values)
+
+    @property
+    def needs_fit(self) -> bool:
+        return self.rule == "bins" and self.quantiles > 0 and not self.bins
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Feature:
@@ -153,40 +84,76 @@ class Feature:
         if len(rules) != 1:
             raise FeatureSpecError(f"feature {name!r} needs exactly one rule of threshold, bins, values")
         rule = rules[0]
+        topic = str(d["topic"]) if d.get("topic") else None
+        red = None
+        if "reduce" in d:
+            if not path.is_slice:
+                raise FeatureSpecError(f"feature {name!r}: reduce needs a slice field such as ranges[0:45]")
+            red = Reduction.from_dict(name, d["reduce"], d.get("percentile"), d.get("limits", "auto"))
+        elif path.is_slice:
+            raise FeatureSpecError(f"feature {name!r}: a slice field {path.text!r} needs reduce (min, mean, ...)")
+        if rule == "values" and red is not None:
+            raise FeatureSpecError(f"feature {name!r}: a reduced slice needs a threshold or bins rule")
+        common = {"topic": topic, "reduction": red}
         try:
             if rule == "threshold":
                 th = d["threshold"]
                 op, value = str(th["op"]), float(th["value"])
                 if op not in _OPS:
                     raise FeatureSpecError(f"feature {name!r}: unknown op {op!r} (use {' '.join(_OPS)})")
-                return cls(name, path, rule, op=op, value=value)
+                return cls(name, path, rule, op=op, value=value, **common)
             if rule == "bins":
-                bins = tuple(float(b) for b in d["bins"])
+                spec = d["bins"]
+                if isinstance(spec, Mapping):
+                    q = int(spec.get("quantiles", 0))
+                    if q < 2:
+                        raise FeatureSpecError(f"feature {name!r}: learned bins need quantiles >= 2")
+                    edges = tuple(float(b) for b in spec.get("edges") or ())
+                    if edges and (len(edges) != q - 1 or any(b2 < b1 for b1, b2 in zip(edges, edges[1:]))):
+                        raise FeatureSpecError(f"feature {name!r}: edges must be {q - 1} non-decreasing numbers")
+                    return cls(name, path, rule, bins=edges, quantiles=q, **common)
+                bins = tuple(float(b) for b in spec)
                 if not bins or any(b2 <= b1 for b1, b2 in zip(bins, bins[1:])):
                     raise FeatureSpecError(f"feature {name!r}: bins must be a non-empty increasing list")
-                return cls(name, path, rule, bins=bins)
+                return cls(name, path, rule, bins=bins, **common)
             values = tuple(d["values"])
             if len(values) < 2 or len(set(map(repr, values))) != len(values):
                 raise FeatureSpecError(f"feature {name!r}: values must list at least 2 distinct values")
-            return cls(name, path, rule, values=values)
+            return cls(name, path, rule, values=values, **common)
         except (KeyError, TypeError, ValueError) as exc:
             raise FeatureSpecError(f"feature {name!r}: bad {rule} rule ({exc})") from None
 
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"name": self.name, "field": self.field.text}
+        if self.topic:
+            d["topic"] = self.topic
+        if self.reduction is not None:
+            d.update(self.reduction.to_dict())
         if self.rule == "threshold":
             d["threshold"] = {"op": self.op, "value": self.value}
         elif self.rule == "bins":
-            d["bins"] = list(self.bins)
+            d["bins"] = {"quantiles": self.quantiles, "edges": list(self.bins)} if self.quantiles else list(self.bins)
         else:
             d["values"] = list(self.values)
         return d
+
+    def fit(self, raw: np.ndarray) -> Feature:
+        """A copy with learned quantile bins (NaN ignored); itself if nothing is learned."""
+        if not self.needs_fit:
+            return self
+        v = np.asarray(raw, dtype=np.float64)
+        v = v[np.isfinite(v)]
+        if not len(v):
+            raise UnfittedSpecError(f"feature {self.name!r}: no finite values to learn its quantile bins from")
+        edges = np.quantile(v, np.arange(1, self.quantiles) / self.quantiles)
+        return replace(self, bins=tuple(float(e) for e in edges))
 
     def discretize(self, v: Any) -> int:
         """The feature value (0..card-1) of one raw field value."""
         if self.rule == "threshold":
             return 1 if _OPS[self.op](float(v), self.value) else 0
         if self.rule == "bins":
+            self._check_fitted()
             return int(np.searchsorted(np.asarray(self.bins), float(v), side="right"))
         return self._value_index(v)
 
@@ -197,7 +164,15 @@ class Feature:
         arr = np.asarray(raw, dtype=np.float64)
         if self.rule == "threshold":
             return _OPS[self.op](arr, self.value).astype(np.int64)
+        self._check_fitted()
         return np.searchsorted(np.asarray(self.bins), arr, side="right").astype(np.int64)
+
+    def _check_fitted(self) -> None:
+        if self.needs_fit:
+            raise UnfittedSpecError(
+                f"feature {self.name!r}: its bins are learned from data (quantiles) and not learned yet; "
+                "fit the spec first (lfo_learner.data.dataset.fit_spec)"
+            )
 
     def _value_index(self, v: Any) -> int:
         for i, x in enumerate(self.values):
@@ -206,100 +181,16 @@ class Feature:
         raise FeatureSpecError(f"feature {self.name!r}: value {v!r} is not one of {list(self.values)}")
 
 
-# --- actions -----------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ActionSpec:
-    """Where the action comes from and how it becomes an action index."""
-
-    topic: str
-    type: str
-    stamp: FieldPath
-    rule: str  # "planar_twist" | "discrete"
-    names: tuple[str, ...]
-    x: FieldPath | None = None
-    y: FieldPath | None = None
-    field: FieldPath | None = None
-    mapping: tuple[tuple[Any, str], ...] = ()
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> ActionSpec:
-        try:
-            topic, type_ = str(d["topic"]), normalize_type(str(d["type"]))
-            stamp = FieldPath.parse(d.get("stamp", "header.stamp"))
-            rule = str(d.get("rule", "planar_twist"))
-            names = tuple(str(n) for n in d.get("names", ACTIONS))
-        except (KeyError, TypeError, AttributeError) as exc:
-            raise FeatureSpecError(f"action needs topic and type: {exc}") from None
-        except FeatureSpecError:
-            raise
-        except Exception as exc:  # normalize_type's UnknownTypeError
-            raise FeatureSpecError(f"action: {exc}") from None
-        if len(set(names)) != len(names) or len(names) < 2:
-            raise FeatureSpecError(f"action names must be at least 2 distinct names: {list(names)}")
-        if rule == "planar_twist":
-            if sorted(names) != sorted(ACTIONS):
-                raise FeatureSpecError(f"planar_twist produces the actions {list(ACTIONS)}; names are {list(names)}")
-            return cls(
-                topic,
-                type_,
-                stamp,
-                rule,
-                names,
-                x=FieldPath.parse(d.get("x", "twist.linear.x")),
-                y=FieldPath.parse(d.get("y", "twist.linear.y")),
-            )
-        if rule == "discrete":
-            if "field" not in d:
-                raise FeatureSpecError("discrete action rule needs 'field'")
-            mapping = d.get("mapping") or {}
-            if not isinstance(mapping, Mapping):
-                raise FeatureSpecError("action mapping must be a dict raw value -> action name")
-            bad = [v for v in mapping.values() if v not in names]
-            if bad:
-                raise FeatureSpecError(f"action mapping names {bad} are not in names {list(names)}")
-            return cls(
-                topic, type_, stamp, rule, names, field=FieldPath.parse(d["field"]), mapping=tuple(mapping.items())
-            )
-        raise FeatureSpecError(f"unknown action rule {rule!r} (planar_twist, discrete)")
-
-    def to_dict(self) -> dict[str, Any]:
-        d: dict[str, Any] = {"topic": self.topic, "type": self.type, "stamp": self.stamp.text, "rule": self.rule}
-        if self.rule == "planar_twist":
-            assert self.x is not None and self.y is not None
-            d["x"], d["y"] = self.x.text, self.y.text
-        else:
-            assert self.field is not None
-            d["field"] = self.field.text
-            if self.mapping:
-                d["mapping"] = dict(self.mapping)
-        d["names"] = list(self.names)
-        return d
-
-
-def planar_actions(vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
-    """Vectorised :func:`lfo_msgs_py.codecs.action_from_velocity` (contract action ids)."""
-    vx, vy = np.asarray(vx, dtype=np.float64), np.asarray(vy, dtype=np.float64)
-    ax, ay = np.abs(vx), np.abs(vy)
-    right, left = ACTION_DELTAS.index((1, 0)), ACTION_DELTAS.index((-1, 0))
-    up, down = ACTION_DELTAS.index((0, 1)), ACTION_DELTAS.index((0, -1))
-    horiz = np.where(vx > 0, right, left)
-    vert = np.where(vy > 0, up, down)
-    out = np.where(ax >= ay, horiz, vert)
-    return np.where((ax < 0.5) & (ay < 0.5), STAND, out).astype(np.int64)
-
-
 # --- the spec ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class FeatureSpec:
-    """A loaded feature spec (see the module docstring and ``feature_specs/default.yaml``)."""
+    """A loaded feature spec (see the module docstring and ``feature_specs/README.md``)."""
 
     name: str
-    perception_topic: str
-    perception_type: str
-    perception_stamp: FieldPath
+    sources: tuple[Source, ...]
     features: tuple[Feature, ...]
     action: ActionSpec
-    pairing: str = "stamp"
+    pairing: Pairing = field(default_factory=Pairing)
     expert_state_topic: str | None = None
     episode_topic: str | None = None
     description: str = ""
@@ -310,7 +201,7 @@ class FeatureSpec:
     # construction
     @classmethod
     def load(cls, path_or_name: str | Path | None = "default") -> FeatureSpec:
-        """A built-in spec by name (``default``) or a YAML/JSON file."""
+        """A built-in spec by name (``default``, ``turtlebot3``) or a YAML/JSON file."""
         if path_or_name is None:
             path_or_name = "default"
         p = Path(path_or_name)
@@ -327,48 +218,73 @@ class FeatureSpec:
             text = p.read_text(encoding="utf-8")
             d = json.loads(text) if p.suffix == ".json" else yaml.safe_load(text)
         except (OSError, UnicodeDecodeError, ValueError, yaml.YAMLError) as exc:
-            raise FeatureSpecError(f"{p}: cannot read feature spec ({exc})") from None
+            raise FeatureSpecError(f"{p}: cannot read feature spec ({' '.join(str(exc).split())})") from None
         return cls.from_dict(d, source=str(p))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "") -> FeatureSpec:
+        where = source or "feature spec"
         if not isinstance(d, Mapping):
-            raise FeatureSpecError(f"{source or 'feature spec'}: not a mapping")
+            raise FeatureSpecError(f"{where}: not a mapping")
+        try:
+            version = int(d.get("version", 1))
+        except (TypeError, ValueError):
+            raise SpecVersionError(f"{where}: version must be an integer, not {d.get('version')!r}") from None
+        if version not in VERSIONS:
+            raise SpecVersionError(
+                f"{where}: feature spec version {version} is not supported "
+                f"(this lfo reads {', '.join(map(str, VERSIONS))})"
+            )
         try:
             perc = d["perception"]
+            sources = tuple(Source.from_dict(p) for p in (perc if isinstance(perc, list) else [perc]))
             feats = tuple(Feature.from_dict(f) for f in d["features"])
             action = ActionSpec.from_dict(d["action"])
-            p_topic, p_type = str(perc["topic"]), normalize_type(str(perc["type"]))
-            p_stamp = FieldPath.parse(perc.get("stamp", "header.stamp"))
-        except FeatureSpecError:
-            raise
+        except FeatureSpecError as exc:
+            raise type(exc)(f"{where}: {exc}" if source else str(exc)) from None
         except (KeyError, TypeError, AttributeError) as exc:
-            raise FeatureSpecError(f"{source or 'feature spec'}: missing or bad key {exc}") from None
-        except Exception as exc:  # noqa: BLE001 - e.g. a malformed type name
-            raise FeatureSpecError(f"{source or 'feature spec'}: {exc}") from None
+            raise FeatureSpecError(f"{where}: missing or bad key {exc}") from None
+        if not sources:
+            raise FeatureSpecError(f"{where}: perception lists no topic")
         if not feats:
-            raise FeatureSpecError(f"{source or 'feature spec'}: no features")
+            raise FeatureSpecError(f"{where}: no features")
         names = [f.name for f in feats]
         if len(set(names)) != len(names):
-            raise FeatureSpecError(f"{source or 'feature spec'}: feature names repeat: {names}")
-        pairing = d.get("pairing") or {"by": "stamp"}
-        by = pairing.get("by", "stamp") if isinstance(pairing, Mapping) else str(pairing)
-        if by != "stamp":
-            raise FeatureSpecError(f"pairing by {by!r} is not supported (stamp)")
+            raise FeatureSpecError(f"{where}: feature names repeat: {names}")
+        topics = [s.topic for s in sources]
+        if len(set(topics)) != len(topics):
+            raise FeatureSpecError(f"{where}: perception topics repeat: {topics}")
+        bad = [f.name for f in feats if f.topic is not None and f.topic not in topics]
+        if bad:
+            raise FeatureSpecError(f"{where}: features {bad} name a topic that is not a perception topic {topics}")
+        if action.topic in topics:
+            raise FeatureSpecError(f"{where}: the action topic {action.topic} is also a perception topic")
+        pairing = Pairing.from_dict(d.get("pairing"), topics[0])
+        if pairing.by == "stamp":
+            if len(sources) > 1:
+                raise FeatureSpecError(f"{where}: pairing by stamp takes one perception topic (use pairing by time)")
+            if sources[0].stamp is None or action.stamp is None:
+                raise FeatureSpecError(
+                    f"{where}: pairing by stamp needs stamp fields on both topics; with 'time: log' use pairing "
+                    "by time (version 2)"
+                )
+        elif pairing.clock_topic is not None and pairing.clock_topic not in topics:
+            raise FeatureSpecError(f"{where}: pairing.clock.topic {pairing.clock_topic} is not a perception topic")
+        used = _v2_keys(d, sources, feats, action, pairing)
+        if version == 1 and used:
+            raise SpecVersionError(f"{where}: {', '.join(used)} need 'version: 2' (the spec says version 1)")
         es = d.get("expert_state")
         ep = d.get("episodes")
         spec = cls(
             name=str(d.get("name", Path(source).stem if source else "spec")),
-            perception_topic=p_topic,
-            perception_type=p_type,
-            perception_stamp=p_stamp,
+            sources=sources,
             features=feats,
             action=action,
-            pairing="stamp",
+            pairing=pairing,
             expert_state_topic=str(es["topic"]) if isinstance(es, Mapping) and es.get("topic") else None,
             episode_topic=str(ep["topic"]) if isinstance(ep, Mapping) and ep.get("topic") else None,
             description=str(d.get("description", "")),
-            version=int(d.get("version", 1)),
+            version=version,
             source=source,
         )
         object.__setattr__(spec, "_getters", tuple(f.field.getter() for f in feats))
@@ -376,18 +292,15 @@ class FeatureSpec:
 
     def to_dict(self) -> dict[str, Any]:
         """The spec as plain data (what a spec file holds; stored with trained models)."""
+        perc: Any = [s.to_dict() for s in self.sources]
         d: dict[str, Any] = {
             "name": self.name,
             "description": self.description,
             "version": self.version,
-            "perception": {
-                "topic": self.perception_topic,
-                "type": self.perception_type,
-                "stamp": self.perception_stamp.text,
-            },
+            "perception": perc[0] if len(perc) == 1 else perc,
             "features": [f.to_dict() for f in self.features],
             "action": self.action.to_dict(),
-            "pairing": {"by": self.pairing},
+            "pairing": self.pairing.to_dict(),
         }
         if self.expert_state_topic:
             d["expert_state"] = {"topic": self.expert_state_topic}
@@ -396,6 +309,21 @@ class FeatureSpec:
         return d
 
     # description
+    @property
+    def perception_topic(self) -> str:
+        return self.sources[0].topic
+
+    @property
+    def perception_type(self) -> str:
+        return self.sources[0].type
+
+    @property
+    def perception_stamp(self) -> FieldPath:
+        s = self.sources[0].stamp
+        if s is None:
+            raise FeatureSpecError(f"perception {self.perception_topic} uses the log time, it has no stamp field")
+        return s
+
     @property
     def feature_names(self) -> tuple[str, ...]:
         return tuple(f.name for f in self.features)
@@ -412,29 +340,133 @@ class FeatureSpec:
     def n_actions(self) -> int:
         return len(self.action.names)
 
+    @property
+    def topics(self) -> tuple[str, ...]:
+        """Every topic the steps are made from: perception topics, then the action topic."""
+        return (*(s.topic for s in self.sources), self.action.topic)
+
+    def topic_type(self, topic: str) -> str:
+        if topic == self.action.topic:
+            return self.action.type
+        return self.source_of(topic).type
+
+    def source_of(self, topic: str) -> Source:
+        for s in self.sources:
+            if s.topic == topic:
+                return s
+        raise FeatureSpecError(f"{topic} is not a perception topic of the spec ({', '.join(self.topics[:-1])})")
+
+    def features_of(self, topic: str) -> tuple[int, ...]:
+        """Indices of the features read from ``topic``."""
+        first = self.sources[0].topic
+        return tuple(i for i, f in enumerate(self.features) if (f.topic or first) == topic)
+
+    @property
+    def needs_fit(self) -> bool:
+        """True if bins or clusters are learned from data and not learned yet (see :meth:`fit`)."""
+        return any(f.needs_fit for f in self.features) or self.action.needs_fit
+
     def validate(self, store: Any = None) -> None:
         """Check every field path against the types (bag typestore or Jazzy); UnknownFeatureError if not."""
         for f in self.features:
-            kind, desc = _resolve(f.field, self.perception_type, store, f"feature {f.name!r}")
+            t = self.source_of(f.topic or self.perception_topic).type
+            kind, desc = _resolve(f.field, t, store, f"feature {f.name!r}")
             if kind != "BASE" or desc[0] in ("string", "wstring"):
                 if f.rule != "values":
-                    raise UnknownFeatureError(
-                        f"feature {f.name!r}: field {f.field.text!r} of {self.perception_type} is not a number"
-                    )
-        _check_stamp(self.perception_stamp, self.perception_type, store, "perception stamp")
+                    raise UnknownFeatureError(f"feature {f.name!r}: field {f.field.text!r} of {t} is not a number")
+        for s in self.sources:
+            if s.stamp is not None:
+                _check_stamp(s.stamp, s.type, store, f"perception {s.topic} stamp")
         a = self.action
-        _check_stamp(a.stamp, a.type, store, "action stamp")
-        for label, fp in (("action x", a.x), ("action y", a.y), ("action field", a.field)):
-            if fp is not None:
-                _resolve(fp, a.type, store, label)
+        if a.stamp is not None:
+            _check_stamp(a.stamp, a.type, store, "action stamp")
+        for fp in a.fields:
+            _resolve(fp, a.type, store, "action field" if a.rule == "discrete" else f"action field {fp.text!r}")
 
-    # per message
+    def limits_from_message(self, f: Feature) -> bool:
+        """True if a reduced feature takes its range limits from the message (``range_min``/``range_max``)."""
+        if f.reduction is None or f.reduction.limits != "auto":
+            return False
+        t = self.source_of(f.topic or self.perception_topic).type
+        return f.field.sibling_numbers(t, _LIMIT_FIELDS)
+
+    # learning
+    def fit(self, columns: Mapping[int, np.ndarray], action_raws: Sequence[Any]) -> FeatureSpec:
+        """A copy with learned bins (raw values of feature i in ``columns[i]``) and action clusters/commands."""
+        feats = tuple(f.fit(columns[i]) if f.needs_fit else f for i, f in enumerate(self.features))
+        spec = replace(self, features=feats, action=self.action.fit(action_raws))
+        object.__setattr__(spec, "_getters", self._getters)
+        return spec
+
+    def command_for(self, action_index: int) -> dict[str, Any]:
+        """The command message fields of an action (control mode): field path -> value."""
+        return self.action.command_for(int(action_index))
+
+    # per message (decoded: rclpy or rosbags objects alike)
     def raw_features(self, msg: Any) -> tuple[Any, ...]:
-        """The raw field values of the features (before discretisation)."""
-        return tuple(g(msg) for g in self._getters)
+        """The raw values of the features (before discretisation) of a single-perception-topic spec."""
+        if len(self.sources) > 1:
+            raise FeatureSpecError("raw_features reads one message: this spec has several perception topics")
+        cols = self.topic_columns(self.perception_topic, [msg])
+        return tuple(c[0] for c in cols)
+
+    def topic_columns(self, topic: str, msgs: Sequence[Any]) -> list[Any]:
+        """Raw values of ``topic``'s features over many decoded messages: one column per feature.
+
+        Reduced slices are computed on the stacked arrays (one matrix per field), so one message and a
+        thousand give the same numbers.
+        """
+        out: list[Any] = []
+        arrays: dict[tuple, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
+        cleaned: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        for i in self.features_of(topic):
+            f = self.features[i]
+            get = self._getters[i]
+            if f.reduction is None:
+                out.append([get(m) for m in msgs])
+                continue
+            key = f.field.steps
+            if key not in arrays:
+                rows = [np.asarray(get(m)) for m in msgs]
+                lengths = {len(a) for a in rows}
+                if len(lengths) > 1:
+                    raise UnknownFeatureError(f"field {f.field.text!r}: arrays of different lengths {sorted(lengths)}")
+                mat = np.stack(rows) if rows else np.zeros((0, 0))
+                lo = hi = None
+                if self.limits_from_message(f):
+                    pget = f.field.parent_getter()
+                    parents = [pget(m) for m in msgs]
+                    lo = np.array([p.range_min for p in parents], dtype=np.float64)
+                    hi = np.array([p.range_max for p in parents], dtype=np.float64)
+                arrays[key] = (mat, lo, hi)
+            mat, lo, hi = arrays[key]
+            lim = f.reduction.limits
+            if isinstance(lim, tuple):
+                lo, hi = np.full(len(mat), lim[0]), np.full(len(mat), lim[1])
+            elif lim == "none":
+                lo = hi = None
+            if not len(mat):
+                out.append(np.zeros(0))
+                continue
+            ck = (key, lim)
+            if ck not in cleaned:  # clean each array once for all its sectors
+                empty = hi if hi is not None else np.full(len(mat), np.nan)
+                cleaned[ck] = (clean_rows(mat, lo, hi), np.asarray(empty, dtype=np.float64))
+            v, empty_value = cleaned[ck]
+            assert f.field.slice is not None
+            idx = slice_indices(f.field.slice[0], f.field.slice[1], mat.shape[1], f.field.text)
+            out.append(reduce_clean(v, idx, f.reduction, empty_value))
+        return out
+
+    def discretize_topic(self, topic: str, columns: Sequence[Any]) -> np.ndarray:
+        """(N, F_topic) feature values of ``topic``'s features from :meth:`topic_columns`."""
+        idx = self.features_of(topic)
+        if not idx:
+            return np.zeros((0, 0), dtype=np.int64)
+        return np.stack([self.features[i].discretize_column(c) for i, c in zip(idx, columns)], axis=1)
 
     def features_from_msg(self, msg: Any) -> tuple[int, ...]:
-        """x_t of one perception message (decoded: rclpy or rosbags objects alike)."""
+        """x_t of one perception message of a single-perception-topic spec."""
         return tuple(f.discretize(v) for f, v in zip(self.features, self.raw_features(msg)))
 
     def features_from_raw(self, rows: Sequence[Sequence[Any]]) -> np.ndarray:
@@ -445,49 +477,26 @@ class FeatureSpec:
         return np.stack([f.discretize_column(c) for f, c in zip(self.features, cols)], axis=1)
 
     def action_raw(self, msg: Any) -> Any:
-        """The raw value(s) the action rule reads: (vx, vy) for planar_twist, the field for discrete."""
+        """The raw value(s) the action rule reads: (vx, vy) for planar_twist, the field for discrete, a tuple."""
         a = self.action
-        if a.rule == "planar_twist":
-            assert a.x is not None and a.y is not None
-            return (float(a.x.getter()(msg)), float(a.y.getter()(msg)))
-        assert a.field is not None
-        return a.field.getter()(msg)
+        if a.rule == "discrete":
+            assert a.field is not None
+            return a.field.getter()(msg)
+        return tuple(float(fp.getter()(msg)) for fp in a.fields)
 
     def action_from_msg(self, msg: Any) -> int:
-        """y_t of one action message, as an index into :attr:`action_names`."""
+        """y_t of one action message, as an index into :attr:`action_names` (-1: out of every bin)."""
         return int(self.actions_from_raw([self.action_raw(msg)])[0])
 
     def actions_from_raw(self, raws: Sequence[Any]) -> np.ndarray:
-        a = self.action
-        if not raws:
-            return np.zeros(0, dtype=np.int64)
-        if a.rule == "planar_twist":
-            v = np.asarray(raws, dtype=np.float64).reshape(-1, 2)
-            ids = planar_actions(v[:, 0], v[:, 1])
-            remap = np.array([a.names.index(n) for n in ACTIONS], dtype=np.int64)
-            return remap[ids]
-        out = np.empty(len(raws), dtype=np.int64)
-        mapping = dict(a.mapping)
-        for i, r in enumerate(raws):
-            if mapping:
-                key = r if r in mapping else (str(r) if str(r) in mapping else None)
-                if key is None:
-                    raise FeatureSpecError(f"action value {r!r} is not in the mapping {list(mapping)}")
-                out[i] = a.names.index(mapping[key])
-            else:
-                try:
-                    k = int(r)
-                except (TypeError, ValueError):
-                    raise FeatureSpecError(f"action value {r!r} is not an action index") from None
-                if not 0 <= k < len(a.names):
-                    raise FeatureSpecError(f"action value {k} outside 0..{len(a.names) - 1}")
-                out[i] = k
-        return out
+        return self.action.indices(raws)
 
+    # raw CDR readers (offline loading)
     def perception_reader(self, store: Any) -> Callable[[bytes], tuple[int, tuple[Any, ...]]]:
-        """``raw CDR -> (stamp_ns, raw feature values)``, reading only those fields where possible."""
+        """``raw CDR -> (stamp_ns, raw feature values)`` of a one-topic stamp spec, fields only where possible."""
         paths = [self.perception_stamp.steps, *(f.field.steps for f in self.features)]
-        fast = compile_field_reader(store, self.perception_type, paths)
+        fast = None if any(f.reduction for f in self.features) else compile_field_reader(
+            store, self.perception_type, paths)
         if fast is not None:
 
             def read(data: bytes) -> tuple[int, tuple[Any, ...]]:
@@ -503,30 +512,31 @@ class FeatureSpec:
 
         return read_full
 
-    def action_reader(self, store: Any) -> Callable[[bytes], tuple[int, Any]]:
-        """``raw CDR -> (stamp_ns, raw action value)`` (see :meth:`action_raw`), fields only where possible."""
+    def action_reader(self, store: Any) -> Callable[[bytes], tuple[int | None, Any]]:
+        """``raw CDR -> (stamp_ns or None for log time, raw action value)``, fields only where possible."""
         a = self.action
-        fields = [a.x, a.y] if a.rule == "planar_twist" else [a.field]
-        fast = compile_field_reader(store, a.type, [a.stamp.steps, *(f.steps for f in fields if f is not None)])
+        stamp_paths = [a.stamp.steps] if a.stamp is not None else []
+        fast = compile_field_reader(store, a.type, [*stamp_paths, *(f.steps for f in a.fields)])
+        ns = len(stamp_paths)
         if fast is not None:
-            if a.rule == "planar_twist":
+            if a.rule == "discrete":
 
-                def read(data: bytes) -> tuple[int, Any]:
-                    st, vx, vy = fast(data)
-                    return int(st), (float(vx), float(vy))
+                def read_one(data: bytes) -> tuple[int | None, Any]:
+                    vals = fast(data)
+                    return (int(vals[0]) if ns else None), vals[ns]
 
-                return read
+                return read_one
 
-            def read_one(data: bytes) -> tuple[int, Any]:
-                st, v = fast(data)
-                return int(st), v
+            def read(data: bytes) -> tuple[int | None, Any]:
+                vals = fast(data)
+                return (int(vals[0]) if ns else None), tuple(float(v) for v in vals[ns:])
 
-            return read_one
+            return read
         deser, typ = store.deserialize_cdr, a.type
 
-        def read_full(data: bytes) -> tuple[int, Any]:
+        def read_full(data: bytes) -> tuple[int | None, Any]:
             msg = deser(data, typ)
-            return self.action_stamp_ns(msg), self.action_raw(msg)
+            return (self.action_stamp_ns(msg) if ns else None), self.action_raw(msg)
 
         return read_full
 
@@ -534,7 +544,34 @@ class FeatureSpec:
         return stamp_value_ns(self.perception_stamp.getter()(msg))
 
     def action_stamp_ns(self, msg: Any) -> int:
+        if self.action.stamp is None:
+            raise FeatureSpecError(f"action {self.action.topic} uses the log time, it has no stamp field")
         return stamp_value_ns(self.action.stamp.getter()(msg))
+
+
+def _v2_keys(d: Mapping[str, Any], sources: Sequence[Source], feats: Sequence[Feature], action: ActionSpec,
+             pairing: Pairing) -> list[str]:
+    """What a spec uses that version 1 lacks (so a version-1 file using it is refused, naming it)."""
+    used = []
+    if isinstance(d.get("perception"), list):
+        used.append("a list of perception topics")
+    if any(s.stamp is None for s in sources) or action.stamp is None:
+        used.append("'time: log'")
+    if any(s.max_age_ns is not None for s in sources):
+        used.append("'max_age'")
+    if pairing.by != "stamp":
+        used.append("pairing by time")
+    if any(f.reduction is not None for f in feats):
+        used.append("reduced slices")
+    if any(f.quantiles for f in feats):
+        used.append("learned (quantile) bins")
+    if any(f.topic is not None for f in feats):
+        used.append("feature topics")
+    if action.rule in V2_RULES:
+        used.append(f"action rule {action.rule!r}")
+    if action.rule == "planar_twist" and "threshold" in d.get("action", {}):
+        used.append("planar_twist threshold")
+    return used
 
 
 def _resolve(fp: FieldPath, type_name: str, store: Any, label: str) -> tuple[str, Any]:
@@ -545,12 +582,18 @@ def _resolve(fp: FieldPath, type_name: str, store: Any, label: str) -> tuple[str
 
 
 def _check_stamp(fp: FieldPath, type_name: str, store: Any, label: str) -> None:
-    kind, desc = _resolve(fp, type_name, store, label)
+    try:
+        kind, desc = _resolve(fp, type_name, store, label)
+    except UnknownFeatureError as exc:
+        raise UnknownFeatureError(f"{exc} (a headerless type? use 'time: log', feature spec version 2)") from None
     ok = (kind == "NAME" and desc == "builtin_interfaces/msg/Time") or (
         kind == "BASE" and desc[0] in ("int64", "uint64", "int32", "uint32")
     )
     if not ok:
-        raise UnknownFeatureError(f"{label}: field {fp.text!r} of {type_name} is not a Time or an integer of ns")
+        raise UnknownFeatureError(
+            f"{label}: field {fp.text!r} of {type_name} is not a Time or an integer of ns"
+            " (a headerless type? use 'time: log')"
+        )
 
 
 def default_spec() -> FeatureSpec:
@@ -562,3 +605,17 @@ def default_spec() -> FeatureSpec:
 
 
 _DEFAULT: FeatureSpec | None = None
+
+__all__ = [
+    "SPEC_DIR",
+    "ActionSpec",
+    "Feature",
+    "FeatureSpec",
+    "FieldPath",
+    "Pairing",
+    "Source",
+    "default_spec",
+    "normalize_type",
+    "planar_actions",
+    "stamp_value_ns",
+]

@@ -23,6 +23,13 @@
 # expert_state (optional)    topic with the expert's true state (std_msgs/String JSON with stamp_ns, probs):
 #                            gives Trace.oracle_probs and Trace.expert_state when present in the bag
 # episodes (optional)        topic with the episode descriptions (std_msgs/String JSON) used to split traces
+#
+# version: 2 adds, for robots whose topics share no stamps (see README.md next to this file and turtlebot3.yaml):
+# several perception topics, per-topic time source (`time: log` for headerless types) and `max_age`; pairing by
+# time (a step clock per topic message or period; `stale: drop|hold|error`; the command in force over the step);
+# reduced slices (`field: "ranges[350:10]"`, `reduce: min|max|mean|median|percentile`, inf/NaN/0 handling);
+# learned bins (`bins: {quantiles: 3}`); action rules `bins` (per-axis bins, named actions) and `kmeans`; the
+# planar_twist `threshold`.
 name: vacuum-4beam
 description: "The paper's 8 binary perception features (per beam right, up, left, down: sees dirt, is adjacent)
   and its 5 actions."

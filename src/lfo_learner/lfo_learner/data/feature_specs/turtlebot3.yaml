@@ -1,0 +1,53 @@
+# lfo feature spec for a TurtleBot3-style robot (LDS-01/02 lidar, 360 beams at 5 Hz; unstamped /cmd_vel Twist).
+#
+# Keys are documented in README.md next to this file. Choices, and why:
+# - the step clock is /scan: one step per scan (5 Hz), the rate at which the robot perceives anything new;
+# - perception: 8 sectors of 45 degrees (beam 0 = straight ahead, counter-clockwise), each reduced to its
+#   minimum range and cut into 3 bins: near (< 0.35 m: about to touch, the burger is 0.14 m across),
+#   mid (0.35 - 1.0 m), far (>= 1.0 m or no return). inf (no return), 0 (no return on some LDS firmware) and
+#   values below range_min count as range_max; NaN beams are ignored. 3^8 = 6561 joint perceptions is the
+#   most a few minutes of teleoperation can fill; drop to 4 sectors (front/left/back/right) for less data;
+# - actions: linear.x and angular.z of /cmd_vel in bins (|v| < 0.01 m/s still, |w| < 0.1 rad/s straight:
+#   turtlebot3_teleop's smallest steps) and 4 named actions; reversing is in no action's bins (add one if
+#   your robot backs up). /cmd_vel is geometry_msgs/Twist without a header, so its time is the bag's log time;
+#   the step's action is the last command of [scan, next scan), else the command in force (teleop publishes
+#   on key presses only and the base keeps the last command).
+name: turtlebot3-lds
+description: "TurtleBot3 with a 360-beam LDS: 8 sector minima in 3 range bins; forward / turn-left / turn-right /
+  stop from /cmd_vel (Twist, log time). One step per /scan."
+version: 2
+
+perception:
+  topic: /scan
+  type: sensor_msgs/msg/LaserScan
+  stamp: header.stamp
+
+features:
+  - {name: front, field: "ranges[338:23]", reduce: min, bins: [0.35, 1.0]}
+  - {name: front_left, field: "ranges[23:68]", reduce: min, bins: [0.35, 1.0]}
+  - {name: left, field: "ranges[68:113]", reduce: min, bins: [0.35, 1.0]}
+  - {name: back_left, field: "ranges[113:158]", reduce: min, bins: [0.35, 1.0]}
+  - {name: back, field: "ranges[158:203]", reduce: min, bins: [0.35, 1.0]}
+  - {name: back_right, field: "ranges[203:248]", reduce: min, bins: [0.35, 1.0]}
+  - {name: right, field: "ranges[248:293]", reduce: min, bins: [0.35, 1.0]}
+  - {name: front_right, field: "ranges[293:338]", reduce: min, bins: [0.35, 1.0]}
+
+action:
+  topic: /cmd_vel
+  type: geometry_msgs/msg/Twist
+  time: log
+  rule: bins
+  axes:
+    - {name: v, field: linear.x, bins: [-0.01, 0.01], labels: [back, still, ahead]}
+    - {name: w, field: angular.z, bins: [-0.1, 0.1], labels: [right, straight, left]}
+  actions:
+    - {name: forward, v: ahead, w: straight}
+    - {name: turn-left, v: [still, ahead], w: left}
+    - {name: turn-right, v: [still, ahead], w: right}
+    - {name: stop, v: still, w: straight}
+
+pairing:
+  by: time
+  clock: {topic: /scan, period: 0.25}
+  stale: drop
+  action: {select: last, fallback: hold}
