@@ -86,3 +86,41 @@ def loglik_curves(curves: Mapping[str, Sequence[Sequence[float]]], path: str | P
     axes[0][0].set_ylabel("log-likelihood per step")
     fig.suptitle(title)
     return _save(plt, fig, path)
+
+
+def state_recovery_map(joint: np.ndarray, true_labels: Sequence[str], path: str | Path, title: str = "",
+                       max_rows: int = 24) -> Path:
+    """Which learned state holds which piece of the expert's memory: p(true state | learned state).
+
+    Columns are the learned states (argmax of the belief), rows the expert's true states (most frequent first);
+    each column sums to 1, and the column header gives how many steps the learned state was the argmax.
+    """
+    plt = _plt()
+    j = np.asarray(joint, dtype=float)[:max_rows]
+    used = np.nonzero(np.asarray(joint).sum(axis=0) > 0)[0]
+    j = j[:, used]
+    cond = j / np.maximum(np.asarray(joint, dtype=float)[:, used].sum(axis=0, keepdims=True), 1.0)
+    fig, ax = plt.subplots(figsize=(1.2 + 0.45 * len(used), 1.5 + 0.32 * len(j)))
+    im = ax.imshow(cond, aspect="auto", interpolation="nearest", cmap="magma", vmin=0, vmax=1)
+    ax.set_xticks(range(len(used)))
+    ax.set_xticklabels([f"c{c}\n{int(np.asarray(joint)[:, c].sum())}" for c in used], fontsize=7)
+    ax.set_yticks(range(len(j)))
+    ax.set_yticklabels([_short_label(t) for t in true_labels[:max_rows]], fontsize=7)
+    ax.set_xlabel("learned state (steps as argmax)")
+    ax.set_ylabel("expert's true state")
+    fig.colorbar(im, ax=ax, fraction=0.03, pad=0.02, label="p(true | learned)")
+    ax.set_title(title or "state recovery")
+    return _save(plt, fig, path)
+
+
+def _short_label(label: str) -> str:
+    """A JSON state label as ``k=v`` pairs (compact, for tick labels)."""
+    import json
+
+    try:
+        obj = json.loads(label)
+    except ValueError:
+        return label
+    if isinstance(obj, dict):
+        return ", ".join(f"{k}={v}" for k, v in obj.items())
+    return str(obj)
