@@ -61,11 +61,13 @@ DEPS: dict[str, Dep] = {
     "rosbags": Dep(None, "rosbags", _NO_KEY),
     "rich": Dep(None, "rich", _NO_KEY),
     "hmmlearn": Dep(None, "hmmlearn", _NO_KEY),
+    "foxglove": Dep(None, "foxglove-sdk", _NO_KEY),
 }
 #: Imported only when present (the code catches the ImportError and carries on or explains).
 OPTIONAL: dict[str, str] = {
     "torch": "the GRU baseline (extras 'gru'; README: pip install torch)",
     "threadpoolctl": "limits BLAS threads in experiment workers when present (comes with scikit-learn)",
+    "websockets": "the Foxglove client of lfo bench viz (explains if missing); tests pin it in requirements-dev.txt",
 }
 #: Modules only the top-level tests/ import -> the distribution in requirements(-dev).txt that brings them.
 TEST_ONLY: dict[str, str] = {"mcap_ros2": "mcap-ros2-support", "catkin_pkg": "colcon-common-extensions"}

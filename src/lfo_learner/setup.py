@@ -8,7 +8,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "tests"]),
-    package_data={"lfo_learner.data": ["feature_specs/*.yaml", "feature_specs/*.json"]},
+    package_data={"lfo_learner.data": ["feature_specs/*.yaml", "feature_specs/*.json", "feature_specs/*.md"],
+                  "lfo_learner.viz_layout": ["*.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -33,6 +34,7 @@ setup(
         "rosbags",
         "rich",
         "hmmlearn",  # `lfo bench em` compares against it
+        "foxglove-sdk",  # lfo viz
     ],
     extras_require={"test": ["pytest"], "gru": ["torch"]},  # "test": what colcon test runs with
     zip_safe=False,
@@ -46,6 +48,7 @@ setup(
             'recorder = lfo_learner.nodes.recorder:main',
             'player = lfo_learner.nodes.player:main',
             'learner = lfo_learner.nodes.learner:main',
+            'viz = lfo_learner.nodes.viz:main',
             'lfo = lfo_learner.cli:main'
         ],
     },

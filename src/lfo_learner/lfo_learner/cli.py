@@ -13,7 +13,7 @@ import sys
 from typing import Sequence
 
 #: Command modules, in the order ``lfo --help`` lists them.
-COMMAND_MODULES = ("demo", "dataset", "bag", "train", "eval", "experiment", "monitor", "bench")
+COMMAND_MODULES = ("demo", "dataset", "bag", "train", "eval", "experiment", "monitor", "viz", "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,191 @@
+"""Benchmark: lock-step steps/s of simulator + expert with and without ``lfo viz`` subscribed (same run).
+
+Rounds alternate without, with, with, without, ... (ABBA, so a drift of the machine's load favours neither).
+A "with" round runs the viz node and a Foxglove client (WebSocket, ``foxglove.sdk.v1``) subscribed to every
+channel it advertises, so the node forwards everything, derived views included; a "without" round has no viz
+process at all. Each round is one fresh simulator + expert episode (steps/s as the simulator measures it,
+first scan to last action, like ``lfo bench lockstep``). Reported: median steps/s of each kind, the median of
+the per-pair ratios with/without and their range. Aim: the viz slows the run by at most 10 % (ratio >= 0.9).
+
+    lfo bench viz [--steps 2000] [--rounds 6] [--json]
+
+Needs the ``websockets`` package for its client (a test dependency of lfo).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import re
+import socket
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
+
+
+class _Client:
+    """A Foxglove client in a thread: subscribes to every advertised channel and counts what arrives."""
+
+    def __init__(self, port: int, timeout: float = 60.0) -> None:
+        from websockets.sync.client import connect
+
+        deadline = time.monotonic() + timeout
+        while True:  # the node's server is up a moment after the process starts
+            try:
+                self._cm = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=5,
+                                   max_queue=None)
+                self.ws = self._cm.__enter__()
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"lfo viz did not start serving on port {port}") from None
+                time.sleep(0.1)
+        self.messages = 0
+        self.subscribed: set[int] = set()
+        self.advertised = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                frame = self.ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            except Exception:  # connection closed at the end of the round
+                return
+            if isinstance(frame, bytes):
+                self.messages += 1
+                continue
+            msg = json.loads(frame)
+            if msg.get("op") == "advertise":
+                new = [c["id"] for c in msg["channels"] if c["id"] not in self.subscribed]
+                self.subscribed.update(new)
+                self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": i}
+                                                                               for i in new]}))
+                self.advertised.set()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self._cm.__exit__(None, None, None)
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (Linux /proc; 0 where unavailable)."""
+    import os
+
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_round(with_viz: bool, expert: str, map_name: str, steps: int, workdir: Path, env: dict, index: int) -> dict:
+    """One episode; steps/s as the simulator measured it, and what the client received."""
+    procs: list[NodeProcess] = []
+    client = None
+    viz_cpu = 0.0
+    try:
+        if with_viz:
+            port = _free_port()
+            viz = NodeProcess([sys.executable, "-m", "lfo_learner.nodes.viz", "--ros-args", "-p", f"port:={port}"],
+                              name="viz", env=env, log_path=workdir / f"viz-{index}.log").start()
+            procs.append(viz)
+            client = _Client(port)
+            if not client.advertised.wait(30):
+                raise RuntimeError(f"lfo viz advertised no channels:\n{viz.output()[-2000:]}")
+        procs.append(NodeProcess(node_command("lfo_sim", "expert", {"expert": expert}), name="expert", env=env,
+                                 log_path=workdir / f"expert-{index}.log").start())
+        sim = NodeProcess(node_command("lfo_sim", "simulator", {
+            "map": map_name, "steps": steps, "expert": expert, "min_subscribers": 2 if with_viz else 1,
+        }), name="simulator", env=env, log_path=workdir / f"sim-{index}.log").start()
+        procs.append(sim)
+        code = sim.wait(600)
+        viz_cpu = _cpu_seconds(procs[0].pid) if with_viz else 0.0
+    finally:
+        for p in reversed(procs):
+            p.stop()
+        if client is not None:
+            client.close()
+    m = re.search(r"episode 0 done: (\{.*?\})", sim.output())
+    if code != 0 or not m:
+        raise RuntimeError(f"simulator failed ({code}):\n{sim.output()[-2000:]}")
+    return {"viz": with_viz, "steps_per_s": json.loads(m.group(1))["steps_per_s"],
+            "client_messages": client.messages if client is not None else 0, "viz_cpu_s": viz_cpu}
+
+
+def run(steps: int = 2000, rounds: int = 6, expert: str = "rnd", map_name: str = "8x8",
+        domain: int | None = None) -> dict[str, Any]:
+    """``rounds`` pairs of rounds in ABBA order; medians and the per-pair ratios with/without."""
+    domain = domain if domain is not None else random.SystemRandom().randint(100, 232)
+    rows: list[dict] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        workdir = Path(tmp)
+        env = ros_env(domain_id=domain, log_dir=workdir / "roslog")
+        for r in range(rounds):
+            order = (False, True) if r % 2 == 0 else (True, False)
+            for k, with_viz in enumerate(order):
+                rows.append(run_round(with_viz, expert, map_name, steps, workdir, env, 2 * r + k) | {"pair": r})
+    ratios = []
+    for r in range(rounds):
+        pair = {row["viz"]: row["steps_per_s"] for row in rows if row["pair"] == r}
+        ratios.append(pair[True] / pair[False])
+    with_viz = [row["steps_per_s"] for row in rows if row["viz"]]
+    without = [row["steps_per_s"] for row in rows if not row["viz"]]
+    return {"steps": steps, "expert": expert, "map": map_name, "rounds": rows,
+            "without_viz_steps_per_s": statistics.median(without), "with_viz_steps_per_s": statistics.median(with_viz),
+            "ratio_median": statistics.median(ratios), "ratio_min": min(ratios), "ratio_max": max(ratios),
+            "slowdown_percent": 100.0 * (1.0 - statistics.median(ratios))}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="lfo bench viz", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=2000, help="steps per episode (default 2000)")
+    ap.add_argument("--rounds", type=int, default=6, help="pairs of rounds, without and with viz (default 6)")
+    ap.add_argument("--expert", default="rnd")
+    ap.add_argument("--map", default="8x8")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    if args.steps < 1 or args.rounds < 1:
+        print("lfo bench viz: --steps and --rounds must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        import websockets  # noqa: F401 - the client of the "with" rounds
+    except ImportError:
+        print("lfo bench viz needs the websockets package: .venv/bin/pip install websockets==17.4", file=sys.stderr)
+        return 2
+    out = run(args.steps, args.rounds, args.expert, args.map)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for row in out["rounds"]:
+            extra = (f"  (client got {row['client_messages']} messages; viz used {row['viz_cpu_s']:.1f} s CPU)"
+                     if row["viz"] else "")
+            print(f"pair {row['pair']} {'with' if row['viz'] else 'without':>7} viz: "
+                  f"{row['steps_per_s']:8.1f} steps/s{extra}")
+        print(f"median without viz {out['without_viz_steps_per_s']:.1f} steps/s, with viz "
+              f"{out['with_viz_steps_per_s']:.1f} steps/s")
+        print(f"with/without per pair: median x{out['ratio_median']:.3f} (range {out['ratio_min']:.3f}-"
+              f"{out['ratio_max']:.3f}); slowdown {out['slowdown_percent']:.1f} % (aim <= 10 %)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

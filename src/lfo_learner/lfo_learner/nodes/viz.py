@@ -1,0 +1,410 @@
+"""The viz node: a live Foxglove view of a run (``lfo viz``, ``ros2 run lfo_learner viz``).
+
+A Foxglove WebSocket server (``foxglove-sdk``, protocol ``foxglove.sdk.v1``) on ``host``:``port``. Two
+kinds of channels:
+
+* **Forwarded topics**, as raw CDR with their ``ros2msg`` schema (the same concatenated definition the
+  recorder writes, :func:`lfo_learner.bag.msgdefs.message_definition`): the /lfo contract topics, ``/tf``
+  and ``/tf_static`` when something publishes them. Subscriptions are ``raw=True`` like the recorder's, so
+  the bytes go out untouched (no deserialise/serialise round trip: the lock-step run must not feel us).
+  Types come from the graph, so a topic whose type changes (the learner's distributions moving from
+  ``diagnostic_msgs/DiagnosticStatus`` to ``lfo_interfaces`` messages) is forwarded as whatever it is.
+* **Derived JSON channels** for panels that need plain numbers: ``/lfo/viz/belief`` and
+  ``/lfo/viz/action_probs`` (probability arrays, decoded from either message form), ``/lfo/viz/accuracy``
+  (from ``/lfo/learner/status``), ``/lfo/viz/actions`` (predicted next to actual action, per step), and
+  ``/lfo/viz/tf`` (``foxglove.FrameTransforms``: ``map -> base_link`` from ``/lfo/pose``, so the 3-D panel
+  has a vacuum frame before the simulator publishes /tf). They are decoded only while a client listens.
+
+Every channel is advertised from the start, but a stream topic is subscribed on DDS only while a client
+watches it (or a view derived from it): an unwatched topic costs the lock-step run nothing. Latched topics
+(map, dirt, episode, /tf_static) are always subscribed, kept, and re-sent to each client that subscribes
+later, as a late DDS reader would get them. The layout shipped in :mod:`lfo_learner.viz_layout` shows them.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import sys
+from typing import Any, Callable, Sequence
+
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+
+from lfo_learner.bag.errors import UnknownTypeError
+from lfo_learner.bag.msgdefs import message_definition
+from lfo_learner.viz_layout import VIZ_ACCURACY, VIZ_ACTION_PROBS, VIZ_ACTIONS, VIZ_BELIEF, VIZ_TF
+from lfo_msgs_py import codecs
+from lfo_msgs_py import contract as C
+from lfo_msgs_py.message_types import MessageTypeError, load_message_type
+from lfo_msgs_py.node_support import Param, ParameterError, StopFlag, declare_all, run_node
+from lfo_msgs_py.qos import QosSpec, compatible_subscription, qos_profile
+
+TOPIC_TF = "/tf"
+TOPIC_TF_STATIC = "/tf_static"
+
+PARAMS: tuple[Param, ...] = (
+    Param("port", 8765, "TCP port of the Foxglove WebSocket server (0 = any free port, logged)",
+          int_range=(0, 65535)),
+    Param("host", "127.0.0.1", "address the server binds to (127.0.0.1: this machine only; 0.0.0.0: every "
+          "interface, anyone on the network can watch)"),
+    Param("topics", [""], "topics to forward; empty = the /lfo contract topics, /clock, /tf and /tf_static"),
+    Param("discovery_period", 0.5, "seconds between graph polls (new topics, changed types)",
+          float_range=(0.05, 60.0)),
+    Param("queue_depth", 1000, "reader queue per forwarded stream topic", int_range=(1, 1_000_000)),
+)
+
+SUMMARY = ("Foxglove WebSocket view of a run: the /lfo topics as raw CDR (ros2msg schemas), TF, and the belief, "
+           "action probabilities and accuracy as numeric JSON channels.")
+
+_STAMPED = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
+_DIST_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "stamp": _STAMPED, "stamp_ns": {"type": "integer"},
+        "labels": {"type": "array", "items": {"type": "string"}},
+        "probabilities": {"type": "array", "items": {"type": "number"}},
+        "argmax": {"type": "integer"},
+    },
+}
+_ACCURACY_SCHEMA = {
+    "type": "object",
+    "properties": {"mode": {"type": "string"}, "accuracy_percent": {"type": "number"}, "steps": {"type": "number"},
+                   "latency_p50_us": {"type": "number"}, "latency_p99_us": {"type": "number"}},
+    "additionalProperties": {"type": "number"},
+}
+_ACTIONS_SCHEMA = {
+    "type": "object",
+    "properties": {"stamp": _STAMPED, "stamp_ns": {"type": "integer"}, "actual": {"type": "integer"},
+                   "predicted": {"type": "integer"}, "actual_name": {"type": "string"},
+                   "predicted_name": {"type": "string"}, "correct": {"type": "integer"}},
+}
+#: Steps kept while pairing predicted and actual actions (either may come first).
+_PAIR_WINDOW = 256
+
+
+def _stamp(ns: int) -> dict[str, int]:
+    return {"sec": int(ns) // 1_000_000_000, "nsec": int(ns) % 1_000_000_000}
+
+
+def distribution_json(msg: Any) -> dict[str, Any]:
+    """Belief or action distribution as plain numbers, from either message form.
+
+    ``lfo_interfaces`` messages carry ``probabilities`` (and ``labels`` or ``action_names``) with a header;
+    the older ``diagnostic_msgs/DiagnosticStatus`` form carries label -> probability pairs and the stamp in
+    ``hardware_id`` (:func:`lfo_msgs_py.codecs.decode_distribution`).
+    """
+    if hasattr(msg, "probabilities"):
+        probs = [float(p) for p in msg.probabilities]
+        labels = [str(x) for x in (getattr(msg, "labels", None) or getattr(msg, "action_names", None) or [])]
+        stamp = codecs.stamp_to_ns(msg.header.stamp)
+    else:
+        stamp, labels, probs = codecs.decode_distribution(msg)
+    argmax = max(range(len(probs)), key=probs.__getitem__) if probs else -1
+    return {"stamp": _stamp(stamp), "stamp_ns": stamp, "labels": labels, "probabilities": probs, "argmax": argmax}
+
+
+def status_json(msg: Any) -> dict[str, Any]:
+    """The learner's status (``DiagnosticArray``) as numbers: accuracy, steps, counters, latency."""
+    out: dict[str, Any] = {}
+    for st in msg.status[:1]:
+        for kv in st.values:
+            try:
+                out[kv.key] = float(kv.value)
+            except ValueError:
+                out[kv.key] = kv.value
+    return out
+
+
+class ActionPairs:
+    """Pairs the predicted and the actual action of each step by stamp (either may arrive first)."""
+
+    def __init__(self, window: int = _PAIR_WINDOW) -> None:
+        self.window = window
+        self.pending: dict[int, dict[str, int]] = {}
+
+    def add(self, kind: str, stamp_ns: int, action: int) -> dict[str, Any] | None:
+        """Record one action (``kind`` "actual" or "predicted"); the pair as JSON once both are known."""
+        entry = self.pending.setdefault(stamp_ns, {})
+        entry[kind] = action
+        if len(entry) < 2:
+            while len(self.pending) > self.window:
+                self.pending.pop(next(iter(self.pending)))
+            return None
+        del self.pending[stamp_ns]
+        a, p = entry["actual"], entry["predicted"]
+        return {"stamp": _stamp(stamp_ns), "stamp_ns": stamp_ns, "actual": a, "predicted": p,
+                "actual_name": _action_name(a), "predicted_name": _action_name(p), "correct": int(a == p)}
+
+
+def _action_name(a: int) -> str:
+    return C.ACTIONS[a] if 0 <= a < len(C.ACTIONS) else str(a)
+
+
+def start_foxglove(host: str, port: int, listener: Any, context: Any) -> Any:
+    """The Foxglove server; :class:`ParameterError` (exit 2, one line) if the port is taken or unusable."""
+    try:
+        import foxglove
+    except ImportError:
+        raise ParameterError("lfo viz needs foxglove-sdk: .venv/bin/pip install foxglove-sdk==0.30.3") from None
+    try:
+        return foxglove.start_server(name="lfo viz", host=host, port=port, server_listener=listener, context=context)
+    except (RuntimeError, ValueError, OSError, OverflowError) as exc:
+        text = str(exc).replace("FoxgloveError: ", "")
+        if "in use" in text.lower():
+            raise ParameterError(f"parameter 'port' = {port}: {host}:{port} is already in use (another lfo viz or "
+                                 "Foxglove bridge?); pick another with --port / -p port:=N") from None
+        raise ParameterError(f"parameter 'host'/'port' = {host}:{port}: cannot serve there: {text}") from None
+
+
+class _Listener:
+    """Foxglove server callbacks (called from the server's own thread): queue the events, nothing more."""
+
+    def __init__(self) -> None:
+        self.events: queue.SimpleQueue[tuple[str, int, str]] = queue.SimpleQueue()
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.events.put(("subscribe", client.id, channel.topic))
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        self.events.put(("unsubscribe", client.id, channel.topic))
+
+    def __getattr__(self, name: str) -> Callable[..., None]:  # every other ServerListener callback: ignore
+        if name.startswith("on_"):
+            return lambda *args, **kwargs: None
+        raise AttributeError(name)
+
+
+class _Forward:
+    """One forwarded topic: its type, its Foxglove channel, its subscription while someone watches."""
+
+    def __init__(self, type_name: str, msg_type: Any, profile: Any, channel: Any, latched: bool) -> None:
+        self.type_name = type_name
+        self.msg_type = msg_type
+        self.profile = profile
+        self.channel = channel
+        self.latched = latched
+        self.subscription: Any = None
+        self.last: bytes | None = None  # latched topics: the last message, for clients that come later
+
+
+class VizNode(Node):
+    """rclpy shell: raw subscriptions in, Foxglove channels out."""
+
+    def __init__(self, stop: StopFlag) -> None:
+        super().__init__("viz")
+        self.stop = stop
+        self.p = declare_all(self, PARAMS)
+        import foxglove
+        from foxglove.channels import FrameTransformsChannel
+
+        self.fg_context = foxglove.Context()
+        self.listener = _Listener()
+        self.server = start_foxglove(self.p["host"], int(self.p["port"]), self.listener, self.fg_context)
+        self.port = self.server.port
+        wanted = [t for t in self.p["topics"] if t]
+        self.wanted: list[str] = wanted or [*C.TOPICS, TOPIC_TF, TOPIC_TF_STATIC]
+        self.forwards: dict[str, _Forward] = {}
+        self.failed: set[tuple[str, str]] = set()  # (topic, type) we could not forward: logged once
+        self.json_channels = {
+            name: foxglove.Channel(name, schema=schema, message_encoding="json", context=self.fg_context)
+            for name, schema in ((VIZ_BELIEF, _DIST_SCHEMA), (VIZ_ACTION_PROBS, _DIST_SCHEMA),
+                                 (VIZ_ACCURACY, _ACCURACY_SCHEMA), (VIZ_ACTIONS, _ACTIONS_SCHEMA))
+        }
+        self.tf_channel = FrameTransformsChannel(VIZ_TF, context=self.fg_context)
+        self.pairs = ActionPairs()
+        self.derived: dict[str, Callable[[Any], None]] = {
+            C.TOPIC_POSE: self._pose_to_tf,
+            C.TOPIC_PREDICTED_BELIEF: self._json_sink(VIZ_BELIEF, distribution_json),
+            C.TOPIC_PREDICTED_ACTION_PROBS: self._json_sink(VIZ_ACTION_PROBS, distribution_json),
+            C.TOPIC_LEARNER_STATUS: self._json_sink(VIZ_ACCURACY, status_json),
+            C.TOPIC_CMD_VEL: self._action_sink("actual"),
+            C.TOPIC_PREDICTED_CMD_VEL: self._action_sink("predicted"),
+        }
+        self.derived_channel = {C.TOPIC_POSE: self.tf_channel, C.TOPIC_PREDICTED_BELIEF: self.json_channels[VIZ_BELIEF],
+                                C.TOPIC_PREDICTED_ACTION_PROBS: self.json_channels[VIZ_ACTION_PROBS],
+                                C.TOPIC_LEARNER_STATUS: self.json_channels[VIZ_ACCURACY],
+                                C.TOPIC_CMD_VEL: self.json_channels[VIZ_ACTIONS],
+                                C.TOPIC_PREDICTED_CMD_VEL: self.json_channels[VIZ_ACTIONS]}
+        for name in self.wanted:  # contract topics at once (the run may start right away), the rest on discovery
+            if name in C.TOPICS:
+                self._forward(name, C.TOPICS[name].type)
+        self.create_timer(self.p["discovery_period"], self._discover)
+        self.create_timer(0.05, self._on_client_events)
+        self.get_logger().info(f"Foxglove WebSocket server on ws://{self.p['host']}:{self.port} "
+                               f"(protocol foxglove.sdk.v1), forwarding {len(self.wanted)} topic(s)")
+
+    # --- subscriptions -------------------------------------------------------------------------------------
+    def _discover(self) -> None:
+        """Subscribe to wanted topics that appeared, and follow a topic whose type changed."""
+        for name, types in self.get_topic_names_and_types():
+            if name not in self.wanted or not types:
+                continue
+            current = self.forwards.get(name)
+            if current is None or current.type_name not in types:
+                self._forward(name, types[0])
+        self._reconcile()  # also catches a subscription event the listener could not report
+
+    def _profile(self, name: str) -> Any:
+        if name in C.TOPICS:
+            spec = C.TOPICS[name].qos
+            return qos_profile(spec if spec.durability == "transient_local" else spec.with_depth(self.p["queue_depth"]))
+        offered = [QosSpec.from_rclpy(i.qos_profile) for i in self.get_publishers_info_by_topic(name)]
+        return qos_profile(compatible_subscription(offered, self.p["queue_depth"]))
+
+    def _forward(self, name: str, type_name: str) -> None:
+        """Advertise ``name`` as a channel of ``type_name`` (replacing an older type); subscribe if wanted."""
+        import foxglove
+
+        if (name, type_name) in self.failed:
+            return
+        try:
+            msg_type = load_message_type(type_name)
+        except MessageTypeError as exc:
+            self.failed.add((name, type_name))
+            self.get_logger().error(f"cannot forward {name}: {exc}")
+            return
+        channel = None
+        try:
+            encoding, text = message_definition(type_name)
+            schema = foxglove.Schema(name=type_name, encoding=encoding, data=text.encode())
+            channel = foxglove.Channel(name, schema=schema, message_encoding="cdr", context=self.fg_context)
+        except UnknownTypeError as exc:  # still decoded for the derived channels
+            self.get_logger().warning(f"{name} [{type_name}] is not forwarded raw: {exc}")
+        old = self.forwards.pop(name, None)
+        if old is not None:
+            if old.subscription is not None:
+                self.destroy_subscription(old.subscription)
+            if old.channel is not None:
+                old.channel.close()
+        profile = self._profile(name)
+        fwd = _Forward(type_name, msg_type, profile, channel, profile.durability.name.lower() == "transient_local")
+        self.forwards[name] = fwd
+        self._reconcile(name)
+        self.get_logger().info(f"forwarding {name} [{type_name}]" + (" (latched)" if fwd.latched else ""))
+
+    def _needed(self, name: str, fwd: _Forward) -> bool:
+        """Whether ``name`` needs a DDS subscription now: latched (kept for late clients) or watched."""
+        if fwd.latched:
+            return True
+        if fwd.channel is not None and fwd.channel.has_sinks():
+            return True
+        derived_channel = self.derived_channel.get(name)
+        return derived_channel is not None and derived_channel.has_sinks()
+
+    def _reconcile(self, only: str | None = None) -> None:
+        """Subscribe to the topics someone watches, drop the others: an unwatched stream costs the run nothing.
+
+        Why lazy: every extra reliable reader makes the simulator's and the expert's writers send and wait
+        for acknowledgements once more per step, and every message costs this process an executor round.
+        """
+        for name, fwd in self.forwards.items():
+            if only is not None and name != only:
+                continue
+            needed = self._needed(name, fwd)
+            if needed and fwd.subscription is None:
+                fwd.subscription = self.create_subscription(fwd.msg_type, name, self._callback(name, fwd),
+                                                            fwd.profile, raw=True)
+            elif not needed and fwd.subscription is not None:
+                self.destroy_subscription(fwd.subscription)
+                fwd.subscription = None
+
+    def _callback(self, name: str, fwd: _Forward) -> Callable[[bytes], None]:
+        base = fwd.channel.base if fwd.channel is not None else None
+        derived = self.derived.get(name)
+        derived_channel = self.derived_channel.get(name)
+        latched, msg_type = fwd.latched, fwd.msg_type
+
+        def callback(data: bytes) -> None:
+            if base is not None and base.has_sinks():
+                base.log(data, None, None)
+            if latched:
+                fwd.last = data
+            if derived is not None and derived_channel.has_sinks():
+                try:
+                    derived(deserialize_message(data, msg_type))
+                except (codecs.CodecError, AttributeError, ValueError, TypeError, IndexError) as exc:
+                    self.get_logger().warning(f"{name}: cannot derive a view: {exc}", throttle_duration_sec=5.0)
+
+        return callback
+
+    def _on_client_events(self) -> None:
+        """Follow subscribe/unsubscribe of clients; send the last latched message to a new subscriber."""
+        changed = False
+        while True:
+            try:
+                event, client_id, topic = self.listener.events.get_nowait()
+            except queue.Empty:
+                break
+            changed = True
+            fwd = self.forwards.get(topic)
+            if event == "subscribe" and fwd is not None and fwd.latched and fwd.last is not None \
+                    and fwd.channel is not None:
+                fwd.channel.base.log(fwd.last, None, client_id)
+        if changed:
+            self._reconcile()
+
+    # --- derived views -------------------------------------------------------------------------------------
+    def _json_sink(self, channel_name: str, convert: Callable[[Any], dict]) -> Callable[[Any], None]:
+        channel = self.json_channels[channel_name]
+
+        def sink(msg: Any) -> None:
+            channel.base.log(json.dumps(convert(msg)).encode(), None, None)
+
+        return sink
+
+    def _action_sink(self, kind: str) -> Callable[[Any], None]:
+        channel = self.json_channels[VIZ_ACTIONS]
+
+        def sink(msg: Any) -> None:
+            stamp, action = codecs.decode_action(msg)
+            pair = self.pairs.add(kind, stamp, action)
+            if pair is not None:
+                channel.base.log(json.dumps(pair).encode(), None, None)
+
+        return sink
+
+    def _pose_to_tf(self, msg: Any) -> None:
+        from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Timestamp, Vector3
+
+        p, q, ns = msg.pose.position, msg.pose.orientation, codecs.stamp_to_ns(msg.header.stamp)
+        tf = FrameTransform(timestamp=Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000),
+                            parent_frame_id=msg.header.frame_id or C.FRAME_MAP, child_frame_id=C.FRAME_BASE,
+                            translation=Vector3(x=p.x, y=p.y, z=p.z), rotation=Quaternion(x=q.x, y=q.y, z=q.z, w=q.w))
+        self.tf_channel.log(FrameTransforms(transforms=[tf]))
+
+    def close(self) -> None:
+        """Stop the server (clients see the connection close) and drop the channels."""
+        self.server.stop()
+        for fwd in self.forwards.values():
+            if fwd.channel is not None:
+                fwd.channel.close()
+
+
+def spin(node: VizNode, stop: StopFlag) -> int:
+    """Spin with rclpy's C++ events executor until SIGINT/SIGTERM.
+
+    Why not the default executor: it rebuilds a wait set in Python for every callback, which at a few
+    thousand messages per second (six topics per lock-step step) costs a large share of a core that the
+    simulator and the expert need on a small machine; the events executor dispatches from C++.
+    """
+    from rclpy.experimental import EventsExecutor
+
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+    return 0
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run lfo_learner viz``, of the venv's ``viz`` script and of ``lfo viz``."""
+    return run_node("viz", SUMMARY, PARAMS, args, VizNode, body=spin, cleanup=lambda node: node.close())
+
+
+if __name__ == "__main__":
+    sys.exit(main())
