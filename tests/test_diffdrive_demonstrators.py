@@ -112,27 +112,78 @@ def test_act_draws_exactly_one_random_number():
 
 
 # --- the memory matters ------------------------------------------------------------------------------------
+def _turn_left_to(d: Demonstrator, degrees: float, step: float = 20.0, start: float = 0.0) -> list[int]:
+    """Feed ``d`` clear observations turning left by ``step`` per tick from ``start`` up to ``degrees``
+    (odometry headings); its intended actions."""
+    out, h = [], start
+    while h < degrees:
+        h = min(h + step, degrees)
+        o = obs((1.0, 1.15, math.radians(h)))
+        out.append(best(d, o))
+        d.update(o, TURN_LEFT)
+    return out
+
+
 def test_alternating_same_scan_different_turn_depending_on_state():
-    d = make_demonstrator("alternating", jitter=0.0, min_turn_deg=0.0)
+    d = make_demonstrator("alternating", jitter=0.0)
     d.reset(ROOM)
     assert best(d, BLOCKED) == TURN_LEFT
     d.update(BLOCKED, TURN_LEFT)
-    assert d.state() == {"next_side": "right", "turning": "left", "onset_heading": 0.0, "turns": 1}
+    st = d.state()
+    assert {k: st[k] for k in ("next_side", "turning", "turned", "last_heading", "turns")} == {
+        "next_side": "right", "turning": "left", "turned": 0.0, "last_heading": 0.0, "turns": 1}
+    assert 90.0 <= st["target"] <= 270.0  # a new heading 90..180 degrees off the obstacle, reached turning left
     assert best(d, obs((2.1 - 0.5, 1.15, 0.0))) == TURN_LEFT  # within the hysteresis band: keeps turning
-    d.update(CLEAR, FORWARD)
+    _turn_left_to(d, st["target"] + 1.0)
+    assert d.state()["turning"] is None
     assert best(d, obs((2.1 - 0.5, 1.15, 0.0))) == FORWARD  # the same scan, not turning: goes on
     assert best(d, BLOCKED) == TURN_RIGHT  # the very same scan as the first onset: the other way
 
 
-def test_alternating_turns_at_least_min_turn_by_odometry():
-    d = make_demonstrator("alternating", jitter=0.0)  # min_turn_deg = 150
+def test_alternating_turns_to_its_drawn_heading_by_accumulated_odometry():
+    d = make_demonstrator("alternating", jitter=0.0, seed=3)
     d.reset(ROOM)
     d.update(BLOCKED, TURN_LEFT)
-    assert best(d, CLEAR) == TURN_LEFT  # clear ahead, but odometry says it has not turned 150 degrees yet
-    turned = obs((1.0, 1.15, math.radians(160.0)))
-    assert best(d, turned) == FORWARD
-    d.update(turned, FORWARD)
-    assert d.state()["turning"] is None and d.state()["next_side"] == "right"
+    target = d.state()["target"]
+    acts = _turn_left_to(d, target + 30.0, step=10.0)
+    n_turning = sum(1 for a in acts if a == TURN_LEFT)
+    assert acts[:n_turning] == [TURN_LEFT] * n_turning and acts[n_turning] == FORWARD  # ends once, at the target
+    assert n_turning * 10.0 < target + 10.0 and (n_turning + 1) * 10.0 >= target
+    # The turned angle accumulates past 180 degrees (a wrapped heading difference never would).
+    d2 = make_demonstrator("alternating", jitter=0.0, turn_min_deg=180.0, turn_max_deg=180.0)
+    d2.reset(ROOM)
+    d2.update(BLOCKED, TURN_LEFT)
+    assert d2.state()["target"] == 180.0
+    assert set(_turn_left_to(d2, 170.0, step=10.0)) == {TURN_LEFT}
+    assert d2.state()["turned"] == pytest.approx(170.0)
+    assert _turn_left_to(d2, 190.0, step=20.0, start=170.0) == [FORWARD]  # 170 -> 190: turned 190 >= 180
+
+
+def test_alternating_new_heading_is_drawn_from_free_bearings_whatever_the_side():
+    left = make_demonstrator("alternating", jitter=0.0, seed=11)
+    right = make_demonstrator("alternating", jitter=0.0, seed=11, first_side="right")
+    for d in (left, right):
+        d.reset(ROOM)
+        d.update(BLOCKED, d.intended(BLOCKED))
+    # The same draw gives the same new heading: reached by turning left by a, or right by 360 - a.
+    assert left.state()["target"] + right.state()["target"] == pytest.approx(360.0)
+
+
+def test_alternating_turn_side_is_not_given_away_by_the_room():
+    """Over every room, the memoryless "turn toward the more open side" rule is near chance at turn onsets."""
+    from lfo_sim.diffdrive.perception import sector_openness
+    from lfo_sim.diffdrive.rooms import room_names
+
+    hits = total = 0
+    for room in room_names():
+        rec = run_diffdrive_episode(room, make_demonstrator("alternating", seed=2), seconds=300.0, seed=2)
+        for i, side in _onsets(rec):
+            sc = Scan(rec.ranges[rec.cmd_scan[i]])
+            guess = "left" if sector_openness(sc, 30.0, 150.0) >= sector_openness(sc, -150.0, -30.0) else "right"
+            hits += guess == side
+            total += 1
+    assert total >= 100
+    assert 0.35 <= hits / total <= 0.65, hits / total  # neither the rule nor its opposite beats chance by much
 
 
 def _onsets(rec):

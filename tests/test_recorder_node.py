@@ -60,7 +60,8 @@ def test_sigkill_then_recover_keeps_at_least_99_percent(start, ros_tmp):
     topics = [C.TOPIC_SCAN, C.TOPIC_CMD_VEL, C.TOPIC_EXPERT_STATE, C.TOPIC_POSE, C.TOPIC_CLOCK]
     with Probe(topics, raw=True) as probe:
         rec = start("recorder", "lfo_learner", "recorder", {"output_dir": str(out), "flush_period": 0.05})
-        start("expert", "lfo_sim", "expert", {"expert": "rnd", "min_subscribers": 3, "min_state_subscribers": 2})
+        exp = start("expert", "lfo_sim", "expert", {"expert": "rnd", "min_subscribers": 3,
+                                                    "min_state_subscribers": 2})
         probe.wait_matched([C.TOPIC_CMD_VEL, C.TOPIC_EXPERT_STATE])
         sim = start("simulator", "lfo_sim", "simulator", {"map": "32x32", "steps": 1_000_000, "expert": "rnd",
                                                           "realtime": True, "step_period": 0.004,
@@ -70,7 +71,8 @@ def test_sigkill_then_recover_keeps_at_least_99_percent(start, ros_tmp):
         rec.wait(10)
         seen = sum(probe.count(t) for t in topics)
         sim.stop()
-    shm_clean()
+        exp.stop()
+    shm_clean()  # after every partner exited: until then they keep the killed recorder's port files mapped
     files = sorted(out.glob("*.mcap"))
     assert len(files) == 1
     from lfo_learner.bag.errors import BagError

@@ -178,3 +178,71 @@ def test_stamp_from_cdr_reads_both_endiannesses():
         data = bytes(TS.serialize_cdr(pose, "geometry_msgs/msg/PoseStamped", little_endian=little))
         assert stamp_from_cdr(data) == 12 * NS + 34
     assert stamp_from_cdr(b"\x00\x01") is None
+
+
+def _robot_stream(n_eps: int = 3, n_cmd: int = 10, dt: float = 0.05, cmd_every: int = 2, counts: bool = True):
+    """A robot-world run: /clock every tick (stamped), one unstamped Twist per control tick (linear.x = its
+    session-wide number), with DDS-like cross-topic reordering (one topic's order kept): at odd boundaries
+    episode k's last Twist arrives after episode k+1's announcement, at even ones episode k+1's first Twist
+    (and k's last) before it."""
+    clock_t, twist_t = TS.types["rosgraph_msgs/msg/Clock"], TS.types["geometry_msgs/msg/Twist"]
+    vec = TS.types["geometry_msgs/msg/Vector3"]
+    time_t = TS.types["builtin_interfaces/msg/Time"]
+    ticks = n_cmd * cmd_every
+    per_ep: list[list[list]] = []
+    n = 0
+    for i in range(n_eps):
+        first = 1 + i * (ticks + 1)
+        start = int(round(first * dt * NS))
+        ep = {"id": f"patrol-box-0-{i}", "index": i, "map": "box", "expert": "patrol", "seed": 0, "steps": ticks,
+              "step_period": dt, "start_stamp_ns": start, "world": "diffdrive"}
+        if counts:
+            ep["counts"] = {"/cmd_vel": n_cmd}
+        msgs = [[C.TOPIC_EPISODE, "std_msgs/msg/String", _episode_msg(ep)]]
+        for k in range(ticks):
+            ns = int(round((first + k) * dt * NS))
+            msgs.append([C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock",
+                         serialize(clock_t(clock=time_t(sec=ns // NS, nanosec=ns % NS)), "rosgraph_msgs/msg/Clock")])
+            if k % cmd_every == 0:
+                tw = twist_t(linear=vec(x=float(n), y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=0.0))
+                twist = "geometry_msgs/msg/Twist"
+                msgs.append([C.TOPIC_ROBOT_CMD_VEL, twist, serialize(tw, twist)])
+                n += 1
+        per_ep.append(msgs)
+    stream: list[list] = []
+    for i, msgs in enumerate(per_ep):
+        if i == 0:
+            stream += msgs
+            continue
+        last = max(j for j, m in enumerate(stream) if m[0] == C.TOPIC_ROBOT_CMD_VEL)
+        late = stream.pop(last)
+        first_cmd = next(j for j, m in enumerate(msgs) if m[0] == C.TOPIC_ROBOT_CMD_VEL)
+        early = msgs.pop(first_cmd)
+        stream += ([msgs[0], late, early] if i % 2 else [late, early, msgs[0]]) + msgs[1:]
+    return [(t, typ, d, 1000 * (j + 1)) for j, (t, typ, d) in enumerate(stream)]
+
+
+def test_unstamped_commands_land_in_their_episodes_file_by_count(tmp_path):
+    """Every episode file holds all of its episode's Twist commands, in order, though they cross announcements."""
+    n_eps, n_cmd = 3, 10
+    stream = _robot_stream(n_eps, n_cmd)
+    session = RecordingSession(tmp_path, split="episode", max_open_files=1)
+    _feed(session, stream)
+    stats = session.close()
+    assert stats["not_yet_written"] == {} and stats["late"] == 0 and stats["pending"] == 0
+    files = [Path(f) for f in stats["files"]]
+    assert len(files) == n_eps
+    for i, f in enumerate(files):
+        with BagReader(f) as r:
+            got = [TS.deserialize_cdr(m.data, m.type).linear.x for m in r.messages([C.TOPIC_ROBOT_CMD_VEL])]
+            assert [e["id"] for e in r.episodes] == [f"patrol-box-0-{i}"]
+        assert got == [float(v) for v in range(i * n_cmd, (i + 1) * n_cmd)], f.name
+
+
+def test_unstamped_topics_without_counts_still_go_to_the_newest_file(tmp_path):
+    stream = _robot_stream(2, 4, counts=False)
+    session = RecordingSession(tmp_path, split="episode")
+    _feed(session, stream)
+    stats = session.close()
+    with BagReader(Path(stats["files"][1])) as r:
+        assert r.topics[C.TOPIC_ROBOT_CMD_VEL].count == 5  # its 4 + the previous episode's late one (no counts)

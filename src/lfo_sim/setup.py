@@ -8,7 +8,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "tests"]),
-    package_data={"lfo_sim": ["maps/*.txt"], "lfo_sim.diffdrive": ["rooms/*.txt", "README.md"]},  # built-in maps and rooms
+    # built-in maps and rooms
+    package_data={"lfo_sim": ["maps/*.txt"], "lfo_sim.diffdrive": ["rooms/*.txt", "README.md"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -23,7 +24,8 @@ setup(
     zip_safe=False,
     maintainer="lfo developers",
     maintainer_email="lfo@example.com",
-    description="The vacuum-cleaner grid world, its five experts, and the simulator and expert nodes.",
+    description="The vacuum-cleaner grid world and its five experts, the differential-drive robot world and its "
+                "demonstrators, and the simulator and expert nodes.",
     license="Apache-2.0",
     python_requires=">=3.10",
     entry_points={
@@ -32,6 +34,6 @@ setup(
             'expert = lfo_sim.nodes.expert:main'
         ],
         # closed-loop worlds the learner finds without importing the simulator (lfo experiment closed-loop)
-        "lfo.worlds": ["grid = lfo_sim.closed_loop:GridEnv"],
+        "lfo.worlds": ["grid = lfo_sim.closed_loop:GridEnv", "diffdrive = lfo_sim.closed_loop:DiffDriveEnv"],
     },
 )

@@ -9,7 +9,8 @@ JSON payloads (``std_msgs/String``):
 * ``/lfo/episode``: an :class:`lfo_msgs_py.episode.Episode` (its fields, as JSON; :func:`encode_episode`,
   :func:`decode_episode`)
 * ``/lfo/expert/state``: ``{"stamp_ns": int, "step": int, "episode": str, "expert": str, "state": {...},
-  "probs": [p_up, p_down, p_left, p_right, p_stand], "action": int}``
+  "probs": [p_up, p_down, p_left, p_right, p_stand], "action": int}`` (robot world: ``probs`` over the
+  demonstrator's actions, ``actions`` their names, ``step`` the control tick, ``stamp_ns`` its time)
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import json
 import math
 from typing import Any, Sequence
 
-from lfo_msgs_py.contract import ACTION_DELTAS, ACTIONS, FRAME_BASE, FRAME_MAP, STAND
+from lfo_msgs_py.contract import ACTION_DELTAS, ACTIONS, FRAME_BASE, FRAME_MAP, FRAME_ODOM, FRAME_SCAN, STAND
 from lfo_msgs_py.episode import NS, Episode, EpisodeError
 
 
@@ -196,6 +197,88 @@ def encode_dirt_markers(cells: Sequence[tuple[int, int]], stamp_ns: int):
     cubes.color.r, cubes.color.g, cubes.color.b, cubes.color.a = 0.55, 0.35, 0.1, 1.0
     cubes.points = [Point(x=cx + 0.5, y=cy + 0.5, z=0.0) for cx, cy in cells]
     return MarkerArray(markers=[clear, cubes])
+
+
+# --- the robot world (diffdrive): LaserScan, Twist, Odometry as a real robot's driver sends them ------------
+def encode_laser_scan(ranges: Sequence[float], stamp_ns: int, *, angle_min: float, angle_increment: float,
+                      range_min: float, range_max: float, scan_time: float = 0.0):
+    """A robot ``LaserScan`` (frame ``base_scan``, stamp = acquisition time; ``inf`` = no return, 0 = invalid)."""
+    from sensor_msgs.msg import LaserScan
+
+    msg = LaserScan()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = FRAME_SCAN
+    msg.angle_min = float(angle_min)
+    msg.angle_increment = float(angle_increment)
+    msg.angle_max = float(angle_min + (len(ranges) - 1) * angle_increment)
+    msg.time_increment = 0.0  # the simulated scan is instantaneous
+    msg.scan_time = float(scan_time)
+    msg.range_min = float(range_min)
+    msg.range_max = float(range_max)
+    msg.ranges = [float(r) for r in ranges]
+    return msg
+
+
+def decode_laser_scan(msg: Any) -> tuple[int, dict[str, Any]]:
+    """(stamp_ns, fields) of a robot scan: fields ``ranges`` (a sequence of float32 values), ``angle_min``,
+    ``angle_increment``, ``range_min``, ``range_max`` (the float32 values of the message, as Python floats)."""
+    if not len(msg.ranges):
+        raise CodecError("scan has no ranges")
+    return stamp_to_ns(msg.header.stamp), {
+        "ranges": msg.ranges, "angle_min": float(msg.angle_min), "angle_increment": float(msg.angle_increment),
+        "range_min": float(msg.range_min), "range_max": float(msg.range_max),
+    }
+
+
+def encode_twist(linear_x: float, angular_z: float):
+    """An unstamped ``geometry_msgs/Twist`` (the robot world's ``cmd_vel``)."""
+    from geometry_msgs.msg import Twist
+
+    msg = Twist()
+    msg.linear.x = float(linear_x)
+    msg.angular.z = float(angular_z)
+    return msg
+
+
+def decode_twist(msg: Any) -> tuple[float, float]:
+    """(linear.x, angular.z) of a ``Twist`` (or of a ``TwistStamped``'s twist)."""
+    tw = getattr(msg, "twist", msg)
+    return float(tw.linear.x), float(tw.angular.z)
+
+
+def heading_quaternion(heading: float) -> tuple[float, float]:
+    """(z, w) of the quaternion of a planar heading (x = y = 0)."""
+    return math.sin(heading / 2.0), math.cos(heading / 2.0)
+
+
+def quaternion_heading(z: float, w: float) -> float:
+    """The planar heading of a quaternion about z (what a receiver of :func:`encode_odometry` reads)."""
+    return 2.0 * math.atan2(z, w)
+
+
+def encode_odometry(pose: Sequence[float], twist: Sequence[float], stamp_ns: int):
+    """``nav_msgs/Odometry`` (frame ``odom``, child ``base_link``) of pose (x, y, heading) and twist (v, w)."""
+    from nav_msgs.msg import Odometry
+
+    msg = Odometry()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = FRAME_ODOM
+    msg.child_frame_id = FRAME_BASE
+    msg.pose.pose.position.x = float(pose[0])
+    msg.pose.pose.position.y = float(pose[1])
+    z, w = heading_quaternion(float(pose[2]))
+    msg.pose.pose.orientation.z = z
+    msg.pose.pose.orientation.w = w
+    msg.twist.twist.linear.x = float(twist[0])
+    msg.twist.twist.angular.z = float(twist[1])
+    return msg
+
+
+def decode_odometry(msg: Any) -> tuple[int, tuple[float, float, float], tuple[float, float]]:
+    """(stamp_ns, (x, y, heading), (v, w)) of an ``Odometry``."""
+    p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
+    return (stamp_to_ns(msg.header.stamp), (float(p.x), float(p.y), quaternion_heading(float(q.z), float(q.w))),
+            (float(t.linear.x), float(t.angular.z)))
 
 
 # --- learner outputs ---------------------------------------------------------------------------------------

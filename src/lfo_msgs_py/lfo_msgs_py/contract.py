@@ -45,6 +45,23 @@ TOPIC_LEARNER_STATUS = "/lfo/learner/status"
 FRAME_BASE = "base_link"
 FRAME_MAP = "map"
 
+# --- the differential-drive robot world (``world:=diffdrive``) ----------------------------------------------
+# Why other names than /lfo/...: the robot world speaks as a real robot does (a TurtleBot3-like driver), so the
+# same learner, recorder and feature spec work on a real robot's bag. Nodes create these with the *relative*
+# names (``scan``, ``cmd_vel``, ``odom``), so a namespace (``-r __ns:=/tb3_0``) moves them all; the absolute
+# names below are what they resolve to in the root namespace (what the recorder and feature specs name).
+ROBOT_SCAN = "scan"
+ROBOT_CMD_VEL = "cmd_vel"
+ROBOT_ODOM = "odom"
+TOPIC_ROBOT_SCAN = "/" + ROBOT_SCAN
+TOPIC_ROBOT_CMD_VEL = "/" + ROBOT_CMD_VEL
+TOPIC_ROBOT_ODOM = "/" + ROBOT_ODOM
+#: Robot frames (REP 105): the lidar's frame stamps the scan, odometry is odom -> base_link.
+FRAME_SCAN = "base_scan"
+FRAME_ODOM = "odom"
+#: The worlds a simulator can run (``world`` parameter of the simulator, expert and recorder nodes).
+WORLDS: tuple[str, ...] = ("grid", "diffdrive")
+
 
 #: Lock-step data: reliable, and deep enough (20 s at 500 steps/s) that a subscriber starved of CPU for a
 #: while (a recorder on a busy machine) catches up instead of losing what the writer had to overwrite.
@@ -93,6 +110,12 @@ TOPICS: dict[str, Topic] = {
             "learner's belief over the hidden state C_t (key = c0, c1, ..., value = probability)",
         ),
         Topic(TOPIC_LEARNER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", QOS_MONITOR, "learner status"),
+        Topic(TOPIC_ROBOT_SCAN, "sensor_msgs/msg/LaserScan", QOS_STREAM,
+              "robot world: 360-beam lidar scan (5 Hz, frame base_scan, stamp = acquisition time)"),
+        Topic(TOPIC_ROBOT_CMD_VEL, "geometry_msgs/msg/Twist", QOS_STREAM,
+              "robot world: velocity command (10 Hz, unstamped: one per control tick, in order)"),
+        Topic(TOPIC_ROBOT_ODOM, "nav_msgs/msg/Odometry", QOS_STREAM,
+              "robot world: odometry (20 Hz, frame odom, child base_link)"),
     )
 }
 
@@ -107,6 +130,26 @@ RECORDED_TOPICS: tuple[str, ...] = (
     TOPIC_EPISODE,
     TOPIC_EXPERT_STATE,
 )
+
+
+#: Topics recorded by default in the robot world.
+ROBOT_RECORDED_TOPICS: tuple[str, ...] = (
+    TOPIC_CLOCK,
+    TOPIC_ROBOT_SCAN,
+    TOPIC_ROBOT_CMD_VEL,
+    TOPIC_ROBOT_ODOM,
+    TOPIC_EPISODE,
+    TOPIC_EXPERT_STATE,
+)
+
+
+def recorded_topics(world: str) -> tuple[str, ...]:
+    """The topics a recorder takes by default in ``world`` (``grid`` or ``diffdrive``)."""
+    if world == "diffdrive":
+        return ROBOT_RECORDED_TOPICS
+    if world == "grid":
+        return RECORDED_TOPICS
+    raise ValueError(f"unknown world {world!r}; worlds: {', '.join(WORLDS)}")
 
 
 def topic(name: str) -> Topic:

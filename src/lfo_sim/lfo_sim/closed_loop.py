@@ -13,6 +13,9 @@ and talks to it in messages, exactly as the learner node talks to the simulator 
 * :meth:`GridEnv.summary` gives the task metrics (dirt cleaned, steps to clean all, cells covered, path).
 
 Order of a step is the simulator's (:func:`lfo_sim.episode.run_episode`): observe, decide, step.
+
+The robot world's environment, :class:`~lfo_sim.diffdrive.env.DiffDriveEnv` (``diffdrive``), has the same
+interface (one step = one control tick) and is re-exported here.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import numpy as np
 
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
+from lfo_sim.diffdrive.env import DiffDriveEnv
 from lfo_sim.episode import EpisodeRecord, EpisodeSummary, run_episode
 from lfo_sim.experts.registry import make_expert
 from lfo_sim.maps import MapSpec, builtin_map_names, load_map
@@ -126,4 +130,4 @@ class GridEnv:
                 "path_length": summary.path_length}
 
 
-__all__ = ["GridEnv"]
+__all__ = ["DiffDriveEnv", "GridEnv"]

@@ -9,7 +9,15 @@ A message therefore belongs to the episode that holds its stamp (:meth:`lfo_msgs
 stamps come from the CDR bytes directly (types whose first field is a
 ``std_msgs/Header`` or ``builtin_interfaces/Time``: int32 sec + uint32 nanosec after the 4-byte
 encapsulation header), or from the JSON ``stamp_ns`` of /lfo/expert/state. Stamped messages beyond the
-newest announced episode wait in a bounded buffer; messages without a stamp go to the newest file.
+newest announced episode wait in a bounded buffer; messages without a stamp go to the newest file, except
+*counted* ones (below).
+
+Counted unstamped topics: a description may say how many messages of an unstamped topic belong to its episode
+(``"counts": {"/cmd_vel": 600}``, the robot world's unstamped ``Twist`` commands, one per control tick). DDS
+keeps one topic's order, so the n-th message of such a topic in the session belongs to the episode whose
+cumulative count (episodes in start order) first exceeds n; one beyond every announced episode waits like a
+stamped one. Why not "the newest file": the last commands of an episode can arrive after the next episode's
+announcement. A file is not closed while some of its counted messages are still to come.
 Stamps in a gap between two episodes go to the earlier one, stamps before the first episode to the
 first. Files stay open (``max_open_files``, more while a backlog drains) until every stream's newest stamp
 is past their episode's end; anything later still is written to the oldest open file and counted as
@@ -69,6 +77,17 @@ def stamp_from_cdr(data: bytes | memoryview) -> int | None:
     return ns or None
 
 
+def _counts(value: Any) -> dict[str, int]:
+    """The ``counts`` of a description ({topic: n >= 0}); anything malformed counts as none."""
+    if not isinstance(value, Mapping):
+        return {}
+    out = {}
+    for k, v in value.items():
+        if isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool) and v >= 0:
+            out[k] = v
+    return out
+
+
 def _qos_latched(qos: Any) -> bool | None:
     """True/False if a QoS (dict, list of dicts, QosSpec) says transient_local or not; None if unknown."""
     if qos is None:
@@ -94,6 +113,7 @@ class _Msg:
     source_ns: int
     stamp: int | None
     written: bool = False
+    ordinal: int | None = None  # n-th message of its topic in the session (unstamped messages only)
 
 
 @dataclass
@@ -104,6 +124,7 @@ class _Episode:
     order: int
     writer: BagWriter | None = None
     closed: bool = False
+    counts: dict[str, int] = field(default_factory=dict)  # unstamped topic -> messages of this episode
 
     def __lt__(self, other: _Episode) -> bool:
         return (self.start, self.order) < (other.start, other.order)
@@ -179,6 +200,8 @@ class RecordingSession:
         self._writer_topics: dict[int, set[str]] = {}
         self._stats = _Stats()
         self._latest: dict[str, tuple[int, int]] = {}  # topic -> (stamped messages, newest stamp)
+        self._unstamped_seen: dict[str, int] = {}  # topic -> unstamped messages received so far
+        self._counted: set[str] = set()  # unstamped topics routed by order (some episode counts them)
         self.files: list[Path] = []
         self._closed = False
 
@@ -208,6 +231,9 @@ class RecordingSession:
                     return
                 s.bad_episodes += 1
             msg.stamp = self._stamp(msg)
+            if msg.stamp is None:
+                msg.ordinal = self._unstamped_seen.get(topic, 0)
+                self._unstamped_seen[topic] = msg.ordinal + 1
             self._route(msg)
 
     def flush(self) -> None:
@@ -308,7 +334,8 @@ class RecordingSession:
             w = known.writer if known.writer is not None and not known.closed else self._current
             self._write(w or self._fallback_writer(), msg)
             return
-        e = _Episode(start, end, ep, len(self._episode_ids))
+        e = _Episode(start, end, ep, len(self._episode_ids), counts=_counts(ep.get("counts")))
+        self._counted.update(e.counts)
         self._episode_ids[key] = e
         insort(self._episodes, e)
         self._starts = [x.start for x in self._episodes]
@@ -339,6 +366,31 @@ class RecordingSession:
         self._stats.late += 1
         return self._open[0] if self._open else self._current
 
+    def _target_unstamped(self, msg: _Msg) -> BagWriter | None:
+        """The writer of an unstamped message: by order for counted topics, else the newest file."""
+        if msg.topic not in self._counted or msg.ordinal is None:
+            return self._current
+        n = msg.ordinal
+        for ep in self._episodes:
+            c = ep.counts.get(msg.topic, 0)
+            if n < c:
+                if ep.writer is not None and not ep.closed:
+                    return ep.writer
+                self._stats.late += 1
+                return self._open[0] if self._open else self._current
+            n -= c
+        return None
+
+    def _counts_complete(self, w: BagWriter) -> bool:
+        """Whether every counted message of the episodes up to ``w``'s has arrived."""
+        need: dict[str, int] = {}
+        for ep in self._episodes:
+            for t, c in ep.counts.items():
+                need[t] = need.get(t, 0) + c
+            if ep.writer is w:
+                break
+        return all(self._unstamped_seen.get(t, 0) >= c for t, c in need.items())
+
     def _route(self, msg: _Msg) -> None:
         if msg.stamp is not None:
             n, last = self._latest.get(msg.topic, (0, 0))
@@ -348,7 +400,7 @@ class RecordingSession:
         if self.split == "session":
             self._write(self._session(), msg)
             return
-        w = self._target(msg.stamp) if msg.stamp is not None else self._current
+        w = self._target(msg.stamp) if msg.stamp is not None else self._target_unstamped(msg)
         if w is None:
             self._pending.append(msg)
             if len(self._pending) > self.max_pending:
@@ -362,7 +414,7 @@ class RecordingSession:
         keep: deque[_Msg] = deque()
         while self._pending:
             m = self._pending.popleft()
-            w = self._target(m.stamp) if m.stamp is not None else self._current
+            w = self._target(m.stamp) if m.stamp is not None else self._target_unstamped(m)
             if w is None:
                 keep.append(m)
             else:
@@ -413,6 +465,8 @@ class RecordingSession:
             oldest = self._open[0]
             ends = [e.end for e in self._episodes if e.writer is oldest]
             if ends and self._watermark() < max(ends):
+                return
+            if ends and not self._counts_complete(oldest):
                 return
             self._close_writer(oldest)
 

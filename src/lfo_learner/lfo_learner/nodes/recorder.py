@@ -34,7 +34,9 @@ from lfo_msgs_py.qos import QosSpec, compatible_subscription, qos_profile
 
 PARAMS: tuple[Param, ...] = (
     Param("output_dir", "bags", "directory the bags are written to (created if missing)"),
-    Param("topics", [""], "topics to record; empty = the /lfo contract topics and /clock"),
+    Param("world", "grid", "default topic set: grid (the /lfo vacuum topics) or diffdrive (/scan, /cmd_vel, /odom, "
+          "/clock, /lfo/episode, /lfo/expert/state)", choices=C.WORLDS),
+    Param("topics", [""], "topics to record; empty = the world's contract topics (see world)"),
     Param("all_topics", False, "record every topic discovered on the graph (polled like rosbag2 does)"),
     Param("split", "episode", "episode: one file per /lfo/episode; session: one file for the whole run",
           choices=("episode", "session")),
@@ -61,7 +63,7 @@ class RecorderNode(Node):
         self.p = declare_all(self, PARAMS)
         wanted = [t for t in self.p["topics"] if t]
         self.all_topics = bool(self.p["all_topics"])
-        self.wanted: list[str] = wanted or list(C.RECORDED_TOPICS)
+        self.wanted: list[str] = wanted or list(C.recorded_topics(self.p["world"]))
         try:
             self.session = RecordingSession(self.p["output_dir"], split=self.p["split"],
                                             name_pattern=self.p["name_pattern"])

@@ -21,13 +21,15 @@ from typing import Mapping
 from lfo_learner.tools.processes import NodeProcess, node_command, stop_all
 
 
-def builtin_maps() -> list[str]:
-    """The simulator's built-in (the paper's seven) map names, asked of the simulator executable itself."""
+def builtin_maps(world: str = "grid") -> list[str]:
+    """The simulator's built-in map names (grid: the paper's seven; diffdrive: its rooms), asked of the
+    simulator executable itself."""
     import subprocess
 
     exe = node_command("lfo_sim", "simulator")[0]
+    flag = "--list-rooms" if world == "diffdrive" else "--list-maps"
     try:
-        out = subprocess.run([exe, "--list-maps"], capture_output=True, text=True, timeout=60, check=True).stdout
+        out = subprocess.run([exe, flag], capture_output=True, text=True, timeout=60, check=True).stdout
     except (OSError, subprocess.SubprocessError) as exc:
         raise RuntimeError(f"cannot ask the simulator for its maps ({exe}): {exc}") from None
     return [line.strip() for line in out.splitlines() if line.strip()]
@@ -70,11 +72,14 @@ def _wait_session(sim: NodeProcess, others: list[NodeProcess], timeout: float) -
 def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps: int, seed: int,
                 expert: str | None, label: str | None = None, record_dir: Path | None = None,
                 learner: Mapping[str, object] | None = None, expert_params: Mapping[str, object] | None = None,
-                timeout: float = 1800.0, tag: str = "", extra_readers: int = 0) -> RunResult:
+                timeout: float = 1800.0, tag: str = "", extra_readers: int = 0, world: str = "grid",
+                seconds: float = 120.0) -> RunResult:
     """Simulator (+ expert) (+ recorder) (+ learner) for ``len(maps)`` episodes, one per map.
 
     ``expert`` None means the learner drives (``learner`` must then be in control mode). ``extra_readers``
     counts other subscribers of scan, cmd_vel and expert state (e.g. a monitor in the caller) to wait for.
+    ``world="diffdrive"``: the robot world, ``maps`` are rooms, episodes last ``seconds`` of sim time
+    (``steps`` is unused) and the expert is a demonstrator.
     """
     log_dir.mkdir(parents=True, exist_ok=True)
     sfx = f"-{tag}" if tag else ""
@@ -86,7 +91,8 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
     if record_dir is not None:
         record_dir.mkdir(parents=True, exist_ok=True)
         before = set(record_dir.glob("*.mcap"))
-        procs.append(NodeProcess(node_command("lfo_learner", "recorder", {"output_dir": str(record_dir)}),
+        procs.append(NodeProcess(node_command("lfo_learner", "recorder", {"output_dir": str(record_dir),
+                                                                          "world": world}),
                                  name="recorder", env=env, log_path=log_dir / f"recorder{sfx}.log"))
         readers += 1
         cmd_readers += 1
@@ -99,13 +105,15 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
             cmd_readers += 1
     if expert is not None:
         readers += 1
-        params = {"expert": expert, "seed": seed, "min_subscribers": cmd_readers,
+        params = {"world": world, "expert": expert, "seed": seed, "min_subscribers": cmd_readers,
                   "min_state_subscribers": state_readers, **dict(expert_params or {})}
         procs.append(NodeProcess(node_command("lfo_sim", "expert", params), name="expert", env=env,
                                  log_path=log_dir / f"expert{sfx}.log"))
+    where = ({"world": world, "room": ",".join(maps), "seconds": float(seconds)} if world == "diffdrive"
+             else {"map": ",".join(maps), "steps": steps})
     sim = NodeProcess(node_command("lfo_sim", "simulator", {
-        "map": ",".join(maps), "episodes": len(maps), "steps": steps, "seed": seed,
-        "expert": label or expert or "learner", "min_subscribers": readers,
+        **where, "episodes": len(maps), "seed": seed, "expert": label or expert or "learner",
+        "min_subscribers": readers,
     }), name="simulator", env=env, log_path=log_dir / f"simulator{sfx}.log")
     procs.append(sim)
     code = 1

@@ -31,7 +31,13 @@ from typing import Any, ClassVar
 import numpy as np
 
 from lfo_sim.diffdrive.kinematics import wrap
-from lfo_sim.diffdrive.perception import Observation, front_distance, sector_min, sector_openness
+from lfo_sim.diffdrive.perception import (
+    Observation,
+    free_bearings,
+    front_distance,
+    sector_min,
+    sector_openness,
+)
 from lfo_sim.diffdrive.rooms import RoomSpec
 from lfo_sim.experts.base import sample
 
@@ -145,61 +151,95 @@ class Demonstrator(ABC):
 
 
 class AlternatingTurner(Demonstrator):
-    """Drives forward; facing an obstacle it turns in place, alternately left and right, until the way is clear.
+    """Drives forward; facing an obstacle it turns in place, alternately left and right, by a random angle.
 
-    Memory: ``next_side`` (the side of the next turn), ``turning`` (the side of the turn under way, or None) and
-    ``onset_heading`` (odometry heading when it began, degrees). A turn starts when the corridor ahead is blocked
-    closer than ``obstacle_distance`` and lasts until it is clear beyond ``clear_distance`` *and* the robot has
-    turned at least ``min_turn_deg``. Why the minimum turn: turning only until clear leaves the wall just met on
-    the side turned away from, so the next turn (the other way) would be toward the nearer side and a memoryless
-    "turn toward the nearer wall" would predict the alternation from the scan; a near U-turn breaks that link.
+    Memory: ``next_side`` (the side of the next turn), ``turning`` (the side of the turn under way, or None),
+    ``turned`` (degrees turned since the onset, accumulated tick by tick from odometry), ``last_heading`` (the
+    odometry heading ``turned`` was accumulated to, degrees), ``target`` (this turn's angle, degrees) and
+    ``turns``. A turn starts when the corridor ahead is blocked closer than ``obstacle_distance``. At the onset
+    it draws a *new heading*, uniformly among the scan's bearings between ``turn_min_deg`` and ``turn_max_deg``
+    off the obstacle (either side) whose corridor is clear beyond ``clear_distance`` (+0.1 m margin), and turns
+    toward ``next_side`` until it has turned the angle that takes it there (``target``) and the way is clear.
+
+    Why a random new heading drawn the same way whatever the side: turning only until clear, or by a fixed or
+    random *amount*, makes the heading after the turn depend on the side turned, so the geometry met at the
+    next obstacle gives the next direction away (a memoryless "turn toward the more open side" rule guessed
+    68-100 % of the onsets with a 150 degree minimum turn). Here the side only decides which way round the robot
+    goes to the heading it drew; only the alternation (memory) decides the turn direction. Why the accumulated
+    angle: the wrapped difference of two headings is at most 180 degrees, so a robot spinning in a tight corner
+    could turn full circles without ever "having turned enough".
+
+    The heading is drawn from a stream of its own (``[seed, episode_index, 1]``), so :meth:`act` still draws
+    exactly one number from ``rng`` per decision.
     """
 
     name = "alternating"
-    PARAMS = {"obstacle_distance": 0.4, "clear_distance": 0.6, "min_turn_deg": 150.0, "half_width": 0.135,
-              "jitter": 0.05, "first_side": "left"}
-    NON_NEGATIVE = ("jitter", "min_turn_deg")
+    PARAMS = {"obstacle_distance": 0.4, "clear_distance": 0.6, "turn_min_deg": 90.0, "turn_max_deg": 180.0,
+              "half_width": 0.135, "jitter": 0.05, "first_side": "left"}
+    NON_NEGATIVE = ("jitter", "turn_min_deg", "turn_max_deg")
+    TURN_STREAM = 1
 
     def _check(self) -> None:
         super()._check()
-        if self.params["first_side"] not in SIDES:
-            raise ValueError(f"parameter first_side must be 'left' or 'right', got {self.params['first_side']!r}")
-        if self.params["clear_distance"] < self.params["obstacle_distance"]:
+        p = self.params
+        if p["first_side"] not in SIDES:
+            raise ValueError(f"parameter first_side must be 'left' or 'right', got {p['first_side']!r}")
+        if p["clear_distance"] < p["obstacle_distance"]:
             raise ValueError("parameter clear_distance must be >= obstacle_distance")
-        if self.params["min_turn_deg"] > 180.0:
-            raise ValueError("parameter min_turn_deg must be <= 180")
+        if not p["turn_min_deg"] <= p["turn_max_deg"] <= 180.0:
+            raise ValueError("parameters must satisfy turn_min_deg <= turn_max_deg <= 180")
 
     def _reset(self, room: RoomSpec) -> None:
+        self.turn_rng = np.random.default_rng([self.seed, self.episode_index, self.TURN_STREAM])
         self.next_side: str = self.params["first_side"]
         self.turning: str | None = None
-        self.onset_heading: float | None = None
+        self.turned = 0.0
+        self.last_heading: float | None = None
+        self.target = 0.0
         self.turns = 0
 
-    def _done(self, obs: Observation) -> bool:
-        """Whether the turn under way may end: the way is clear and the robot has turned enough."""
-        if front_distance(obs.scan, self.params["half_width"]) < self.params["clear_distance"]:
-            return False
-        turned = abs(math.degrees(wrap(obs.odom.pose[2] - math.radians(self.onset_heading or 0.0))))
-        return turned >= self.params["min_turn_deg"]
+    def _progress(self, obs: Observation) -> tuple[float, bool]:
+        """(degrees turned so far, this tick included; whether the turn under way may end now)."""
+        heading = math.degrees(obs.odom.pose[2])
+        last = heading if self.last_heading is None else self.last_heading
+        turned = self.turned + abs(math.degrees(wrap(math.radians(heading - last))))
+        clear = front_distance(obs.scan, self.params["half_width"]) >= self.params["clear_distance"]
+        return turned, clear and turned >= self.target
+
+    def _new_bearing(self, obs: Observation) -> float:
+        """A new heading relative to the robot (degrees, in (-180, 180]), drawn with one ``turn_rng`` number."""
+        p = self.params
+        bearings = free_bearings(obs.scan, p["half_width"], p["clear_distance"] + 0.1)
+        off = np.abs(bearings)
+        pick = bearings[(off >= p["turn_min_deg"]) & (off <= p["turn_max_deg"])]
+        u = float(self.turn_rng.random())
+        if not len(pick):
+            return 180.0
+        return float(pick[min(int(u * len(pick)), len(pick) - 1)])
 
     def intended(self, obs: Observation) -> int:
         if self.turning is not None:
-            return FORWARD if self._done(obs) else TURN_TOWARD[self.turning]
+            return FORWARD if self._progress(obs)[1] else TURN_TOWARD[self.turning]
         blocked = front_distance(obs.scan, self.params["half_width"]) < self.params["obstacle_distance"]
         return TURN_TOWARD[self.next_side] if blocked else FORWARD
 
     def update(self, obs: Observation, action: int) -> None:
         if self.turning is not None:
-            if self._done(obs):
-                self.turning, self.onset_heading = None, None
+            turned, done = self._progress(obs)
+            if done:
+                self.turning, self.last_heading, self.turned, self.target = None, None, 0.0, 0.0
+            else:
+                self.turned, self.last_heading = round(turned, 6), round(math.degrees(obs.odom.pose[2]), 6)
         elif front_distance(obs.scan, self.params["half_width"]) < self.params["obstacle_distance"]:
             self.turning, self.next_side = self.next_side, other_side(self.next_side)
-            self.onset_heading = round(math.degrees(obs.odom.pose[2]), 6)
+            self.turned, self.last_heading = 0.0, round(math.degrees(obs.odom.pose[2]), 6)
+            bearing = self._new_bearing(obs)
+            self.target = round(bearing % 360.0 if self.turning == "left" else -bearing % 360.0, 6)
             self.turns += 1
 
     def state(self) -> dict:
-        return {"next_side": self.next_side, "turning": self.turning, "onset_heading": self.onset_heading,
-                "turns": self.turns}
+        return {"next_side": self.next_side, "turning": self.turning, "turned": self.turned,
+                "last_heading": self.last_heading, "target": self.target, "turns": self.turns}
 
 
 class WallFollower(Demonstrator):

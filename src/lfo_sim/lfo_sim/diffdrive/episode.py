@@ -9,7 +9,7 @@ demonstrator nodes reproduce it over DDS::
         if k % scan_every == 0: scan  = world.scan(t_k)         # /scan      (from the pose at t_k)
         if k % cmd_every  == 0:                                 # decide on the latest scan and odometry
             state_k        = demo.state()                       #   true state before deciding
-            y_k, probs_k   = demo.act(Observation(scan, odom, t_k))
+            y_k, probs_k   = demo.act(Observation(*as_received(scan, odom), t_k))   # as a node receives them
             command        = COMMANDS[y_k]                      # /cmd_vel   (in force until the next decision)
         world.step(*command, dt)                                # unicycle arc, stopped at contact (bump)
 
@@ -30,7 +30,7 @@ import numpy as np
 from lfo_sim.diffdrive.demonstrators import ACTIONS, COMMANDS, N_ACTIONS, Demonstrator
 from lfo_sim.diffdrive.kinematics import RobotConfig
 from lfo_sim.diffdrive.lidar import LidarConfig
-from lfo_sim.diffdrive.perception import Observation
+from lfo_sim.diffdrive.perception import Observation, as_received
 from lfo_sim.diffdrive.registry import make_demonstrator
 from lfo_sim.diffdrive.rooms import RoomSpec, load_room
 from lfo_sim.diffdrive.world import DiffDriveWorld, OdomNoise, Rates
@@ -143,7 +143,7 @@ def run_diffdrive_episode(room: RoomSpec | str, demonstrator: Demonstrator | str
                 raise ValueError("the first command tick comes before the first scan/odometry: rates must make "
                                  "tick 0 a scan and odometry tick (they do when each divides tick_hz)")
             state_l.append(demo.state())
-            action, probs = demo.act(Observation(scan, odom, t))
+            action, probs = demo.act(Observation(*as_received(scan, odom), t))
             command = COMMANDS[action]
             cmd_t.append(k)
             act_l.append(action)

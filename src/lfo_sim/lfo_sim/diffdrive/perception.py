@@ -47,6 +47,24 @@ class Observation:
     time: float = 0.0
 
 
+def _f32(v: float) -> float:
+    return float(np.float32(v))
+
+
+def as_received(scan: Scan, odom: Odometry) -> tuple[Scan, Odometry]:
+    """The scan and odometry exactly as a node receives them from ``sensor_msgs/LaserScan`` and
+    ``nav_msgs/Odometry``: the scan's geometry fields are float32 there, the heading travels as a quaternion.
+
+    Why: a demonstrator node decides on what it received; the pure core decides on this, so both decide on
+    bit-identical numbers and a DDS run equals the core run decision for decision.
+    """
+    s = Scan(scan.ranges, _f32(scan.angle_min), _f32(scan.angle_increment), _f32(scan.range_min),
+             _f32(scan.range_max), scan.time)
+    th = odom.pose[2]
+    heading = 2.0 * math.atan2(math.sin(th / 2.0), math.cos(th / 2.0))  # = lfo_msgs_py.codecs round trip
+    return s, Odometry((odom.pose[0], odom.pose[1], heading), odom.twist, odom.time)
+
+
 @lru_cache(maxsize=16)
 def _trig(n: int, angle_min: float, increment: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ang = angle_min + np.arange(n) * increment
@@ -74,6 +92,21 @@ def front_distance(scan: Scan, half_width: float) -> float:
         x, y = r * c, r * s
     hit = fin & (x > 0) & (np.abs(y) < half_width)
     return float(x[hit].min()) if hit.any() else math.inf
+
+
+def free_bearings(scan: Scan, half_width: float, distance: float) -> np.ndarray:
+    """The beam bearings (degrees, in (-180, 180]) along which the corridor ``|y| < half_width`` is free of
+    returns closer than ``distance``: the headings the robot could drive off in after turning in place.
+    """
+    r, ok = _valid(scan)
+    c, s, deg = _trig(len(r), float(scan.angle_min), float(scan.angle_increment))
+    fin = ok & np.isfinite(r)
+    x, y = r[fin] * c[fin], r[fin] * s[fin]  # the returns, robot frame
+    # Row j: the returns in the frame of beam j (x' along the beam).
+    xr = np.outer(c, x) + np.outer(s, y)
+    yr = -np.outer(s, x) + np.outer(c, y)
+    blocked = ((xr > 0) & (xr < distance) & (np.abs(yr) < half_width)).any(axis=1)
+    return deg[~blocked]
 
 
 def _sector(scan: Scan, lo_deg: float, hi_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

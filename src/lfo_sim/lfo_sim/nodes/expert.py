@@ -1,5 +1,9 @@
 """The expert node: answers every ``/lfo/scan`` with the expert's action on ``/lfo/cmd_vel``.
 
+With ``world:=diffdrive`` it runs a robot demonstrator instead (``expert:=alternating|wall_follower|patrol|
+reactive``), answering each control tick with one ``cmd_vel`` Twist: see
+:mod:`lfo_sim.nodes.robot_demonstrator`.
+
 The expert is an agent inside the world, so it may know more than the learner: it keeps a shadow
 :class:`~lfo_sim.world.World` built from the episode description (``map_text`` and start) and advances it
 with its own actions, which gives it its position (SmartExplorer needs it). Each received scan is checked
@@ -38,22 +42,27 @@ from lfo_msgs_py.node_support import (
 from lfo_msgs_py.qos import qos_profile
 from lfo_sim.experts.registry import expert_names, make_expert
 from lfo_sim.maps import MapError, parse_map
+from lfo_sim.nodes.robot_demonstrator import RobotDemonstrator
 from lfo_sim.world import World
 
 PARAMS: tuple[Param, ...] = (
-    Param("expert", "zz", "expert to run: rnd, str, zz, seq, exp (case-insensitive) or a registered plug-in"),
+    Param("world", "grid", "which world: grid (the vacuum experts) or diffdrive (the robot's demonstrators)",
+          choices=C.WORLDS),
+    Param("expert", "", "grid: rnd, str, zz, seq, exp (case-insensitive) or a registered plug-in (default zz); "
+          "diffdrive: alternating, wall_follower, patrol, reactive (default alternating)"),
     Param("seed", 0, "seed of the expert's random choices (per episode: [seed, episode index])",
           int_range=(0, 2**31 - 1)),
     Param("sequence_length", 15, "SEQ: length of the fixed action sequence", int_range=(1, 10_000)),
     Param("start_direction", "right", "ZZ: first horizontal direction", choices=("right", "left")),
-    Param("min_subscribers", 1, "matched /lfo/cmd_vel subscribers (simulator, recorder, learner...) to wait for "
+    Param("min_subscribers", 1, "matched cmd_vel subscribers (simulator, recorder, learner...) to wait for "
           "before the first action, so that none of them misses a step", int_range=(0, 100)),
     Param("min_state_subscribers", 0, "matched /lfo/expert/state subscribers to wait for before the first action",
           int_range=(0, 100)),
-    Param("max_pending", 10_000, "scans kept while waiting for their episode description", int_range=(1, 10**7)),
+    Param("max_pending", 10_000, "messages kept while waiting for their episode description", int_range=(1, 10**7)),
 )
 
-SUMMARY = "Expert driver: answers each /lfo/scan with an action on /lfo/cmd_vel, publishes /lfo/expert/state."
+SUMMARY = ("Expert driver: answers each /lfo/scan with an action on /lfo/cmd_vel (world:=diffdrive: each control "
+           "tick with one cmd_vel Twist), publishes /lfo/expert/state.")
 
 
 class ExpertNode(Node):
@@ -63,7 +72,12 @@ class ExpertNode(Node):
         super().__init__("expert")
         self.stop = stop
         self.p = declare_all(self, PARAMS)
-        name = self.p["expert"].lower()
+        self.robot: RobotDemonstrator | None = None
+        if self.p["world"] == "diffdrive":
+            self.robot = RobotDemonstrator(self, self.p)
+            self.pub_cmd, self.pub_state, self.counts = self.robot.pub_cmd, self.robot.pub_state, self.robot.counts
+            return
+        name = self.p["expert"].lower() or "zz"
         extra = {}
         if name == "seq":
             extra["sequence_length"] = self.p["sequence_length"]
@@ -185,8 +199,10 @@ def main(args: Sequence[str] | None = None) -> int:
         wait_acked([node.pub_cmd, node.pub_state])
         return EXIT_OK
 
-    return run_node("expert", SUMMARY + "\n\nexperts: " + ", ".join(expert_names()), PARAMS, args, ExpertNode,
-                    body=body)
+    from lfo_sim.diffdrive.registry import demonstrator_names
+
+    return run_node("expert", SUMMARY + "\n\nexperts: " + ", ".join(expert_names()) + "\ndemonstrators: "
+                    + ", ".join(demonstrator_names()), PARAMS, args, ExpertNode, body=body)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,9 @@
-"""The vacuum-world simulator node: publishes perception, waits for the action, steps the world (lock-step).
+"""The simulator node: publishes perception, waits for the action, steps the world (lock-step).
+
+``world:=grid`` (default) is the vacuum world below; ``world:=diffdrive`` is the robot world (rooms, 360-beam
+lidar, odometry, unstamped Twist commands), run by :class:`lfo_sim.nodes.robot_simulator.RobotSimulation`
+(its module docstring has the protocol); both share ``episodes``, ``seed``, ``step_timeout``,
+``timeout_policy``, ``max_timeouts``, ``wait_for_driver``, ``min_subscribers``, ``expert`` and ``realtime``.
 
 Step t of an episode, in this order (the same order as :func:`lfo_sim.episode.run_episode`):
 
@@ -38,19 +43,26 @@ from lfo_msgs_py.node_support import (
     wait_acked,
 )
 from lfo_msgs_py.qos import qos_profile
+from lfo_sim.diffdrive.rooms import builtin_room_names, room_names
 from lfo_sim.episode import summarize
 from lfo_sim.maps import MapError, builtin_map_names, map_names
+from lfo_sim.nodes.robot_simulator import RobotSimulation
 from lfo_sim.session import EpisodePlan, parse_map_list, plan_session
 from lfo_sim.world import World
 
 PARAMS: tuple[Param, ...] = (
+    Param("world", "grid", "which world: grid (the vacuum) or diffdrive (the robot; see robot_simulator.py)",
+          choices=C.WORLDS),
+    Param("room", "box-3x3", "diffdrive: room name or path; a comma-separated list cycles over episodes"),
+    Param("seconds", 60.0, "diffdrive: sim-time seconds per episode", float_range=(0.05, 1e7)),
     Param("map", "8x8", "map name or path; a comma-separated list cycles over episodes (names: see --help)"),
     Param("episodes", 1, "number of episodes to run, then exit", int_range=(1, 1_000_000)),
-    Param("steps", 1000, "steps per episode", int_range=(1, 100_000_000)),
+    Param("steps", 1000, "grid: steps per episode", int_range=(1, 100_000_000)),
     Param("seed", 0, "session seed (episode ids; start cells with random_start)", int_range=(0, 2**31 - 1)),
-    Param("step_period", 0.1, "sim-time seconds per step (stamps on /clock and every message)",
+    Param("step_period", 0.1, "grid: sim-time seconds per step (stamps on /clock and every message)",
           float_range=(1e-6, 3600.0)),
-    Param("step_timeout", 5.0, "wall-clock seconds to wait for the cmd_vel of a step", float_range=(0.001, 3600.0)),
+    Param("step_timeout", 5.0, "wall-clock seconds to wait for the cmd_vel of a step (diffdrive: control tick)",
+          float_range=(0.001, 3600.0)),
     Param("timeout_policy", "stand", "what a timed-out step does: stand (apply stand, go on) or abort",
           choices=("stand", "abort")),
     Param("max_timeouts", 10, "consecutive timeouts that end the session (driver gone)", int_range=(1, 1_000_000)),
@@ -60,10 +72,12 @@ PARAMS: tuple[Param, ...] = (
           int_range=(0, 100)),
     Param("expert", "unknown", "label of the driving expert, written into the episode description"),
     Param("random_start", False, "draw each episode's start cell (seeded) instead of the map's start"),
-    Param("realtime", False, "pace steps at step_period of wall-clock time (for watching in a viewer)"),
+    Param("realtime", False, "pace steps at step_period (diffdrive: ticks at 1/tick_hz) of wall-clock time"),
 )
 
-SUMMARY = "Lock-step vacuum-world simulator: publishes /lfo/scan, waits for /lfo/cmd_vel, steps the world."
+SUMMARY = ("Lock-step simulator. world:=grid (default): the vacuum world, publishes /lfo/scan, waits for /lfo/cmd_vel. "
+           "world:=diffdrive: the robot world, publishes scan (5 Hz), odom (20 Hz), /clock, waits for one cmd_vel "
+           "Twist per control tick (10 Hz).")
 
 
 class SimulatorNode(Node):
@@ -73,6 +87,12 @@ class SimulatorNode(Node):
         super().__init__("simulator")
         self.stop = stop
         self.p = declare_all(self, PARAMS)
+        self.executor_ = SingleThreadedExecutor()
+        self.executor_.add_node(self)
+        self.robot: RobotSimulation | None = None
+        if self.p["world"] == "diffdrive":
+            self.robot = RobotSimulation(self, stop, self.p)
+            return
         try:
             self.plans: list[EpisodePlan] = plan_session(
                 parse_map_list(self.p["map"]),
@@ -96,8 +116,6 @@ class SimulatorNode(Node):
         self.sub_cmd = self.create_subscription(
             TwistStamped, C.TOPIC_CMD_VEL, self._on_cmd, qos_profile(C.TOPIC_CMD_VEL)
         )
-        self.executor_ = SingleThreadedExecutor()
-        self.executor_.add_node(self)
         self._waiting_stamp: int | None = None
         self._action: int | None = None
         self.counts = {"steps": 0, "timeouts": 0, "stale": 0, "duplicates": 0}
@@ -162,6 +180,8 @@ class SimulatorNode(Node):
 
     def run(self) -> int:
         """Run every planned episode; the exit code (0 done or stopped by a signal, 1 aborted)."""
+        if self.robot is not None:
+            return self.robot.run()
         if not self.wait_for_driver():
             return EXIT_OK if self.stop.is_set() else EXIT_ERROR
         for plan in self.plans:
@@ -242,14 +262,18 @@ def _clock(stamp_ns: int):
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run lfo_sim simulator`` and of the venv's ``simulator`` script.
 
-    ``simulator --list-maps`` prints the built-in (the paper's) map names, one a line: how tools outside this
-    package (``lfo demo``, ``lfo dataset record``) learn them without importing the simulator.
+    ``simulator --list-maps`` prints the built-in (the paper's) map names, one a line (``--list-rooms`` the
+    robot world's rooms): how tools outside this package (``lfo demo``, ``lfo dataset record``) learn them
+    without importing the simulator.
     """
     if has_flag(args, "--list-maps"):
         print("\n".join(builtin_map_names()))
         return 0
-    return run_node("simulator", SUMMARY + "\n\nmaps: " + ", ".join(map_names()), PARAMS, args, SimulatorNode,
-                    body=lambda node, _stop: node.run())
+    if has_flag(args, "--list-rooms"):
+        print("\n".join(builtin_room_names()))
+        return 0
+    return run_node("simulator", SUMMARY + "\n\nmaps: " + ", ".join(map_names()) + "\nrooms: "
+                    + ", ".join(room_names()), PARAMS, args, SimulatorNode, body=lambda node, _stop: node.run())
 
 
 if __name__ == "__main__":
