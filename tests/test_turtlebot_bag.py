@@ -29,9 +29,9 @@ from lfo_learner.data.spec import SPEC_DIR, FeatureSpec
 NS = 1_000_000_000
 T0 = 1_700_000_000 * NS
 SECTORS = [(338, 23), (23, 68), (68, 113), (113, 158), (158, 203), (203, 248), (248, 293), (293, 338)]
-#: (linear.x, angular.z) per 1.5 s segment, cycling: forward, turn-left, stop, turn-right (v within bins)
+#: (linear.x, angular.z) per 1.5 s segment, cycling: forward, turn_left, stop, turn_right (v within bins)
 SCHEDULE = [(0.2, 0.0), (0.0, 0.8), (0.004, 0.02), (0.05, -0.6)]
-NAMES = ["forward", "turn-left", "stop", "turn-right"]  # SCHEDULE's actions (spec order differs)
+NAMES = ["forward", "turn_left", "stop", "turn_right"]  # SCHEDULE's actions (spec order differs)
 RANGE_MIN, RANGE_MAX = 0.12, 3.5
 
 
@@ -147,13 +147,15 @@ def write_turtlebot_bag(out: Path, *, seconds: float = 12.0, seed: int = 0, drop
 
 
 def expected_actions(bag: Bag, spec: FeatureSpec) -> list[int]:
-    """y per scan: the last command received in [stamp, min(next stamp, stamp + 0.25 s)), else the one in force."""
+    """y per scan: the first (or, with ``select: last``, the last) command received in [stamp, min(next stamp,
+    stamp + 0.25 s)), else the one in force."""
+    first = spec.pairing.select == "first"
     out = []
     times = np.asarray(bag.cmd_times)
     for k, st in enumerate(bag.scan_stamps):
         end = min(bag.scan_stamps[k + 1] if k + 1 < len(bag.scan_stamps) else st + 250_000_000, st + 250_000_000)
         inside = np.nonzero((times >= st) & (times < end))[0]
-        j = inside[-1] if len(inside) else np.nonzero(times < st)[0][-1]
+        j = (inside[0] if first else inside[-1]) if len(inside) else np.nonzero(times < st)[0][-1]
         v, w = bag.cmd_values[j]
         name = NAMES[SCHEDULE.index((v, w))]
         out.append(spec.action_names.index(name))
@@ -171,7 +173,7 @@ def test_turtlebot_bag_loads_with_only_the_spec_file(tb3):
     spec = FeatureSpec.load(spec_file)
     assert tr.feature_names == ("front", "front_left", "left", "back_left", "back", "back_right", "right",
                                 "front_right")
-    assert tr.x_cards == (3,) * 8 and tr.action_names == ("forward", "turn-left", "turn-right", "stop")
+    assert tr.x_cards == (3,) * 8 and tr.action_names == ("forward", "turn_left", "turn_right", "stop")
     assert len(tr) == len(tb3.scan_stamps) == 60  # one step per scan, none dropped
     assert tr.stamps_ns.tolist() == tb3.scan_stamps
     assert tr.x.tolist() == tb3.scan_x
@@ -234,7 +236,9 @@ def test_multi_topic_perception_period_clock_and_stale_odometry(tb3, tmp_path):
 
 
 def test_bad_bags_give_one_line_errors(tmp_path):
-    spec = FeatureSpec.load("turtlebot3")
+    d = FeatureSpec.load("turtlebot3").to_dict()
+    d["pairing"]["action"] = {**d["pairing"]["action"], "select": "last"}  # the reversing command ends its window
+    spec = FeatureSpec.from_dict(d)
     no_cmd = write_turtlebot_bag(tmp_path / "nocmd", seconds=2, with_cmd=False)
     with pytest.raises(SpecTopicMissingError, match=r"'/cmd_vel' not found.*action \(command\) topic") as err:
         load_traces(no_cmd.path, spec)

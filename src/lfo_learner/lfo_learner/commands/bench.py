@@ -25,7 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     bsub.required = True
     em = bsub.add_parser("em", help="EM speed against hmmlearn")
     em.add_argument("--json", action="store_true")
-    em.add_argument("--repeats", type=int, default=3)
+    em.add_argument("--repeats", type=_positive_int, default=7, help="interleaved rounds (default 7)")
+    em.add_argument("--threads", type=_em_threads, default=(1,), metavar="N,N",
+                    help="threads per side, pinned on both (default 1)")
+    em.add_argument("--no-features", action="store_true", help="leave out the feature-CPT row")
     em.set_defaults(func=_em)
     lat = bsub.add_parser("latency", help="learner latency against a null relay (real processes over DDS)")
     lat.add_argument("--json", action="store_true")
@@ -82,17 +85,23 @@ def _script(args: argparse.Namespace) -> int:
     return int(module.main(list(args.rest)) or 0)
 
 
-def _em(args: argparse.Namespace) -> int:
+def _em_threads(text: str) -> tuple[int, ...]:
     from lfo_learner.benchmarks import em as bench_em
 
-    res = bench_em.run(repeats=args.repeats)
-    if args.json:
-        print(json.dumps(res))
-    else:
-        for c in res["cases"]:
-            ratio = c["lfo_step_iters_per_s"] / c["hmmlearn_step_iters_per_s"]
-            print(f"T={c['T']:>6} |C|={c['states']:>3}: lfo {c['lfo_step_iters_per_s']:>12,.0f}  hmmlearn "
-                  f"{c['hmmlearn_step_iters_per_s']:>12,.0f} step·iter/s  (x{ratio:.2f})")
+    return bench_em._threads(text)
+
+
+def _em(args: argparse.Namespace) -> int:
+    import sys
+
+    from lfo_learner.benchmarks import em as bench_em
+
+    try:
+        res = bench_em.run(repeats=args.repeats, threads=args.threads, features=not args.no_features)
+    except ValueError as exc:
+        print(f"lfo bench em: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(res) if args.json else bench_em.format_text(res))
     return 0
 
 

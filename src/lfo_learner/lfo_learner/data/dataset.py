@@ -557,7 +557,6 @@ def _split(
         groups.append((meta, np.arange(len(stamps))))
         group_ep.append(None)
     traces = []
-    order = _oracle_order(spec)
     d_ep = _episode_of(np.asarray(drops.times, dtype=np.int64), usable if split_episodes else []) if drops else None
     if d_ep is not None and not (split_episodes and usable):
         d_ep[:] = 0
@@ -567,10 +566,12 @@ def _split(
         oracle, states = None, None
         if len(st) and all(r is not None for r in recs):
             states = [dict(r) for r in recs]  # type: ignore[arg-type]
+            names = recs[0].get("actions") or ACTIONS  # type: ignore[union-attr]
+            order = _oracle_order(spec, names)
             if order is not None:
                 try:
                     probs = np.asarray([r["probs"] for r in recs], dtype=np.float64)  # type: ignore[index]
-                    if probs.shape == (len(st), len(ACTIONS)):
+                    if probs.shape == (len(st), len(names)):
                         oracle = probs[:, order]
                 except (KeyError, TypeError, ValueError):
                     oracle = None
@@ -602,11 +603,17 @@ def _split(
     return traces
 
 
-def _oracle_order(spec: FeatureSpec) -> list[int] | None:
-    """Columns of the expert's probs (contract action order) in the spec's action order, if they map."""
-    if sorted(spec.action_names) != sorted(ACTIONS):
+def _oracle_order(spec: FeatureSpec, expert_actions: Sequence[str] = ACTIONS) -> list[int] | None:
+    """Columns of the expert's probs (its ``actions`` order, the contract's by default) in the spec's action
+    order, if the names map one to one (``turn-left`` and ``turn_left`` are the same name)."""
+    def norm(name: str) -> str:
+        return str(name).strip().lower().replace("-", "_")
+
+    theirs = [norm(n) for n in expert_actions]
+    ours = [norm(n) for n in spec.action_names]
+    if sorted(ours) != sorted(theirs) or len(set(theirs)) != len(theirs):
         return None
-    return [ACTIONS.index(n) for n in spec.action_names]
+    return [theirs.index(n) for n in ours]
 
 
 def _decodes(description: Any) -> bool:

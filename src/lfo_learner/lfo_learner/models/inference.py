@@ -20,6 +20,13 @@ The MAP M-step of :mod:`lfo_learner.models.dbn` is here too (:func:`map_table`: 
 log prior of the result), with its phi-step and log prior also callable alone (:func:`phi_step`,
 :func:`log_prior`) so that EM's starting point and its first objective value use the very same arithmetic.
 
+Speed (``lfo bench em``): the E-step keeps every division and log off the recursions' critical path (one
+reciprocal per step, shared by the forward and backward passes; the log-likelihood summed after the
+forward pass), accumulates sum_t alpha_{t-1} w_t^T per transition context and multiplies by A once at the
+end instead of once per step, and every log of a CPT entry goes through :func:`_log_normal`, a
+vectorisable fdlibm log (the numba build here has no SVML). Results agree with the plain formulas to
+~1e-15 relative; the fastmath flags below only let sums be reordered.
+
 Numba functions are compiled on first call and cached on disk (``cache=True``) when a writable cache
 location exists; when none does they are compiled per process (slower start, same results). Call
 :func:`warmup` to pay the compile cost up front (benchmarks, long-running nodes).
@@ -31,6 +38,9 @@ import warnings
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 
 __all__ = [
     "forward_backward",
@@ -54,6 +64,64 @@ _TINY = 1e-300
 #: = -inf and the zero guards keep working) and no reciprocal approximation (x / tiny must not become
 #: x * inf).
 _FASTMATH = {"contract", "reassoc", "nsz"}
+
+
+@intrinsic
+def _f64_bits(typingctx, x):
+    """The IEEE-754 bits of a float64 as an int64 (a bitcast: no instruction)."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _bits_f64(typingctx, i):
+    """The float64 whose IEEE-754 bits are the int64 ``i``."""
+    if i != types.int64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
+
+
+#: fdlibm's log constants (e_log.c): ln 2 split in two, and the minimax polynomial of log((1+s)/(1-s)).
+_LN2_HI, _LN2_LO = 6.93147180369123816490e-01, 1.90821492927058770002e-10
+_LG1, _LG2, _LG3 = 6.666666666666735130e-01, 3.999999999940941908e-01, 2.857142874366239149e-01
+_LG4, _LG5 = 2.222219843214978396e-01, 1.818357216161805012e-01
+_LG6, _LG7 = 1.531383769920937332e-01, 1.479819860511658591e-01
+
+
+@numba.njit(cache=True, nogil=True)
+def _log_normal(x):
+    """log(x) for a positive, normal (>= 2.2250738585072014e-308), finite x, by fdlibm's algorithm.
+
+    Why not ``np.log``: a libm call per element keeps LLVM from vectorising the loops that take the log of
+    every CPT entry (the M-step's log prior and phi-step, the log-likelihood); this branch-free form
+    vectorises (the trans M-step at |C| = 16 runs twice as fast). fdlibm bounds its error by 1 ulp; against
+    numpy's log it differs by at most 2 ulp (4.5e-16 relative, checked on 3e6 values over [1e-300, 2]).
+    Compiled without fastmath (and not inlined at numba's level, which would give it the caller's flags):
+    its evaluation order is part of its accuracy. Subnormals, 0, inf and nan are the caller's to exclude.
+    """
+    hx = _f64_bits(x) >> 32
+    lx = _f64_bits(x) & 0xFFFFFFFF
+    hx += 0x3FF00000 - 0x3FE6A09E  # x = 2^k (1 + f) with sqrt(2)/2 < 1 + f < sqrt(2)
+    k = (hx >> 20) - 0x3FF
+    hx = (hx & 0x000FFFFF) + 0x3FE6A09E
+    f = _bits_f64((hx << 32) | lx) - 1.0
+    hfsq = 0.5 * f * f
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    t1 = w * (_LG2 + w * (_LG4 + w * _LG6))
+    t2 = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
+    dk = float(k)
+    return s * (hfsq + (t2 + t1)) + dk * _LN2_LO - hfsq + f + dk * _LN2_HI
 
 
 def _jit(fn):
@@ -191,8 +259,9 @@ def viterbi(start: np.ndarray, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray
 
 # --- batched over traces, contexts instead of per-step matrices (EM) --------------------------------------
 @_jit
-def _forward_pass(start, trans, emit, tctx, ectx, y, s, e, alpha, scale, prior):
-    """Scaled forward recursion of steps s..e-1 into alpha[0:e-s], scale[0:e-s]; returns the log-likelihood.
+def _forward_pass(start, trans, emit, tctx, ectx, y, s, e, alpha, scale, iscale, prior):
+    """Scaled forward recursion of steps s..e-1 into alpha[0:e-s], scale[0:e-s] (and 1 / scale into
+    ``iscale``, so that the backward pass multiplies); returns the log-likelihood.
 
     A step whose observation is impossible in every state (``sum prior * emit <= _TINY``) is treated as
     uninformative: the belief is the prediction, the log-likelihood is charged ``log(_TINY)``, and ``scale``
@@ -221,20 +290,25 @@ def _forward_pass(start, trans, emit, tctx, ectx, y, s, e, alpha, scale, prior):
             alpha[r, j] = v
             sm += v
         if not sm > _TINY:  # observation impossible under every state: keep the predicted belief
-            ll += np.log(_TINY)
             sm = -1.0  # flag for the backward pass: the step's likelihood is a constant there
+            inv = 1.0
             for j in range(K):
                 alpha[r, j] = prior[j]
         else:
+            inv = 1.0 / sm
             for j in range(K):
-                alpha[r, j] /= sm
-            ll += np.log(sm)
+                alpha[r, j] *= inv
         scale[r] = sm
+        iscale[r] = inv
+    for r in range(e - s):  # the logs off the recursion's critical path (scale is -1 or in (_TINY, 1])
+        ll += _log_normal(max(scale[r], _TINY))
     return ll
 
 
 @_jit
 def _batch_estep(start, trans, emit, tctx, ectx, y, offsets, start_cnt, trans_cnt, emit_cnt, trace_ll):
+    """Forward-backward of every trace, counts added into the ``*_cnt`` arrays; ``trans_cnt`` must be zero
+    on entry (it holds sum_t alpha_{t-1} w_t^T until the final multiplication by ``trans``)."""
     K = start.shape[0]
     n_tr = offsets.shape[0] - 1
     tmax = 1
@@ -242,6 +316,7 @@ def _batch_estep(start, trans, emit, tctx, ectx, y, offsets, start_cnt, trans_cn
         tmax = max(tmax, offsets[k + 1] - offsets[k])
     alpha = np.empty((tmax, K))
     scale = np.empty(tmax)
+    iscale = np.empty(tmax)
     prior = np.empty(K)
     beta = np.empty(K)
     nbeta = np.empty(K)
@@ -253,7 +328,7 @@ def _batch_estep(start, trans, emit, tctx, ectx, y, offsets, start_cnt, trans_cn
         if e <= s:
             trace_ll[k] = 0.0
             continue
-        ll = _forward_pass(start, trans, emit, tctx, ectx, y, s, e, alpha, scale, prior)
+        ll = _forward_pass(start, trans, emit, tctx, ectx, y, s, e, alpha, scale, iscale, prior)
         trace_ll[k] = ll
         total += ll
         for j in range(K):
@@ -277,19 +352,22 @@ def _batch_estep(start, trans, emit, tctx, ectx, y, offsets, start_cnt, trans_cn
                     for j in range(K):
                         w[j] = beta[j]
                 else:
-                    inv = 1.0 / scale[r]
+                    inv = iscale[r]
                     for j in range(K):
                         w[j] = emit[ec, yy, j] * beta[j] * inv
-                for i in range(K):
+                for i in range(K):  # xi_t(i, j) = alpha_{t-1}(i) A_t(i, j) w_t(j): A's factor comes at the end
                     acc = 0.0
                     ai = alpha[r - 1, i]
                     for j in range(K):
-                        v = trans[tc, i, j] * w[j]
-                        acc += v
-                        trans_cnt[tc, i, j] += ai * v
+                        acc += trans[tc, i, j] * w[j]
+                        trans_cnt[tc, i, j] += ai * w[j]
                     nbeta[i] = acc
                 for i in range(K):
                     beta[i] = nbeta[i]
+    for c in range(trans.shape[0]):  # sum_t alpha_{t-1}(i) w_t(j) over the steps of context c, times A_c(i, j)
+        for i in range(K):
+            for j in range(K):
+                trans_cnt[c, i, j] *= trans[c, i, j]
     return total
 
 
@@ -302,6 +380,7 @@ def _batch_loglik(start, trans, emit, tctx, ectx, y, offsets, trace_ll):
         tmax = max(tmax, offsets[k + 1] - offsets[k])
     alpha = np.empty((tmax, K))
     scale = np.empty(tmax)
+    iscale = np.empty(tmax)
     prior = np.empty(K)
     total = 0.0
     for k in range(n_tr):
@@ -309,7 +388,7 @@ def _batch_loglik(start, trans, emit, tctx, ectx, y, offsets, trace_ll):
         e = offsets[k + 1]
         ll = 0.0
         if e > s:
-            ll = _forward_pass(start, trans, emit, tctx, ectx, y, s, e, alpha, scale, prior)
+            ll = _forward_pass(start, trans, emit, tctx, ectx, y, s, e, alpha, scale, iscale, prior)
         trace_ll[k] = ll
         total += ll
     return total
@@ -416,10 +495,18 @@ def soft_counts(
 def _log_rows(theta, logt):
     """logt = log(theta), floored at log(1e-300) so a zero entry stays finite in the sums below."""
     n, R, D = theta.shape
+    bad = False
     for c in range(n):
         for r in range(R):
             for d in range(D):
-                logt[c, r, d] = np.log(max(theta[c, r, d], 1e-300))
+                v = max(theta[c, r, d], 1e-300)
+                bad |= not v <= 1.7976931348623157e308  # nan or inf: np.log's answer below
+                logt[c, r, d] = _log_normal(v)
+    if bad:
+        for c in range(n):
+            for r in range(R):
+                for d in range(D):
+                    logt[c, r, d] = np.log(max(theta[c, r, d], 1e-300))
 
 
 @_jit
@@ -521,8 +608,9 @@ def _map_table(cnt, group, phi, alpha, eps, theta, phi_new):
                 theta[c, r, d] = v
                 tot += v
             if tot > _TINY:
+                inv = 1.0 / tot
                 for d in range(D):
-                    theta[c, r, d] /= tot
+                    theta[c, r, d] *= inv
             else:  # no counts (or only underflowed ones) and no pseudo-counts: the back-off
                 for d in range(D):
                     theta[c, r, d] = phi_new[g, r, d]

@@ -13,7 +13,7 @@
 #   the step's action is the last command of [scan, next scan), else the command in force (teleop publishes
 #   on key presses only and the base keeps the last command).
 name: turtlebot3-lds
-description: "TurtleBot3 with a 360-beam LDS: 8 sector minima in 3 range bins; forward / turn-left / turn-right /
+description: "TurtleBot3 with a 360-beam LDS: 8 sector minima in 3 range bins; forward / turn_left / turn_right /
   stop from /cmd_vel (Twist, log time). One step per /scan."
 version: 2
 
@@ -42,12 +42,12 @@ action:
     - {name: w, field: angular.z, bins: [-0.1, 0.1], labels: [right, straight, left]}
   actions:
     - {name: forward, v: ahead, w: straight}
-    - {name: turn-left, v: [still, ahead], w: left}
-    - {name: turn-right, v: [still, ahead], w: right}
+    - {name: turn_left, v: [still, ahead], w: left}
+    - {name: turn_right, v: [still, ahead], w: right}
     - {name: stop, v: still, w: straight}
 
 pairing:
   by: time
   clock: {topic: /scan, period: 0.25}
   stale: drop
-  action: {select: last, fallback: hold}
+  action: {select: first, fallback: hold}  # the command decided at the scan (the expert state of that tick)
