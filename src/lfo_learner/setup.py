@@ -36,7 +36,7 @@ setup(
         "hmmlearn",  # `lfo bench em` compares against it
         "foxglove-sdk",  # lfo viz
     ],
-    extras_require={"test": ["pytest"], "gru": ["torch"]},  # "test": what colcon test runs with
+    extras_require={"test": ["pytest"], "gru": ["torch==2.13.0"]},  # "test": what colcon test runs with
     zip_safe=False,
     maintainer="lfo developers",
     maintainer_email="lfo@example.com",

@@ -1,9 +1,10 @@
 """Behaviour cloning with a GRU: a modern recurrent baseline next to the paper's models (optional).
 
-Input at step t: the bits of x_t and the one-hot previous action y_{t-1} (zeros at the episode start);
-a GRU of ``hidden`` units; a linear softmax head gives p(y_t | x_1..t, y_1..t-1). Training uses PyTorch
-(CPU), Adam and truncated back-propagation through time over whole traces, for a fixed number of epochs
-so that a fit is reproducible (no wall-clock budget). PyTorch is optional: this module imports without
+Input at step t: x_t with every feature one-hot (``x_encoding="onehot"``, binary ones too) and the one-hot
+previous action y_{t-1} (zeros at the episode start); a GRU of ``hidden`` units; a linear softmax head gives
+p(y_t | x_1..t, y_1..t-1). Training uses PyTorch (CPU), Adam and truncated back-propagation through time,
+for a fixed number of epochs, seeded, one thread and deterministic kernels, so that a fit is reproducible
+(no wall-clock budget). PyTorch is optional: this module imports without
 it, :func:`gru_available` says whether it is there, and only ``fit`` needs it. The fitted weights are
 kept as numpy arrays and the filter steps the GRU in numpy, so a saved model predicts without torch.
 """
@@ -16,11 +17,15 @@ from typing import Sequence
 import numpy as np
 
 from lfo_learner.data.traces import Trace
-from lfo_learner.errors import ModelUnavailableError, TraceMismatchError
+from lfo_learner.errors import ModelConfigError, ModelUnavailableError, TraceMismatchError
 from lfo_learner.models.base import Filter, Model, Progress, TraceModelMixin, check_positive_float, check_positive_int
 from lfo_learner.models.window import feature_bits
 
 TORCH_REQUIREMENT = "torch==2.13.0"
+#: How x_t enters the network: every feature one-hot, or binary features as one 0/1 input (wider ones one-hot).
+X_ENCODINGS: tuple[str, ...] = ("onehot", "bits")
+#: Learning-rate schedules over the fixed epoch budget.
+SCHEDULES: tuple[str, ...] = ("constant", "cosine")
 _WEIGHTS = ("weight_ih", "weight_hh", "bias_ih", "bias_hh", "out_weight", "out_bias")
 
 
@@ -72,7 +77,7 @@ class GRUFilter(Filter):
         prev = np.zeros(m.n_actions_)
         if self._prev_y is not None:
             prev[self._prev_y] = 1.0
-        inp = np.concatenate([feature_bits(x, m.x_cards_)[0], prev])
+        inp = np.concatenate([m._x_inputs(x[None, :])[0], prev])
         gi = m.weight_ih_ @ inp + m.bias_ih_
         self._pending = m._cell(gi, self._h)
         return _softmax(m.out_weight_ @ self._pending + m.out_bias_)
@@ -95,6 +100,14 @@ class GRUModel(TraceModelMixin, Model):
     lr: Adam learning rate.  chunk: truncated-BPTT segment length in steps.
     clip: gradient-norm clipping.  seed: initialisation seed (fits are reproducible).
     threads: torch CPU threads during fit (1 is fastest for a network this small; restored afterwards).
+    x_encoding: ``onehot`` (every feature one-hot) or ``bits`` (binary features as one 0/1 input).
+    schedule: learning rate ``constant``, or ``cosine`` (annealed from lr to lr / 20 over the epochs).
+
+    The defaults are the recommended configuration (``DEFAULTS["gru"]`` stays empty): chosen by leave-one-map-out
+    on seeded development maps (never the test maps; ZZ, SEQ, EXP, STR), where one-hot perceptions, a cosine
+    schedule from lr 0.02 and 100 epochs beat the earlier bits / constant 0.01 / 150 epochs by 1.8-3.3 points on
+    average over two seeds (ZZ +4.6 to +7.9, SEQ up to +4.6) with fewer epochs; burn-in prefixes on the segments
+    hurt ZZ, and hidden/epoch increases would break the run-time budget of the Table 1 column.
 
     Fitted (numpy, PyTorch's layout and gate order r, z, n): ``weight_ih_`` (3H, D), ``weight_hh_`` (3H, H),
     ``bias_ih_``, ``bias_hh_`` (3H,), ``out_weight_`` (A, H), ``out_bias_`` (A,).
@@ -106,12 +119,14 @@ class GRUModel(TraceModelMixin, Model):
     def __init__(
         self,
         hidden: int = 32,
-        epochs: int = 150,
-        lr: float = 0.01,
+        epochs: int = 100,
+        lr: float = 0.02,
         chunk: int = 50,
         clip: float = 1.0,
         seed: int = 0,
         threads: int = 1,
+        x_encoding: str = "onehot",
+        schedule: str = "cosine",
     ) -> None:
         self.hidden = hidden
         self.epochs = epochs
@@ -120,6 +135,8 @@ class GRUModel(TraceModelMixin, Model):
         self.clip = clip
         self.seed = seed
         self.threads = threads
+        self.x_encoding = x_encoding
+        self.schedule = schedule
 
     def _validate(self) -> None:
         check_positive_int("hidden", self.hidden)
@@ -129,10 +146,21 @@ class GRUModel(TraceModelMixin, Model):
         check_positive_float("clip", self.clip)
         check_positive_int("seed", self.seed, minimum=0)
         check_positive_int("threads", self.threads)
+        if self.x_encoding not in X_ENCODINGS:
+            raise ModelConfigError(f"x_encoding must be one of {', '.join(X_ENCODINGS)}, got {self.x_encoding!r}")
+        if self.schedule not in SCHEDULES:
+            raise ModelConfigError(f"schedule must be one of {', '.join(SCHEDULES)}, got {self.schedule!r}")
+
+    def _x_inputs(self, x: np.ndarray) -> np.ndarray:
+        """The perception part of the input, (T, Dx) float64 (see ``x_encoding``)."""
+        if self.x_encoding == "bits":
+            return feature_bits(x, self.x_cards_)
+        x = np.asarray(x, dtype=np.int64)
+        return np.concatenate([np.eye(c)[x[:, f]] for f, c in enumerate(self.x_cards_)], axis=1)
 
     def inputs(self, trace: Trace) -> np.ndarray:
-        """GRU inputs of every step (T, D): bits of x_t and one-hot y_{t-1}."""
-        bits = feature_bits(trace.x, self.x_cards_)
+        """GRU inputs of every step (T, D): x_t (see ``x_encoding``) and one-hot y_{t-1}."""
+        bits = self._x_inputs(trace.x)
         prev = np.zeros((len(trace), self.n_actions_))
         if len(trace) > 1:
             prev[np.arange(1, len(trace)), trace.y[:-1]] = 1.0
@@ -165,8 +193,8 @@ class GRUModel(TraceModelMixin, Model):
         Why: the GRU's cost is its sequential length, not its batch size; running all segments side by side
         makes an epoch ``chunk`` steps long instead of a whole trace, and the stored states carry the memory
         across segment borders (they become exact as training settles). One Adam step per epoch, full batch.
-        The defaults (150 epochs, 50-step segments, 1 thread) fit 6 x 1000 steps in about 2 s; leave-one-map-out
-        over lfo_sim's five experts they match 30 epochs of plain stateful TBPTT over whole traces (10x slower).
+        The defaults (100 epochs, 50-step segments, 1 thread) fit 6 x 1000 steps in about 4 s of CPU (measured on
+        a busy 2-core machine); plain stateful TBPTT over whole traces is about 10x slower per epoch.
         """
         torch = _import_torch()
         t0 = time.perf_counter()
@@ -175,8 +203,9 @@ class GRUModel(TraceModelMixin, Model):
         H = int(self.hidden)
         X, Y, M, prev = self._segments(traces)
         n_valid = float(M.sum())
-        threads = torch.get_num_threads()
+        threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
         torch.set_num_threads(int(self.threads))
+        torch.use_deterministic_algorithms(True)
         try:
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(int(self.seed))
@@ -184,6 +213,8 @@ class GRUModel(TraceModelMixin, Model):
                 head = torch.nn.Linear(H, A)
                 params = list(gru.parameters()) + list(head.parameters())
                 opt = torch.optim.Adam(params, lr=float(self.lr))
+                sched = (torch.optim.lr_scheduler.CosineAnnealingLR(opt, int(self.epochs), eta_min=float(self.lr) / 20)
+                         if self.schedule == "cosine" else None)
                 xt, yt, mt = torch.from_numpy(X), torch.from_numpy(Y), torch.from_numpy(M)
                 has_prev = torch.from_numpy(prev >= 0)
                 prev_idx = torch.from_numpy(np.maximum(prev, 0))
@@ -198,12 +229,15 @@ class GRUModel(TraceModelMixin, Model):
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(params, float(self.clip))
                     opt.step()
+                    if sched is not None:
+                        sched.step()
                     last = hn[0].detach()
                     loss_v = loss.item()
                     if progress is not None and (epoch + 1) % 10 == 0:
                         progress(f"epoch {epoch + 1}/{self.epochs}: loss {loss_v:.4f}", (epoch + 1) / self.epochs)
         finally:
             torch.set_num_threads(threads)
+            torch.use_deterministic_algorithms(deterministic)
         with torch.no_grad():
             self.weight_ih_ = gru.weight_ih_l0.double().numpy().copy()
             self.weight_hh_ = gru.weight_hh_l0.double().numpy().copy()
@@ -264,7 +298,7 @@ class GRUModel(TraceModelMixin, Model):
         if missing:
             raise ValueError(f"missing arrays {sorted(missing)}")
         H, A = int(self.hidden), int(self.n_actions_)
-        D = feature_bits(np.zeros(len(self.x_cards_), dtype=np.int64), self.x_cards_).shape[1] + A
+        D = self._x_inputs(np.zeros((1, len(self.x_cards_)), dtype=np.int64)).shape[1] + A
         shapes = {
             "weight_ih": (3 * H, D),
             "weight_hh": (3 * H, H),
