@@ -22,7 +22,7 @@ def lfo(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 
 def test_help_lists_every_command():
     out = lfo("--help").stdout
-    for cmd in ("demo", "dataset", "bag", "train", "eval", "experiment", "monitor", "bench"):
+    for cmd in ("demo", "dataset", "bag", "train", "eval", "experiment", "monitor", "viz", "bench"):
         assert cmd in out
 
 
@@ -53,14 +53,25 @@ def test_experiment_table1_json_shape(tmp_path):
               "--out", str(tmp_path), timeout=600)
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
-    assert set(out) == {"settings", "seconds"} and set(out["settings"]) == {"paper", "best"}
+    assert set(out) == {"settings", "seconds", "change_points"} and set(out["settings"]) == {"paper", "best"}
     cols = {"NN", "BN", "NNk2", "BNk2", "IOHMM", "LfODBN", "Oracle"}
-    for table in out["settings"].values():
+    folds = json.loads((tmp_path / "folds.json").read_text())
+    for setting, table in out["settings"].items():
         assert set(table) == {"STR", "SEQ", "Avg"}
-        for row in table.values():
-            assert set(row) == cols and all(0.0 <= v <= 100.0 for v in row.values())
+        for expert, row in table.items():
+            assert set(row) == cols
+            if expert == "Avg":
+                continue
+            for col, cell in row.items():  # every cell is the pooled accuracy of its 5 held-out maps
+                mine = [f for f in folds if (f["setting"], f["expert"], f["column"]) == (setting, expert, col)]
+                assert len(mine) == 5 and sum(f["steps"] for f in mine) == 5000
+                assert cell == pytest.approx(100.0 * sum(f["correct"] for f in mine) / 5000)
+        for col in cols:
+            assert table["Avg"][col] == pytest.approx((table["STR"][col] + table["SEQ"][col]) / 2)
+        assert table["SEQ"]["Oracle"] == 100.0  # SEQ is deterministic: its own distribution never misses
     assert out["settings"]["best"]["SEQ"]["LfODBN"] >= 95.0
-    assert (tmp_path / "table1.md").is_file() and json.loads((tmp_path / "folds.json").read_text())
+    assert set(out["change_points"]) == {"paper", "best"}
+    assert (tmp_path / "table1.md").is_file()
 
 
 def test_bench_em_json_shape():

@@ -44,7 +44,14 @@ def _bag_files(spec: str) -> list[Path]:
 def table1(args: argparse.Namespace) -> int:
     from lfo_learner.data.dataset import load_traces
     from lfo_learner.errors import LfoLearnerError
-    from lfo_learner.learning.experiments import COLUMNS, PAPER_TABLE1, group_by_expert, markdown_table, run_table1
+    from lfo_learner.learning.experiments import (
+        COLUMNS,
+        PAPER_TABLE1,
+        change_point_tables,
+        group_by_expert,
+        markdown_table,
+        run_table1,
+    )
     from lfo_learner.learning.training import SETTINGS
     from lfo_learner.models.gru import gru_available
     from lfo_learner.tools.progress import progress_bar
@@ -73,19 +80,24 @@ def table1(args: argparse.Namespace) -> int:
         tables, folds = run_table1(by_expert, settings=settings, columns=columns, seed=args.seed,
                                    workers=args.workers or None, progress=bar)
     seconds = time.monotonic() - t0
+    changes = change_point_tables(folds, settings, columns)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     md = [f"# Table 1 — leave-one-map-out accuracy (%), {len(traces)} traces, {seconds:.0f} s\n",
           "Cells read `ours (paper)`.\n"]
     for s in settings:
         md.append(markdown_table(tables[s], PAPER_TABLE1, title=f"setting: {s}"))
+    for s in settings:
+        md.append(markdown_table(changes[s], title=f"setting: {s}, change points only (action differs from the "
+                                                   "previous step's: where memory decides)"))
     (out / "table1.md").write_text("\n".join(md))
     (out / "folds.json").write_text(json.dumps([f.__dict__ for f in folds], indent=1))
-    (out / "table1.json").write_text(json.dumps({"settings": tables, "seconds": seconds}, indent=1))
+    (out / "table1.json").write_text(json.dumps({"settings": tables, "change_points": changes, "seconds": seconds},
+                                                indent=1))
     if not args.no_plots:
         _plots(out, tables, folds, by_expert, settings)
     if args.json:
-        print(json.dumps({"settings": tables, "seconds": round(seconds, 2)}))
+        print(json.dumps({"settings": tables, "change_points": changes, "seconds": round(seconds, 2)}))
     else:
         print("\n".join(md))
         print(f"written: {out}/table1.md, folds.json, plots")

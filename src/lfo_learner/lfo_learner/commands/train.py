@@ -1,7 +1,9 @@
 """``lfo train BAG... -o MODEL``: fit a model on recorded bags and save it (JSON + npz, never pickle).
 
-Without model options it trains LfODBN with the recommended **best** setting (|C| chosen by held-out
-likelihood within the training traces, several restarts, smoothing priors).
+Without model options it trains LfODBN with the recommended **best** setting (|C| = 16, 3 restarts as a
+mixture, an emission log-linear in the perception's features, a tabular back-off transition). ``--cpt``
+picks the CPTs of LfODBN / IOHMM: ``tabular``, ``features`` (both conditionals over the features) or
+``emission``; ``--states auto`` chooses |C| by held-out likelihood within the training traces.
 """
 
 from __future__ import annotations
@@ -20,6 +22,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--states", default=None, help="hidden states |C| (a number, or 'auto')")
     p.add_argument("--iterations", type=int, default=None, help="EM iterations")
     p.add_argument("--restarts", type=int, default=None, help="EM random restarts (the best is kept)")
+    p.add_argument("--cpt", choices=("tabular", "features", "emission"), default=None,
+                   help="lfodbn / iohmm CPTs: tabular (per perception value), features (both conditionals "
+                        "log-linear in the perception's features) or emission (only p(Y|C,X) over features); "
+                        "default: the setting's")
     p.add_argument("--k", type=int, default=None, help="window length for bnk / nnk")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--setting", choices=("best", "paper"), default="best",
@@ -37,6 +43,9 @@ def run(args: argparse.Namespace) -> int:
 
     overrides: dict = {}
     if args.states is not None:
+        if args.states != "auto" and not args.states.isdigit():
+            print(f"lfo train: --states must be a positive integer or 'auto', got {args.states!r}", file=sys.stderr)
+            return 2
         overrides["n_states"] = args.states if args.states == "auto" else int(args.states)
     if args.iterations is not None:
         overrides["n_iter"] = args.iterations
@@ -44,6 +53,14 @@ def run(args: argparse.Namespace) -> int:
         overrides["n_restarts"] = args.restarts
     if args.k is not None:
         overrides["k"] = args.k
+    if args.cpt is not None:
+        if args.model not in ("lfodbn", "iohmm"):
+            print(f"lfo train: --cpt applies to lfodbn and iohmm, not {args.model}", file=sys.stderr)
+            return 2
+        if args.setting == "paper" and args.cpt != "tabular":
+            print("lfo train: the paper setting is tabular; use --setting best for --cpt " + args.cpt, file=sys.stderr)
+            return 2
+        overrides["cpt"] = args.cpt
     if args.seed is not None:
         from lfo_learner.models.registry import model_params
 

@@ -6,7 +6,10 @@ predictions over the 7 000 test steps. Settings:
 
 * ``paper``: the paper's own — |C| = 4, 20 EM iterations, one random start, no smoothing priors;
 * ``best``: our recommended defaults (:data:`lfo_learner.learning.training.DEFAULTS`), the same for all experts,
-  chosen on training folds only (|C| is picked by held-out likelihood *inside* the 6 training traces).
+  chosen on development maps only (never these maps; LfODBN's emission over the perception's features).
+
+Besides the pooled accuracy, each fold records the accuracy on *change points* (steps whose action differs
+from the previous step's, :func:`change_points`): there "keep doing it" is wrong, so memory decides.
 
 The Oracle column predicts with the expert's own recorded distribution (its true internal state): the
 ceiling of this metric. Folds run in parallel processes (``workers``).
@@ -53,6 +56,8 @@ class FoldResult:
     log_likelihood: float
     n_states: int | None = None
     loglik_history: list[float] | None = None
+    change_correct: int = 0  # correct predictions on steps whose action differs from the previous step's
+    change_steps: int = 0
 
 
 def setting_config(setting: str, kind: str, seed: int = 0) -> dict[str, Any]:
@@ -79,9 +84,21 @@ def _fold_job(args: tuple) -> FoldResult:
         model.fit(train)
     res = evaluate(model, [test])
     hist = getattr(model, "loglik_history_", None)
+    correct = res.correct_mask if res.correct_mask is not None else np.zeros(len(test), dtype=bool)
+    change = change_points(test.y)
     return FoldResult(setting, expert, column, str(test.meta.get("map", "?")), int(np.trace(res.confusion)),
                       res.steps, time.perf_counter() - t0, res.log_likelihood, getattr(model, "n_states_", None),
-                      [float(v) for v in hist] if hist is not None else None)
+                      [float(v) for v in hist] if hist is not None else None,
+                      int(correct[change].sum()), int(change.sum()))
+
+
+def change_points(y: np.ndarray) -> np.ndarray:
+    """Steps whose action differs from the previous step's (never the first): where memory decides, since
+    "keep doing what you did" is right everywhere else."""
+    y = np.asarray(y)
+    out = np.zeros(len(y), dtype=bool)
+    out[1:] = y[1:] != y[:-1]
+    return out
 
 
 def expert_of(trace: Trace) -> str:
@@ -165,6 +182,24 @@ def tables_from_folds(results: Sequence[FoldResult], settings: Sequence[str], co
                     table[row][col] = 100.0 * sum(f.correct for f in fs) / max(sum(f.steps for f in fs), 1)
         table["Avg"] = {col: float(np.mean([table[r][col] for r in rows if col in table[r]]))
                         for col in columns if any(col in table[r] for r in rows)}
+        out[setting] = table
+    return out
+
+
+def change_point_tables(results: Sequence[FoldResult], settings: Sequence[str], columns: Sequence[str]) -> dict:
+    """{setting: {expert: {column: accuracy % on change points}}} pooled over folds (see :func:`change_points`)."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for setting in settings:
+        table: dict[str, dict[str, float]] = {}
+        rows = [r for r in ROWS if any(f.expert == r and f.setting == setting for f in results)]
+        rows += sorted({f.expert for f in results if f.setting == setting} - set(rows))
+        for row in rows:
+            table[row] = {}
+            for col in columns:
+                fs = [f for f in results if f.setting == setting and f.expert == row and f.column == col]
+                if fs:
+                    steps = max(sum(f.change_steps for f in fs), 1)
+                    table[row][col] = 100.0 * sum(f.change_correct for f in fs) / steps
         out[setting] = table
     return out
 

@@ -18,11 +18,15 @@ from lfo_learner.models.base import Model, Progress
 from lfo_learner.models.io import load_model, save_model
 from lfo_learner.models.registry import make_model
 
-#: Recommended configuration per model kind (the "best" setting; chosen on training folds only, see README).
-#: The EM models' recommended values are their class defaults (|C| = 16, 50 iterations, 3 restarts kept by
-#: training likelihood, MAP priors backing off across perception contexts, history initialisation).
+#: Recommended configuration per model kind (the "best" setting; chosen on development maps only, see
+#: docs/feature_cpts.md). The EM models' other values are their class defaults (|C| = 16, 50 iterations,
+#: 3 restarts as a mixture, history initialisation). LfODBN's emission is log-linear in the perception's
+#: features with a per-perception residual (lfo issue 10: unseen perceptions get a row from their features);
+#: its transition keeps the tabular back-off CPT, which scored higher on the development maps than
+#: log-linear transitions (cpt="features") at a quarter of their fitting time.
+RECOMMENDED_LFODBN: dict[str, Any] = {"cpt": "emission", "cpt_l2": 1.0, "cpt_context_l2": 0.2}
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "lfodbn": {},
+    "lfodbn": dict(RECOMMENDED_LFODBN),
     "iohmm": {},
     "bn": {},
     "bnk": {"k": 2},

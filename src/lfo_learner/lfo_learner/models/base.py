@@ -254,6 +254,8 @@ class EvalResult:
     steps: int
     log_likelihood: float  # sum over steps of log p(y_t | x_t, o_<t)
     confusion: np.ndarray  # (A, A): rows = true action, columns = predicted
+    #: per step (traces concatenated): whether the argmax prediction was right (for per-step breakdowns)
+    correct_mask: np.ndarray | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -270,11 +272,14 @@ def evaluate(model: Model, traces: Sequence[Trace]) -> EvalResult:
     n_act = traces[0].n_actions
     conf = np.zeros((n_act, n_act), dtype=np.int64)
     ll = 0.0
+    masks = []
     for tr in traces:
         p = model.predict_proba_trace(tr)
         pred = np.argmax(p, axis=1)
+        masks.append(pred == tr.y)
         np.add.at(conf, (tr.y, pred), 1)
         ll += float(np.sum(np.log(np.maximum(p[np.arange(len(tr)), tr.y], 1e-300))))
     steps = int(conf.sum())
     acc = 100.0 * float(np.trace(conf)) / max(steps, 1)
-    return EvalResult(accuracy=acc, steps=steps, log_likelihood=ll, confusion=conf)
+    mask = np.concatenate(masks) if masks else np.zeros(0, dtype=bool)
+    return EvalResult(accuracy=acc, steps=steps, log_likelihood=ll, confusion=conf, correct_mask=mask)

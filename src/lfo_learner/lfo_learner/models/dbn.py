@@ -49,6 +49,18 @@ training contexts whose perception differs in the fewest features (same y_{t-1} 
 a new map mostly shows a known perception with one more bit set. It only changes predictions on
 contexts absent from training, so it does not enter J.
 
+Feature CPTs (``cpt``, lfo issue 10). ``"tabular"`` is all of the above. ``"features"`` makes both conditionals
+log-linear in the perception's features, p(Y | C=c, x) = softmax(W_c . phi(x) + U_{c,x}) and
+p(C' | C=i, x, y_{t-1}) = softmax(V_{i,y} . phi(x) + U_{i,x,y}) (phi: one-hot per feature value, optionally
+pairs; U: an L2-penalised residual per context seen in training), see :mod:`lfo_learner.models.feature_cpt`;
+``"emission"`` does so for the emission only and keeps the tabular back-off transition. The E-step is
+unchanged: each iteration computes the tables of the observed contexts from the weights and gathers them as
+above, and an unseen context's row is computed from its features (``unseen`` does not apply). The M-step is
+a weighted logistic regression on the expected counts by a few warm-started L-BFGS steps that never
+decrease Q, so EM is a generalised EM and J = log p(y | x) - L2 penalty (+ the start's pseudo-count term,
++ the tabular transition's prior for ``"emission"``) is monotone, as the tests check. The E-step itself is
+one injectable call (:meth:`DBNModel._fit_em`, ``estep=``) for distributed runs.
+
 Restarts as a mixture (``combine="mixture"``, the LfODBN default): instead of keeping only the restart
 with the highest J, the R restarts are returned as one model with C = (restart, state): start weights 1/R,
 block-diagonal transitions (no switching between restarts), emissions side by side. It is exactly the
@@ -62,7 +74,9 @@ Defaults: chosen on leave-one-map-out runs over a *development* set of 28 random
 of 7: five 8..16-cell maps with a 1x1 vacuum and two 20..32-cell maps with a 2x2 vacuum, 1000 steps per
 expert, an expert seed per map), never on the evaluation maps: |C| = 16, 50 iterations, 3 restarts
 combined as a mixture; LfODBN alpha = 3 / 3 with the history init, IOHMM alpha = 10 / 10 with the random
-init, best restart (without Y_{t-1} in the transition the IOHMM needs more sharing). :func:`paper_config`
+init, best restart (without Y_{t-1} in the transition the IOHMM needs more sharing). The class default is
+``cpt="tabular"``; the recommended LfODBN setting (:data:`lfo_learner.learning.training.DEFAULTS`) uses the
+feature emission (``cpt="emission"``), chosen on development maps (docs/feature_cpts.md). :func:`paper_config`
 gives the paper's setting (the one definition: ``lfo train --setting paper`` and the paper setting of
 ``lfo experiment table1`` read it too).
 """
@@ -70,14 +84,16 @@ gives the paper's setting (the one definition: ``lfo train --setting paper`` and
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 from sklearn.base import clone
 
 from lfo_learner.data.traces import Trace, encode_x
 from lfo_learner.errors import ModelConfigError, TraceMismatchError
+from lfo_learner.models import feature_cpt
 from lfo_learner.models import inference as fb
 from lfo_learner.models.base import (
     Filter,
@@ -89,7 +105,18 @@ from lfo_learner.models.base import (
 )
 from lfo_learner.models.tables import lookup
 
-__all__ = ["DBNModel", "IOHMM", "DBNFilter", "paper_config"]
+__all__ = ["DBNModel", "IOHMM", "DBNFilter", "paper_config", "CPT_KINDS"]
+
+#: The E-step of :meth:`DBNModel._fit_em`: params -> (loglik, start counts, transition counts, emission counts).
+EStep = Callable[[dict[str, Any]], tuple[float, np.ndarray, np.ndarray, np.ndarray]]
+
+#: Parameterisations of the two conditionals (hyper-parameter ``cpt``).
+CPT_KINDS: tuple[str, ...] = ("tabular", "features", "emission")
+#: L-BFGS iterations of one feature-CPT M-step (warm-started; the first, from zero weights, gets more).
+_LBFGS_ITER = 3
+_LBFGS_ITER_INIT = 50
+#: Pseudo-counts per row with which a random tabular start is turned into feature weights.
+_INIT_ROW_COUNT = 10.0
 
 #: Hyper-parameters of the paper's runs (|C| = 4, 20 EM iterations, one start, plain ML CPTs), for LfODBN and
 #: IOHMM alike. ``combine`` is left at each class's default: with one restart there is nothing to combine.
@@ -103,6 +130,7 @@ PAPER_CONFIG: dict[str, Any] = {
     "pseudo_count": 0.0,
     "init": "random",
     "unseen": "backoff",
+    "cpt": "tabular",
 }
 
 
@@ -244,17 +272,30 @@ class DBNModel(TraceModelMixin, Model):
         > 1: the history init also splits the states into that many blocks, one random block per trace.
     combine:
         ``"mixture"`` (all restarts as one block-diagonal model, their Bayesian average) or ``"best"``.
+    cpt:
+        ``"tabular"`` (one row per observed context, back-off priors) or ``"features"`` (log-linear rows over
+        the perception's features, :mod:`lfo_learner.models.feature_cpt`; the priors ``emit_prior`` /
+        ``trans_prior`` and ``unseen`` then do not apply: an unseen context's row is computed from its features).
+    cpt_l2, cpt_context_l2:
+        ``"features"`` only: L2 strength on the feature weights, and on the per-context residuals (None = no
+        residual, rows are functions of the features alone).
+    cpt_pairs:
+        ``"features"`` only: add one-hots of every pair of features to phi(x) (interactions).
 
     Fitted: ``n_states_``, ``start_`` (K,), ``trans_keys_`` / ``trans_table_`` (n_ctx, K, K) with
     ``trans_table_[n, i, j] = p(C_t=j | C_{t-1}=i, ctx n)``, ``trans_backoff_`` (A', K, K), ``emit_keys_`` /
     ``emit_table_`` (n_x_seen, A, K) with ``emit_table_[n, a, c] = p(Y=a | C=c, x n)``, ``emit_backoff_``
     (A, K), ``loglik_history_`` (J per iteration of the kept restart, last entry = the returned
     parameters), ``data_loglik_history_`` (log p(y | x) alone), ``restart_histories_``, ``restart_scores_``,
-    ``best_restart_``, ``state_scores_`` ({K: held-out log-likelihood per step}, only for ``"auto"``).
+    ``best_restart_``, ``state_scores_`` ({K: held-out log-likelihood per step}, only for ``"auto"``); with
+    feature CPTs also ``emit_weights_`` (1, K, A, D) and, for ``cpt="features"``, ``trans_weights_``
+    (R, A', K/R, K/R, D), one block per restart of the mixture (D = the width of phi(x)).
     """
 
     kind = "lfodbn"
     _fitted_attributes = ("x_cards_", "n_actions_", "emit_table_")
+    #: Hyper-parameters added after model format 1, with the value a file written before them meant.
+    _legacy_params: dict[str, Any] = {"cpt": "tabular"}
 
     def __init__(
         self,
@@ -273,6 +314,10 @@ class DBNModel(TraceModelMixin, Model):
         state_candidates: Sequence[int] = (2, 4, 8, 12, 16),
         init_modes: int = 1,
         combine: str = "mixture",
+        cpt: str = "tabular",
+        cpt_l2: float = 1.0,
+        cpt_context_l2: float | None = 1.0,
+        cpt_pairs: bool = False,
     ) -> None:
         self.n_states = n_states
         self.action_feedback = action_feedback
@@ -289,6 +334,10 @@ class DBNModel(TraceModelMixin, Model):
         self.state_candidates = state_candidates
         self.init_modes = init_modes
         self.combine = combine
+        self.cpt = cpt
+        self.cpt_l2 = cpt_l2
+        self.cpt_context_l2 = cpt_context_l2
+        self.cpt_pairs = cpt_pairs
 
     # --- config --------------------------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -319,6 +368,23 @@ class DBNModel(TraceModelMixin, Model):
             check_positive_int("history_depths[i]", d, minimum=0)
         if self.unseen not in ("nearest", "backoff"):
             raise ModelConfigError(f"unseen must be 'nearest' or 'backoff', got {self.unseen!r}")
+        if self.cpt not in CPT_KINDS:
+            raise ModelConfigError(f"cpt must be one of {', '.join(CPT_KINDS)}, got {self.cpt!r}")
+        check_positive_float("cpt_l2", self.cpt_l2)
+        if self.cpt_context_l2 is not None:
+            check_positive_float("cpt_context_l2", self.cpt_context_l2)
+        if not isinstance(self.cpt_pairs, (bool, np.bool_)):
+            raise ModelConfigError(f"cpt_pairs must be a bool, got {self.cpt_pairs!r}")
+
+    @property
+    def _features(self) -> bool:
+        """Whether the emission is log-linear in the features (``cpt`` "features" or "emission")."""
+        return self.cpt != "tabular"
+
+    @property
+    def _feature_trans(self) -> bool:
+        """Whether the transition is log-linear too (``cpt="features"``); else tabular with back-off."""
+        return self.cpt == "features"
 
     @property
     def _n_fb(self) -> int:
@@ -340,7 +406,8 @@ class DBNModel(TraceModelMixin, Model):
         else:
             K = int(self.n_states)
         data = _flatten(traces, self._n_fb)
-        self._fit_em(data, K, fit_progress)
+        with _single_blas_thread(self._features):
+            self._fit_em(data, K, fit_progress)
         self.fit_stats_ = {
             "n_traces": len(traces),
             "n_steps": data.n_steps,
@@ -390,10 +457,31 @@ class DBNModel(TraceModelMixin, Model):
         ekeys, einv = np.unique(data.ekey, return_inverse=True)
         return tkeys, tctx, ekeys, einv.reshape(-1).astype(np.int64)
 
-    def _fit_em(self, data: _Data, K: int, progress: Progress | None) -> None:
+    def _fit_em(self, data: _Data, K: int, progress: Progress | None, estep: EStep | None = None) -> None:
+        """EM with restarts over the flattened ``data``; sets the fitted attributes.
+
+        ``estep`` is the one call that touches the data, injectable so the E-step can run elsewhere (e.g. on a
+        cluster, sharded by trace). Contract: ``estep(params) -> (loglik, start_cnt, trans_cnt, emit_cnt)``
+        where ``params["start"]`` (K,), ``params["trans"]`` (n_tctx, K, K) and ``params["emit"]`` (n_ectx, A, K)
+        are the current tables for the contexts of :meth:`_contexts` (``data``'s sorted context keys, in that
+        order), ``loglik`` is the total log p(y | x) under them and the counts are the expected counts shaped
+        like the tables (sums over traces: shards simply add). The default is the local numba batch
+        (:func:`lfo_learner.models.inference.batch_estep`). It must not modify ``params``.
+        """
         A, G = int(self.n_actions_), self._n_fb
         tkeys, tctx, ekeys, ectx = self._contexts(data)
         tgroup = (tkeys % G).astype(np.int64)
+        local = estep is None
+        if local:
+            def estep(params: dict[str, Any]) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+                ll, cs, ct, ce, _ = fb.batch_estep(
+                    params["start"], params["trans"], params["emit"], tctx, ectx, data.y, data.offsets
+                )
+                return ll, cs, ct, ce
+
+        if self._features:
+            self._phi_e = feature_cpt.design(ekeys, self.x_cards_, bool(self.cpt_pairs))
+            self._phi_t = feature_cpt.design(tkeys // G, self.x_cards_, bool(self.cpt_pairs))
         # empirical p(Y | X) over the seen x values, used by the init
         emp = np.ones((len(ekeys), A))
         np.add.at(emp, (ectx, data.y), 1.0)
@@ -404,7 +492,7 @@ class DBNModel(TraceModelMixin, Model):
         self.restart_histories_: list[np.ndarray] = []
         self.restart_scores_: list[float] = []
         hist_keys: dict[int, np.ndarray] = {}
-        kept: list[dict[str, np.ndarray]] = []
+        kept: list[dict[str, Any]] = []
         for r, seed in enumerate(seeds):
             rng = np.random.default_rng(seed)
             params = self._init_params(rng, K, A, G, tgroup, emp)
@@ -414,14 +502,17 @@ class DBNModel(TraceModelMixin, Model):
                     hist_keys[depth] = _history_keys(data, depth)
                 gam = _history_gamma(hist_keys[depth], K, rng, modes=int(self.init_modes), offsets=data.offsets)
                 cs0, ct0, ce0 = fb.soft_counts(gam, tctx, ectx, data.y, data.offsets, len(tkeys), len(ekeys), A)
-                self._m_step(params, cs0, ct0, ce0, tgroup)
+                self._m_step(params, cs0, ct0, ce0, tgroup, _LBFGS_ITER_INIT)
+            elif self._features:
+                # the random tables as pseudo-counts: feature weights that start near them
+                ce0 = _INIT_ROW_COUNT * params["emit"]
+                ct0 = _INIT_ROW_COUNT * params["trans"]
+                self._m_step(params, _INIT_ROW_COUNT * params["start"], ct0, ce0, tgroup, _LBFGS_ITER_INIT)
             hist, dhist = [], []
             n_iter = int(self.n_iter)
             pen = self._penalty(params, tgroup)
             for it in range(n_iter):
-                ll, cs, ct, ce, _ = fb.batch_estep(
-                    params["start"], params["trans"], params["emit"], tctx, ectx, data.y, data.offsets
-                )
+                ll, cs, ct, ce = estep(params)
                 J = ll + pen
                 hist.append(J)
                 dhist.append(ll)
@@ -432,11 +523,14 @@ class DBNModel(TraceModelMixin, Model):
                 if it > 0 and hist[-1] - hist[-2] < float(self.tol) * n_steps:
                     break
             # J of the parameters actually returned (one M-step after the last E-step)
-            ll = float(
-                fb.batch_loglik(
-                    params["start"], params["trans"], params["emit"], tctx, ectx, data.y, data.offsets
-                ).sum()
-            )
+            if local:
+                ll = float(
+                    fb.batch_loglik(
+                        params["start"], params["trans"], params["emit"], tctx, ectx, data.y, data.offsets
+                    ).sum()
+                )
+            else:
+                ll = float(estep(params)[0])
             hist.append(ll + pen)
             dhist.append(ll)
             self.restart_histories_.append(np.asarray(hist))
@@ -456,6 +550,9 @@ class DBNModel(TraceModelMixin, Model):
         self.trans_keys_, self.emit_keys_ = tkeys.astype(np.int64), ekeys.astype(np.int64)
         self.trans_table_, self.trans_backoff_ = params["trans"], params["phiT"]
         self.emit_table_, self.emit_backoff_ = params["emit"], params["phiE"]
+        if self._features:
+            self.emit_weights_, self.trans_weights_ = _feature_weights(params)
+            del self._phi_e, self._phi_t
 
     def _init_params(
         self, rng: np.random.Generator, K: int, A: int, G: int, tgroup: np.ndarray, emp: np.ndarray
@@ -469,6 +566,12 @@ class DBNModel(TraceModelMixin, Model):
         emit = 0.5 * emp[:, :, None] + 0.5 * noise
         params = {"start": start, "trans": trans, "emit": emit, "phiT": phiT, "phiE": rng.dirichlet(np.ones(A), K).T}
         self._phi_step(params, tgroup)
+        if self._features:
+            D = self._phi_e.shape[1]
+            residual = self.cpt_context_l2 is not None
+            params["fe"] = feature_cpt.LogLinearCPT.zeros(1, K, A, D, n_e, residual)
+            if self._feature_trans:
+                params["ft"] = feature_cpt.LogLinearCPT.zeros(G, K, K, D, n_t, residual)
         return params
 
     @staticmethod
@@ -481,14 +584,23 @@ class DBNModel(TraceModelMixin, Model):
         params["phiT"] = fb.phi_step(params["trans"], tgroup, params["phiT"])
 
     def _m_step(
-        self, params: dict[str, np.ndarray], cs: np.ndarray, ct: np.ndarray, ce: np.ndarray, tgroup: np.ndarray
+        self,
+        params: dict[str, Any],
+        cs: np.ndarray,
+        ct: np.ndarray,
+        ce: np.ndarray,
+        tgroup: np.ndarray,
+        lbfgs_iter: int = _LBFGS_ITER,
     ) -> float:
-        """MAP M-step in place (theta-step, then phi-step, per CPT); returns the log prior of the result."""
+        """M-step in place (tabular: MAP theta-step then phi-step per CPT; features: warm-started L-BFGS steps
+        kept only if they improve, i.e. generalised EM); returns the log prior of the result."""
         eps, a_e, a_t = float(self.pseudo_count), float(self.emit_prior), float(self.trans_prior)
         K = len(cs)
         s = cs + eps
         params["start"] = s / s.sum() if s.sum() > 0 else np.full(K, 1.0 / K)
         pen = eps * float(np.log(params["start"]).sum()) if eps > 0 else 0.0
+        if self._features:
+            return pen + self._feature_m_step(params, ct, ce, tgroup, lbfgs_iter)
         # emission: distributions over actions; one back-off group
         theta, phi, pe = fb.map_table(
             ce.transpose(0, 2, 1), np.zeros(len(ce), dtype=np.int64), params["phiE"].T[None], a_e, eps
@@ -499,10 +611,54 @@ class DBNModel(TraceModelMixin, Model):
         params["trans"], params["phiT"] = theta, phi
         return pen + pe + pt
 
-    def _penalty(self, params: dict[str, np.ndarray], tgroup: np.ndarray) -> float:
+    def _feature_m_step(
+        self, params: dict[str, Any], ct: np.ndarray, ce: np.ndarray, tgroup: np.ndarray, lbfgs_iter: int
+    ) -> float:
+        """Weighted logistic regressions of both CPTs on the expected counts; refreshes the context tables."""
+        l2, l2c = float(self.cpt_l2), float(self.cpt_context_l2 or 0.0)
+        n_e = len(ce)
+        e_group = np.zeros(n_e, dtype=np.int64)
+        fe, _ = feature_cpt.m_step(params["fe"], ce.transpose(0, 2, 1), self._phi_e, e_group, l2, l2c, lbfgs_iter)
+        params["fe"] = fe
+        pen = feature_cpt.penalty(fe, l2, l2c)
+        if self._feature_trans:
+            ft, _ = feature_cpt.m_step(params["ft"], ct, self._phi_t, tgroup, l2, l2c, lbfgs_iter)
+            params["ft"] = ft
+            pen += feature_cpt.penalty(ft, l2, l2c)
+        else:
+            eps, a_t = float(self.pseudo_count), float(self.trans_prior)
+            theta, phi, pt = fb.map_table(ct, tgroup, params["phiT"], a_t, eps)
+            params["trans"], params["phiT"] = theta, phi
+            pen += pt
+        self._feature_tables(params, tgroup)
+        return pen
+
+    def _feature_tables(self, params: dict[str, Any], tgroup: np.ndarray) -> None:
+        """The observed contexts' tables (what the E-step gathers) from the feature weights; the back-off
+        arrays (kept for the file layout) are the contexts' mean rows."""
+        n_e = len(self._phi_e)
+        emit = feature_cpt.rows(params["fe"], self._phi_e, np.zeros(n_e, dtype=np.int64))  # (n_e, K, A)
+        params["emit"] = np.ascontiguousarray(emit.transpose(0, 2, 1))
+        params["phiE"] = _normalize(params["emit"].mean(axis=0), 0) if n_e else params["phiE"]
+        if not self._feature_trans:
+            return
+        params["trans"] = np.ascontiguousarray(feature_cpt.rows(params["ft"], self._phi_t, tgroup))
+        G = len(params["phiT"])
+        for g in range(G):
+            sel = tgroup == g
+            if sel.any():
+                params["phiT"][g] = _normalize(params["trans"][sel].mean(axis=0), 1)
+
+    def _penalty(self, params: dict[str, Any], tgroup: np.ndarray) -> float:
         """log prior part of J (see the module docstring), by the kernel the M-step uses; 0 for plain ML."""
         eps, a_e, a_t = float(self.pseudo_count), float(self.emit_prior), float(self.trans_prior)
         pen = eps * float(np.log(params["start"]).sum()) if eps > 0 else 0.0
+        if self._features:
+            l2, l2c = float(self.cpt_l2), float(self.cpt_context_l2 or 0.0)
+            pen += feature_cpt.penalty(params["fe"], l2, l2c)
+            if self._feature_trans:
+                return pen + feature_cpt.penalty(params["ft"], l2, l2c)
+            return pen + fb.log_prior(params["trans"], tgroup, params["phiT"], float(self.trans_prior), eps)
         n_e = len(params["emit"])
         pen += fb.log_prior(
             params["emit"].transpose(0, 2, 1), np.zeros(n_e, dtype=np.int64), params["phiE"].T[None], a_e, eps
@@ -538,7 +694,12 @@ class DBNModel(TraceModelMixin, Model):
         return np.nonzero(d == d.min())[0]
 
     def unseen_emit(self, x: int) -> np.ndarray:
-        """p(Y | C, x) (A, K) for a perception absent from training: see ``unseen`` in the class docstring."""
+        """p(Y | C, x) (A, K) for a perception absent from training: see ``unseen`` in the class docstring
+        (feature CPTs: the row computed from x's features)."""
+        if self._features:
+            phi = feature_cpt.design(np.array([x]), self.x_cards_, bool(self.cpt_pairs))
+            cpt = feature_cpt.LogLinearCPT(self.emit_weights_, None)
+            return np.ascontiguousarray(feature_cpt.rows(cpt, phi, np.zeros(1, dtype=np.int64))[0].T)
         if self.unseen != "nearest" or not len(self.emit_keys_):
             return self.emit_backoff_
         idx = self._nearest(x, self.emit_keys_)
@@ -548,6 +709,11 @@ class DBNModel(TraceModelMixin, Model):
         """Transition matrix (K, K) for a context key x * A' + y_{t-1} absent from training."""
         G = self._n_fb
         x, yp = divmod(key, G)
+        if self._feature_trans:
+            phi = feature_cpt.design(np.array([x]), self.x_cards_, bool(self.cpt_pairs))
+            grp = np.array([yp], dtype=np.int64)
+            blocks = [feature_cpt.rows(feature_cpt.LogLinearCPT(W, None), phi, grp)[0] for W in self.trans_weights_]
+            return _block_diag(blocks)
         sel = np.nonzero(self.trans_keys_ % G == yp)[0]
         if self.unseen != "nearest" or not len(sel):
             return self.trans_backoff_[yp]
@@ -616,6 +782,9 @@ class DBNModel(TraceModelMixin, Model):
         K, n_x, G, _ = trans.shape
         A = emit.shape[2]
         config.setdefault("action_feedback", G > 1)
+        if config.get("cpt", "tabular") != "tabular":
+            raise ModelConfigError("from_params builds tabular models (dense CPTs); pass cpt='tabular'")
+        config["cpt"] = "tabular"
         m = cls(n_states=K, **config)
         if bool(m.action_feedback) != (G > 1) or (G > 1 and G != A):
             raise ModelConfigError(f"trans has {G} action groups; expected {A} (LfODBN) or 1 (IOHMM)")
@@ -637,19 +806,26 @@ class DBNModel(TraceModelMixin, Model):
         return m
 
     def dense_trans(self) -> np.ndarray:
-        """p(C_t | C_{t-1}, x, y_{t-1}) as a dense (K, n_x, A', K) array, back-off filled in."""
+        """p(C_t | C_{t-1}, x, y_{t-1}) as a dense (K, n_x, A', K) array; contexts absent from training hold
+        what the filter uses for them (:meth:`unseen_trans`)."""
         self._check_fitted()
         K, G, n_x = self.n_states_, self._n_fb, int(np.prod(self.x_cards_))
-        out = np.broadcast_to(self.trans_backoff_[None], (n_x, G, K, K)).copy().reshape(n_x * G, K, K)
-        out[self.trans_keys_] = self.trans_table_
+        out = np.empty((n_x * G, K, K))
+        found, pos = lookup(self.trans_keys_, np.arange(n_x * G))
+        out[found] = self.trans_table_[pos[found]]
+        for key in np.nonzero(~found)[0]:
+            out[key] = self.unseen_trans(int(key))
         return out.reshape(n_x, G, K, K).transpose(2, 0, 1, 3).copy()
 
     def dense_emit(self) -> np.ndarray:
-        """p(Y | C, x) as a dense (K, n_x, A) array, back-off filled in."""
+        """p(Y | C, x) as a dense (K, n_x, A) array; unseen perceptions hold :meth:`unseen_emit`."""
         self._check_fitted()
         n_x = int(np.prod(self.x_cards_))
-        out = np.broadcast_to(self.emit_backoff_[None], (n_x,) + self.emit_backoff_.shape).copy()
-        out[self.emit_keys_] = self.emit_table_
+        out = np.empty((n_x,) + self.emit_backoff_.shape)
+        found, pos = lookup(self.emit_keys_, np.arange(n_x))
+        out[found] = self.emit_table_[pos[found]]
+        for x in np.nonzero(~found)[0]:
+            out[x] = self.unseen_emit(int(x))
         return out.transpose(2, 0, 1).copy()
 
     # --- persistence ---------------------------------------------------------------------------------------
@@ -679,6 +855,12 @@ class DBNModel(TraceModelMixin, Model):
             "best_restart": np.asarray(self.best_restart_, dtype=np.int64),
             "state_candidates_scored": cands,
             "state_scores": np.array([self.state_scores_[int(k)] for k in cands], dtype=np.float64),
+            **(
+                {"emit_weights": self.emit_weights_}
+                | ({"trans_weights": self.trans_weights_} if self._feature_trans else {})
+                if self._features
+                else {}
+            ),
         }
 
     def set_arrays(self, arrays: dict[str, np.ndarray]) -> None:
@@ -712,6 +894,8 @@ class DBNModel(TraceModelMixin, Model):
         for name, arr in (("start", start), ("trans_table", tt), ("trans_backoff", tb)):
             if len(arr) and (not np.isfinite(arr).all() or (arr < 0).any()):
                 raise ValueError(f"{name} holds invalid probabilities")
+        if self._features:
+            self.emit_weights_, self.trans_weights_ = self._checked_weights(arrays, K, A, G)
         self.n_states_ = K
         self.start_ = start
         self.trans_keys_, self.trans_table_, self.trans_backoff_ = tk, np.ascontiguousarray(tt), tb
@@ -726,6 +910,27 @@ class DBNModel(TraceModelMixin, Model):
         cands = np.asarray(arrays.get("state_candidates_scored", np.zeros(0, dtype=np.int64)))
         scores = np.asarray(arrays.get("state_scores", np.zeros(0)))
         self.state_scores_ = {int(k): float(v) for k, v in zip(cands, scores)}
+
+
+    def _checked_weights(
+        self, arrays: dict[str, np.ndarray], K: int, A: int, G: int
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The feature weights of a file, checked against |C|, the actions and the design width."""
+        D = feature_cpt.design_width(self.x_cards_, bool(self.cpt_pairs))
+        if "emit_weights" not in arrays:
+            raise ValueError("a feature-CPT model needs the array emit_weights")
+        ew = np.asarray(arrays["emit_weights"], dtype=np.float64)
+        if ew.shape != (1, K, A, D) or not np.isfinite(ew).all():
+            raise ValueError(f"emit_weights of shape {ew.shape} do not fit (1, {K}, {A}, {D})")
+        if not self._feature_trans:
+            return ew, None
+        if "trans_weights" not in arrays:
+            raise ValueError("a feature-CPT model needs the array trans_weights")
+        tw = np.asarray(arrays["trans_weights"], dtype=np.float64)
+        R = tw.shape[0] if tw.ndim == 5 else 0
+        if R < 1 or K % R or tw.shape[1:] != (G, K // R, K // R, D) or not np.isfinite(tw).all():
+            raise ValueError(f"trans_weights of shape {tw.shape} do not fit |C| = {K}, {G} groups, {D} columns")
+        return ew, tw
 
 
 class IOHMM(
@@ -747,6 +952,22 @@ LfODBN = DBNModel
 
 
 # --- helpers -----------------------------------------------------------------------------------------------
+@contextmanager
+def _single_blas_thread(enabled: bool) -> Iterator[None]:
+    """One BLAS thread while the feature M-step runs: its matrices are small (tens of rows), so threads only
+    add synchronisation, and on a loaded machine they made the fit ~8x slower."""
+    if not enabled:
+        yield
+        return
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        yield
+        return
+    with threadpool_limits(1):
+        yield
+
+
 def _block_diag(mats: list[np.ndarray]) -> np.ndarray:
     """Block-diagonal stack over the last two axes of same-shaped (..., K, K) arrays."""
     K = mats[0].shape[-1]
@@ -762,13 +983,26 @@ def _mixture(kept: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     This is exactly the Bayesian model average of the restarts (the filter's belief over the block of r is
     the posterior weight of restart r given the past), expressed in the same CPT layout."""
     R = len(kept)
-    return {
+    out: dict[str, Any] = {
         "start": np.concatenate([p["start"] / R for p in kept]),
         "trans": _block_diag([p["trans"] for p in kept]),
         "phiT": _block_diag([p["phiT"] for p in kept]),
         "emit": np.ascontiguousarray(np.concatenate([p["emit"] for p in kept], axis=-1)),
         "phiE": np.ascontiguousarray(np.concatenate([p["phiE"] for p in kept], axis=-1)),
     }
+    if "fe" in kept[0]:
+        out["emit_weights"] = np.concatenate([p["fe"].W for p in kept], axis=1)
+    if "ft" in kept[0]:
+        out["trans_weights"] = np.stack([p["ft"].W for p in kept])
+    return out
+
+
+def _feature_weights(params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | None]:
+    """(emission weights (1, K_total, A, D), transition weights (R, G, K, K, D)) of one restart or a mixture:
+    what an unseen context's rows are computed from."""
+    if "emit_weights" in params:
+        return params["emit_weights"], params.get("trans_weights")
+    return params["fe"].W.copy(), (params["ft"].W[None].copy() if "ft" in params else None)
 
 
 def _slice(tr: Trace, a: int, b: int) -> Trace:

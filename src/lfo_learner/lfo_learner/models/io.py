@@ -171,6 +171,21 @@ def _read_meta(path: Path, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
     return meta
 
 
+def _with_legacy_params(kind: str, config: dict[str, Any]) -> dict[str, Any]:
+    """``config`` completed with the values that files written before a hyper-parameter existed meant.
+
+    Why: a new hyper-parameter's class default may differ from the old behaviour (LfODBN's ``cpt`` default
+    is the recommended one, while every older file holds a tabular model), so a missing key must not take
+    the new default. A kind lists these in ``_legacy_params``; the format version need not change."""
+    from lfo_learner.models.registry import MODEL_KINDS
+
+    try:
+        legacy = getattr(MODEL_KINDS[resolve_kind(kind)[0]], "_legacy_params", {})
+    except LfoLearnerError:
+        return config  # make_model reports the unknown kind
+    return {**legacy, **config}
+
+
 def load_model(path: str | os.PathLike) -> tuple[Model, dict[str, Any]]:
     """Read a model file; returns (fitted model, info) where info is the file's metadata dict."""
     path = Path(path)
@@ -178,7 +193,7 @@ def load_model(path: str | os.PathLike) -> tuple[Model, dict[str, Any]]:
     meta = _read_meta(path, arrays)
     kind = meta["kind"]
     try:
-        model = make_model(kind, **meta["config"])
+        model = make_model(kind, **_with_legacy_params(kind, meta["config"]))
     except LfoLearnerError as exc:
         if isinstance(exc, ModelFileError):
             raise
