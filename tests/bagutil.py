@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from lfo_learner.bag.msgdefs import jazzy_typestore
+from lfo_learner.bag.msgdefs import message_definition, typestore_for
 from lfo_learner.data.traces import Trace
 from lfo_msgs_py import contract as C
 
-TS = jazzy_typestore()
 NS = 1_000_000_000
 CONTRACT_TYPES = sorted({t.type for t in C.TOPICS.values()})
+#: Jazzy's types plus the contract's own (lfo_interfaces, tf2_msgs), from their installed definitions.
+TS = typestore_for({t: message_definition(t) for t in CONTRACT_TYPES})
 
 
 def random_message(type_name: str, rng: np.random.Generator, store=TS):

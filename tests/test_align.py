@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_bag_writer import make_vacuum_traces
+from bagutil import make_vacuum_traces
 from test_dataset import _copy
 from test_turtlebot_bag import write_turtlebot_bag
 

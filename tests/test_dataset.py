@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_bag_writer import TS, make_vacuum_traces
+from bagutil import TS, make_vacuum_traces
 
 from lfo_learner.bag.errors import (
     BagFormatError,

@@ -22,7 +22,9 @@ def test_demo_runs_end_to_end_and_leaves_nothing_behind(tmp_path):
                            "--out", str(out)], env=ros_env(), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["live_accuracy"] == pytest.approx(summary["offline_accuracy"], abs=0.5)
+    # one filter, two users: the live run and lfo eval of its bag are the same steps and the same number
+    assert summary["live_steps"] == summary["offline_steps"] == 300
+    assert summary["live_accuracy"] == pytest.approx(summary["offline_accuracy"], abs=1e-9)
     assert summary["oracle_accuracy"] == 100.0  # SEQ is deterministic given its position in the sequence
     assert summary["control_run"]["steps"] == 100
     assert len(list((out / "bags" / "train").glob("*.mcap"))) == 6

@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import json
 import math
+import zlib
 
 import numpy as np
 import pytest
 import yaml
+from bagutil import TS, random_message, serialize
 from rosbags.typesys.base import Nodetype
-from test_bag_writer import TS, random_message, serialize
 
 from lfo_learner.bag.msgdefs import compile_field_reader, typestore_for
 from lfo_learner.bag.writer import BagWriter
@@ -196,7 +197,7 @@ def _get(msg, path):
     + ["sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry", "sensor_msgs/msg/JointState", "visualization_msgs/msg/Marker"],
 )
 def test_field_reader_matches_full_deserialisation(type_name):
-    rng = np.random.default_rng(abs(hash(type_name)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(type_name.encode()))  # the same messages every run
     for _ in range(25):
         msg = random_message(type_name, rng)
         paths = _leaf_paths(type_name, msg)

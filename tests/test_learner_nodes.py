@@ -65,9 +65,9 @@ def test_replayed_bag_gives_the_same_predictions_as_offline_eval(start, zz_model
     assert [a for _, a in preds] == list(np.argmax(offline, axis=1))
     online = np.array([p for _, _, p in probs])
     np.testing.assert_allclose(online, offline, atol=1e-6)
-    assert len(beliefs) == n and len(beliefs[0].values) == model.n_states_
+    assert len(beliefs) == n and len(beliefs[0].probabilities) == model.n_states_
     log = learner.output()
-    assert f"{n} steps" in log and "'missing_actions': 0" in log and "'stale_scans': 0" in log, log
+    assert f"{n} steps" in log and "'missing_actions': 0" in log and "'out_of_order': 0" in log, log
 
 
 def test_bad_model_file_stops_the_node_with_a_clear_message(start, tmp_path):
@@ -96,17 +96,29 @@ def test_live_prediction_and_closed_loop_control(start, zz_model):
             return {kv.key: kv.value for kv in msgs[-1].status[0].values} if msgs else {}
 
         probe.wait_for(lambda: status().get("steps") == str(steps), 30, "status with every step")
-        assert float(status()["accuracy_percent"]) > 60.0
+        # the model scores ~96 % on this map offline; a memoryless BN ~65 %: memory must show live
+        assert float(status()["accuracy_percent"]) >= 90.0
         expert.stop()
         learner.stop()
 
-    control = start("controller", "lfo_learner", "learner", {"model_path": str(zz_model), "mode": "control"})
-    sim2 = start("simulator2", "lfo_sim", "simulator", {"map": "8x8-4", "steps": steps, "expert": "lfodbn",
-                                                        "min_subscribers": 1, "step_timeout": 5.0})
-    assert sim2.wait(120) == 0, sim2.output() + control.output()
+    with Probe([C.TOPIC_CMD_VEL, C.TOPIC_PREDICTED_ACTION_PROBS]) as probe:
+        control = start("controller", "lfo_learner", "learner", {"model_path": str(zz_model), "mode": "control",
+                                                                 "control_policy": "argmax"})
+        probe.wait_matched([C.TOPIC_CMD_VEL, C.TOPIC_PREDICTED_ACTION_PROBS])  # the probe hears from step 0
+        sim2 = start("simulator2", "lfo_sim", "simulator", {"map": "8x8-4", "steps": steps, "expert": "lfodbn",
+                                                            "min_subscribers": 1, "step_timeout": 5.0})
+        assert sim2.wait(120) == 0, sim2.output() + control.output()
+        probe.wait_for(lambda: probe.count(C.TOPIC_CMD_VEL) >= steps and
+                       probe.count(C.TOPIC_PREDICTED_ACTION_PROBS) >= steps, 30, "every command")
+        commanded = dict(codecs.decode_action(m) for m in probe.msgs[C.TOPIC_CMD_VEL])
+        chosen = {}
+        for m in probe.msgs[C.TOPIC_PREDICTED_ACTION_PROBS]:
+            stamp, names, probs = codecs.decode_distribution(m)
+            assert m.chosen == int(np.argmax(probs)) and names == list(C.ACTIONS)  # argmax policy
+            chosen[stamp] = m.chosen
+    assert len(commanded) == steps and commanded == chosen  # every step drove the filter's own choice
     out = sim2.output()
     summary = json.loads(out.split("episode 0 done: ")[1].split(" counts")[0])
     counts = json.loads(out.split("episode 0 done: ")[1].split(" counts ")[1].splitlines()[0])
     assert summary["steps"] == steps and counts["timeouts"] == 0
-    assert summary["path_length"] > 20  # it drives: the vacuum moves
     assert control.stop() == 0

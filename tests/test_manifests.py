@@ -62,7 +62,10 @@ DEPS: dict[str, Dep] = {
     "rich": Dep(None, "rich", _NO_KEY),
     "hmmlearn": Dep(None, "hmmlearn", _NO_KEY),
     "foxglove": Dep(None, "foxglove-sdk", _NO_KEY),
+    "llvmlite": Dep(None, "llvmlite", "comes with numba (its JIT); no rosdep key"),
 }
+#: Keys a package declares for what it ships besides modules (its launch files), not for an import.
+LAUNCH_ONLY: dict[str, str] = {"ros2launch": "runs share/<pkg>/launch/*.launch.xml (launch is not installable here)"}
 #: Imported only when present (the code catches the ImportError and carries on or explains).
 OPTIONAL: dict[str, str] = {
     "torch": "the GRU baseline (extras 'gru'; README: pip install torch)",
@@ -149,7 +152,7 @@ def check_package(root: Path, siblings: tuple[str, ...] = PACKAGES) -> list[str]
                 if dep.dist is not None and _dist_name(dep.dist) not in reqs:
                     where_req = "install_requires" if kind == "run" else 'install_requires or extras_require["test"]'
                     problems.append(f"{where}: setup.py lacks {dep.dist!r} in {where_req}")
-    known_keys = {d.key for d in DEPS.values() if d.key} | set(siblings)
+    known_keys = {d.key for d in DEPS.values() if d.key} | set(siblings) | set(LAUNCH_ONLY)
     for key in sorted((exec_deps | test_deps) - known_keys):
         problems.append(f"{name}: package.xml declares {key!r}, a key tests/test_manifests.py does not know")
     return sorted(set(problems))

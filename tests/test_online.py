@@ -5,8 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lfo_learner.data.spec import default_spec
 from lfo_learner.learning.online import OnlineStepper
 from lfo_learner.models.base import Filter
+from lfo_msgs_py.episode import Episode
+
+SPEC = default_spec()
+
+
+def _ep(start: int, end: int, name: str) -> Episode:
+    """An episode of 10-ns steps from ``start`` to ``end`` (the stamps these tests use)."""
+    return Episode(start_stamp_ns=start, steps=(end - start) // 10, step_period=1e-8, id=name)
 
 
 class RecordingFilter(Filter):
@@ -33,8 +42,8 @@ class RecordingFilter(Filter):
 
 def _run(events):
     f = RecordingFilter()
-    s = OnlineStepper(f)
-    s.episode(100, 100 + 10 * 10, "ep")
+    s = OnlineStepper(f, SPEC)
+    s.episode(_ep(100, 100 + 10 * 10, "ep"))
     preds = []
     for ev in events:
         p, _ = s.scan(ev[1], np.array([ev[1]])) if ev[0] == "scan" else s.action(ev[1], ev[2])
@@ -56,7 +65,9 @@ def test_in_order_stream():
 
 
 def test_actions_before_scans_and_scans_before_actions_give_the_same_calls():
-    shuffled = [("act", 100, 1), ("scan", 100), ("scan", 110), ("scan", 120), ("act", 120, 2), ("act", 110, 1)]
+    # topics are not ordered with each other, but each topic is in order (reliable DDS keeps a writer's order;
+    # a message older than its topic's previous one is ignored: see the next test)
+    shuffled = [("act", 100, 1), ("scan", 100), ("scan", 110), ("scan", 120), ("act", 110, 1), ("act", 120, 2)]
     f, s, _ = _run(shuffled)
     assert f.calls == EXPECTED
     assert s.counts["steps"] == 3
@@ -66,12 +77,12 @@ def test_duplicates_and_stale_messages_are_counted_and_ignored():
     events = IN_ORDER[:2] + [("scan", 100), ("act", 100, 3)] + IN_ORDER[2:] + [("scan", 110), ("act", 110, 0)]
     f, s, _ = _run(events)
     assert f.calls == EXPECTED
-    assert s.counts["stale_scans"] == 2 and s.counts["stale_actions"] == 2
+    assert s.counts["out_of_order"] == 4  # two repeated scans, two repeated actions
 
 
 def test_missing_action_is_guessed_and_counted():
     f = RecordingFilter()
-    s = OnlineStepper(f, max_queue=2)
+    s = OnlineStepper(f, SPEC, max_queue=2)
     s.scan(100, np.array([100]))
     s.scan(110, np.array([110]))
     s.scan(120, np.array([120]))  # queue over max: step 100 is closed with its own prediction
@@ -82,13 +93,13 @@ def test_missing_action_is_guessed_and_counted():
 
 def test_new_episode_resets_even_if_announced_late():
     f = RecordingFilter()
-    s = OnlineStepper(f)
-    s.episode(100, 120, "a")
+    s = OnlineStepper(f, SPEC)
+    s.episode(_ep(100, 120, "a"))
     for stamp in (100, 110):
         s.scan(stamp, np.array([stamp]))
         s.action(stamp, 1)
     s.scan(120, np.array([120]))  # past the end of "a", "b" not announced yet: reset anyway
-    s.episode(120, 140, "b")  # announced late: adopted, no second reset
+    s.episode(_ep(120, 140, "b"))  # announced late: adopted, no second reset
     s.action(120, 2)
     s.scan(130, np.array([130]))
     assert [c for c in f.calls if c[0] == "reset"] == [("reset",), ("reset",)]
@@ -97,10 +108,53 @@ def test_new_episode_resets_even_if_announced_late():
 
 def test_first_episode_announced_after_its_first_scan_does_not_reset_twice():
     f = RecordingFilter()
-    s = OnlineStepper(f)
+    s = OnlineStepper(f, SPEC)
     s.scan(100, np.array([100]))
     s.action(100, 1)
-    s.episode(100, 200, "a")  # the latched description arrives after the first scan (other topic)
+    s.episode(_ep(100, 200, "a"))  # the latched description arrives after the first scan (other topic)
     s.scan(110, np.array([110]))
     assert [c for c in f.calls if c[0] == "reset"] == [("reset",)]
     assert s.counts["episodes"] == 1
+
+
+def test_accuracy_is_none_until_a_step_closes_with_a_real_action():
+    s = OnlineStepper(RecordingFilter(), SPEC)
+    assert s.accuracy is None
+    s.scan(100, np.array([100]))
+    assert s.accuracy is None
+    s.action(100, 4)
+    assert s.accuracy == 100.0
+
+
+def test_an_unpaired_scan_is_dropped_without_touching_the_filter():
+    """A scan whose action never comes (a later action shows it cannot): not an update, as offline."""
+    f = RecordingFilter()
+    s = OnlineStepper(f, SPEC)
+    s.scan(100, np.array([100]))
+    s.scan(110, np.array([110]))
+    s.action(110, 2)  # 100's action can no longer come: 100 is dropped, 110 is predicted and closed
+    assert f.calls == [("reset",), ("predict", 100), ("predict", 110), ("update", 2)]
+    assert s.counts["dropped_unpaired_perception"] == 1 and s.counts["steps"] == 1
+
+
+def test_late_join_wait_skips_to_the_next_episode():
+    f = RecordingFilter()
+    s = OnlineStepper(f, SPEC, late_join="wait")
+    s.episode(_ep(100, 140, "a"))  # latched: already under way when the node joined at 120
+    for stamp in (120, 130):
+        s.scan(stamp, np.array([stamp]))
+        s.action(stamp, 1)
+    s.episode(_ep(140, 180, "b"))
+    s.scan(140, np.array([140]))
+    s.action(140, 3)
+    assert f.calls == [("reset",), ("predict", 140), ("update", 3)]
+    assert s.counts["late_join_skipped"] == 2 and s.counts["steps"] == 1
+
+
+def test_late_join_adopt_starts_at_the_first_step_seen():
+    f = RecordingFilter()
+    s = OnlineStepper(f, SPEC)  # adopt
+    s.episode(_ep(100, 140, "a"))
+    s.scan(120, np.array([120]))
+    s.action(120, 1)
+    assert f.calls == [("reset",), ("predict", 120), ("update", 1)] and s.counts["episodes"] == 1

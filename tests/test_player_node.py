@@ -86,3 +86,20 @@ def test_a_damaged_chunk_is_refused_at_start_up_in_one_line(player, tmp_path):
     assert proc.wait(60) == 2
     out = proc.output()
     assert "Traceback" not in out and "damaged span" in out and f"lfo bag recover {damaged}" in out
+
+
+@pytest.mark.parametrize("clock", ["bag", "pace"])
+def test_a_bag_on_sim_time_replays_at_sim_speed(player, clock):
+    """The committed bags are on sim time (the recorder's log_time:=sim): 1000 steps last 100 s, so rate 40 takes
+    2.5 s of wall time, whether paced by the log times (``clock:=bag``) or by the recorded /clock (``pace``)."""
+    with Probe([C.TOPIC_CLOCK]) as probe:
+        proc = player({"rate": 40.0, "clock": clock, "topics": [C.TOPIC_CLOCK], "wait_topics": [C.TOPIC_CLOCK]})
+        probe.wait_for(lambda: probe.count(C.TOPIC_CLOCK) >= 1, 60, "the first /clock")
+        t0 = time.monotonic()
+        assert proc.wait(60) == 0, proc.output()
+        elapsed = time.monotonic() - t0
+        probe.wait_for(lambda: probe.count(C.TOPIC_CLOCK) >= 1000, 10, "the whole clock")
+        clock_ns = [codecs.stamp_to_ns(m.clock) for m in probe.msgs[C.TOPIC_CLOCK]]
+    sim_span = (clock_ns[-1] - clock_ns[0]) / 1e9
+    assert 99.0 <= sim_span <= 100.2, sim_span
+    assert 2.0 <= elapsed <= 6.0, elapsed  # sim span / rate, plus start-up and the final acknowledgements

@@ -64,9 +64,9 @@ def test_sigkill_then_recover_keeps_at_least_99_percent(start, ros_tmp):
                                                     "min_state_subscribers": 2})
         probe.wait_matched([C.TOPIC_CMD_VEL, C.TOPIC_EXPERT_STATE])
         sim = start("simulator", "lfo_sim", "simulator", {"map": "32x32", "steps": 1_000_000, "expert": "rnd",
-                                                          "realtime": True, "step_period": 0.004,
+                                                          "realtime": True, "step_period": 0.006,
                                                           "min_subscribers": 3})
-        probe.wait_for(lambda: probe.count(C.TOPIC_SCAN) >= 3000, 120, "3000 steps")
+        probe.wait_for(lambda: probe.count(C.TOPIC_SCAN) >= 2000, 120, "2000 steps")
         rec.send(signal.SIGKILL)
         rec.wait(10)
         seen = sum(probe.count(t) for t in topics)

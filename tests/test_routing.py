@@ -246,3 +246,59 @@ def test_unstamped_topics_without_counts_still_go_to_the_newest_file(tmp_path):
     stats = session.close()
     with BagReader(Path(stats["files"][1])) as r:
         assert r.topics[C.TOPIC_ROBOT_CMD_VEL].count == 5  # its 4 + the previous episode's late one (no counts)
+
+
+def test_sim_log_time_is_the_newest_clock_and_a_bag_lasts_its_sim_time(tmp_path):
+    """``log_time="sim"``: every message's log time is the newest /clock received before it (0 before the
+    first), as ``ros2 bag record --use-sim-time`` writes; the file's duration is the episode's sim time."""
+    from lfo_learner.bag.info import bag_info
+
+    traces, stream = _session_stream(1, 20)
+    session = RecordingSession(tmp_path, split="episode", log_time="sim")
+    _feed(session, stream)
+    (f,) = [Path(p) for p in session.close()["files"]]
+    clock, expected = 0, []
+    for topic, _typ, data, _recv in stream:
+        if topic == C.TOPIC_CLOCK:
+            clock = max(clock, stamp_from_cdr(data) or 0)
+        expected.append((topic, clock))
+    with BagReader(f) as r:
+        got = [(m.topic, m.log_time_ns) for m in r.messages()]
+        scans = [(m.log_time_ns, stamp_from_cdr(m.data)) for m in r.messages([C.TOPIC_SCAN])]
+    assert sorted(got) == sorted(expected)
+    assert all(log == stamp for log, stamp in scans)  # the clock of a step goes out before its scan
+    first, last = scans[0][1], scans[-1][1]
+    assert bag_info(f)["duration_ns"] == last  # from 0 (before the first /clock) to the last step
+    assert last - first == 19 * 100_000_000
+    (got_trace,) = load_traces(f)
+    assert (got_trace.x == traces[0].x).all()
+
+
+def test_sim_log_time_without_a_recorded_clock_follows_on_clock(tmp_path):
+    session = RecordingSession(tmp_path, split="session", log_time="sim")
+    data = _episode_msg({"id": "e", "start_stamp_ns": 0, "steps": 1, "step_period": 0.1})
+    session.on_clock(5 * NS)
+    session.on_message("/x", "std_msgs/msg/String", None, data, 123, 123)
+    session.on_clock(3 * NS)  # never backwards
+    session.on_message("/x", "std_msgs/msg/String", None, data, 456, 456)
+    (f,) = session.close()["files"]
+    with BagReader(f) as r:
+        assert [m.log_time_ns for m in r.messages()] == [5 * NS, 5 * NS]
+    with pytest.raises(ValueError, match="log_time"):
+        RecordingSession(tmp_path, log_time="wall")
+
+
+def test_tf_messages_are_routed_by_their_first_transform_stamp(tmp_path):
+    from lfo_learner.bag.routing import stamp_from_tf_cdr
+
+    T = TS.types
+    stamp = T["builtin_interfaces/msg/Time"](sec=12, nanosec=345)
+    tf = T["geometry_msgs/msg/TransformStamped"](
+        header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="map"), child_frame_id="base_link",
+        transform=T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=1.0, y=2.0, z=0.0),
+                                                  rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0,
+                                                                                            w=1.0)))
+    data = serialize(T["tf2_msgs/msg/TFMessage"](transforms=[tf]), "tf2_msgs/msg/TFMessage")
+    assert stamp_from_tf_cdr(data) == 12 * NS + 345
+    empty = serialize(T["tf2_msgs/msg/TFMessage"](transforms=[]), "tf2_msgs/msg/TFMessage")
+    assert stamp_from_tf_cdr(empty) is None

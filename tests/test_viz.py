@@ -136,11 +136,11 @@ def test_scan_is_forwarded_as_cdr_with_its_ros2msg_schema_and_decodes(viz, ros_t
     grid = store.deserialize_cdr(client.received[C.TOPIC_MAP][0], "nav_msgs/msg/OccupancyGrid")
     assert grid.header.frame_id == C.FRAME_MAP and grid.info.width == grid.info.height == 8
 
-    # the belief as numbers, decoded from today's DiagnosticStatus form
+    # the belief as numbers, decoded from the contract's lfo_interfaces/Belief
     with Probe() as probe:
         pub = probe.publisher(C.TOPIC_PREDICTED_BELIEF)
         probe.wait_for(lambda: pub.get_subscription_count() >= 1, 30, "viz subscribed to the belief")
-        pub.publish(codecs.encode_distribution("belief", ["c0", "c1", "c2"], [0.25, 0.7, 0.05], 123_000_000_042))
+        pub.publish(codecs.encode_belief([0.25, 0.7, 0.05], 123_000_000_042, ["c0", "c1", "c2"]))
         client.pump_until(lambda: client.count("/lfo/viz/belief") >= 1, 10, "the belief on /lfo/viz/belief")
     belief = json.loads(client.received["/lfo/viz/belief"][0])
     assert belief["probabilities"] == pytest.approx([0.25, 0.7, 0.05])
@@ -220,3 +220,17 @@ def test_shipped_layout_is_the_generated_one_and_draws_the_viz_channels():
     for needle in (C.TOPIC_MAP, C.TOPIC_SCAN, C.TOPIC_DIRT, f"{VIZ_BELIEF}.probabilities[:]",
                    f"{VIZ_ACCURACY}.accuracy_percent", '"ThreeDee"', '"Plot"'):
         assert needle in text, needle
+
+
+def test_viz_in_a_namespace_watches_that_world():
+    """``lfo viz --namespace /robot2``: the node runs in /robot2 (its topics are relative), channels keep root names."""
+    import argparse
+
+    from lfo_learner.commands import viz as viz_cmd
+
+    parser = argparse.ArgumentParser()
+    viz_cmd.register(parser.add_subparsers())
+    args = parser.parse_args(["viz", "--port", "0", "--namespace", "robot2"])
+    argv = viz_cmd.node_args(args)
+    assert argv[argv.index("-r") + 1] == "__ns:=/robot2" and argv.index("-r") > argv.index("--ros-args")
+    assert "-r" not in viz_cmd.node_args(parser.parse_args(["viz"]))

@@ -56,8 +56,10 @@ def test_every_ros_exec_depend_is_an_installed_ros_package(pkg):
     from catkin_pkg.package import parse_package
 
     index = Path(sys.prefix) / "share" / "ament_index" / "resource_index" / "packages"
+    # ros2launch runs the launch files; launch is not installable from PyPI (tests/test_launch_files.py checks
+    # the files statically instead)
     ros_deps = {d.name for d in parse_package(str(REPO / "src" / pkg / "package.xml")).exec_depends
-                if not d.name.startswith("python3-")}
+                if not d.name.startswith("python3-") and d.name != "ros2launch"}
     missing = sorted(d for d in ros_deps if not (index / d).is_file())
     assert not missing, f"{pkg} depends on ROS packages not installed in {sys.prefix}: {missing}"
 

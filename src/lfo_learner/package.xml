@@ -35,6 +35,9 @@
        pinned in requirements.txt (pip). Optional, imported only when present: torch (GRU baseline,
        extras "gru") and threadpoolctl (a scikit-learn dependency). -->
 
+  <exec_depend>lfo_interfaces</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -21,6 +21,8 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>lfo_interfaces</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -1,5 +1,7 @@
 """Build script for the lfo_sim ament_python package (colcon and pip alike)."""
 
+from glob import glob
+
 from setuptools import find_packages, setup
 
 PACKAGE = "lfo_sim"
@@ -13,6 +15,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE + "/launch", sorted(glob("launch/*.launch.xml"))),  # ros2 launch PACKAGE NAME.launch.xml
     ],
     # Python distributions only: the ROS packages (rclpy, the message packages, ...) are exec_depends in
     # package.xml, found by rosdep or coming from the ros-jazzy-* wheels of requirements.txt; naming them here

@@ -40,7 +40,9 @@ def test_definition_is_rosbag2_full_text_and_hash_agrees(type_name):
 
     store = get_typestore(Stores.EMPTY)
     store.register(get_types_from_msg(text, type_name))
-    assert store.hash_rihs01(type_name) == type_hash(type_name) == TS.hash_rihs01(type_name)
+    assert store.hash_rihs01(type_name) == type_hash(type_name)
+    if type_name in TS.fielddefs:  # and, for Jazzy's own types, rosbags' independent store agrees
+        assert type_hash(type_name) == TS.hash_rihs01(type_name)
     assert type_hash(type_name).startswith("RIHS01_")
 
 

@@ -199,6 +199,57 @@ def encode_dirt_markers(cells: Sequence[tuple[int, int]], stamp_ns: int):
     return MarkerArray(markers=[clear, cubes])
 
 
+# --- TF ----------------------------------------------------------------------------------------------------
+def encode_transform(parent: str, child: str, stamp_ns: int, x: float = 0.0, y: float = 0.0, z: float = 0.0,
+                     heading: float = 0.0):
+    """One planar ``geometry_msgs/TransformStamped``: ``child``'s pose in ``parent`` (translation, yaw)."""
+    from geometry_msgs.msg import TransformStamped
+
+    tf = TransformStamped()
+    tf.header.stamp = ns_to_stamp(stamp_ns)
+    tf.header.frame_id = parent
+    tf.child_frame_id = child
+    tf.transform.translation.x = float(x)
+    tf.transform.translation.y = float(y)
+    tf.transform.translation.z = float(z)
+    qz, qw = heading_quaternion(float(heading))
+    tf.transform.rotation.z = qz
+    tf.transform.rotation.w = qw
+    return tf
+
+
+def encode_tf(*transforms: Any):
+    """A ``tf2_msgs/TFMessage`` (``/tf`` or ``/tf_static``) of the given ``TransformStamped`` values."""
+    from tf2_msgs.msg import TFMessage
+
+    return TFMessage(transforms=list(transforms))
+
+
+def encode_grid_tf(x: float, y: float, stamp_ns: int):
+    """The vacuum world's ``/tf`` of one step: ``map -> base_link`` at the vacuum's centre (cells = metres)."""
+    return encode_tf(encode_transform(FRAME_MAP, FRAME_BASE, stamp_ns, x, y))
+
+
+def encode_odom_tf(pose: Sequence[float], stamp_ns: int):
+    """The robot world's ``/tf`` of one odometry tick: ``odom -> base_link`` from the odometry pose."""
+    return encode_tf(encode_transform(FRAME_ODOM, FRAME_BASE, stamp_ns, pose[0], pose[1], heading=pose[2]))
+
+
+def encode_scan_mount_tf(stamp_ns: int, x: float = 0.0, z: float = 0.0):
+    """The robot world's ``/tf_static``: ``base_link -> base_scan`` (where the lidar sits on the robot)."""
+    return encode_tf(encode_transform(FRAME_BASE, FRAME_SCAN, stamp_ns, x, 0.0, z))
+
+
+def decode_tf(msg: Any) -> list[tuple[int, str, str, tuple[float, float, float], float]]:
+    """Every transform of a ``TFMessage``: (stamp_ns, parent, child, (x, y, z), heading)."""
+    out = []
+    for tf in msg.transforms:
+        t, q = tf.transform.translation, tf.transform.rotation
+        out.append((stamp_to_ns(tf.header.stamp), str(tf.header.frame_id), str(tf.child_frame_id),
+                    (float(t.x), float(t.y), float(t.z)), quaternion_heading(float(q.z), float(q.w))))
+    return out
+
+
 # --- the robot world (diffdrive): LaserScan, Twist, Odometry as a real robot's driver sends them ------------
 def encode_laser_scan(ranges: Sequence[float], stamp_ns: int, *, angle_min: float, angle_increment: float,
                       range_min: float, range_max: float, scan_time: float = 0.0):
@@ -282,6 +333,38 @@ def decode_odometry(msg: Any) -> tuple[int, tuple[float, float, float], tuple[fl
 
 
 # --- learner outputs ---------------------------------------------------------------------------------------
+def encode_action_distribution(names: Sequence[str], probs: Sequence[float], chosen: int, stamp_ns: int):
+    """An ``lfo_interfaces/ActionDistribution`` (``/lfo/predicted/action_probs``), stamped like the step's scan."""
+    from lfo_interfaces.msg import ActionDistribution
+
+    names = [str(n) for n in names]
+    if len(names) != len(probs):
+        raise CodecError(f"{len(names)} action names but {len(probs)} probabilities")
+    if not 0 <= int(chosen) < len(names):
+        raise CodecError(f"chosen action {chosen} is not one of 0..{len(names) - 1}")
+    msg = ActionDistribution()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.action_names = names
+    msg.probabilities = [float(p) for p in probs]
+    msg.chosen = int(chosen)
+    msg.chosen_name = names[int(chosen)]
+    return msg
+
+
+def encode_belief(probs: Sequence[float], stamp_ns: int, labels: Sequence[str] | None = None):
+    """An ``lfo_interfaces/Belief`` (``/lfo/predicted/belief``); labels default to ``c0``, ``c1``, ..."""
+    from lfo_interfaces.msg import Belief
+
+    labels = [str(x) for x in labels] if labels is not None else [f"c{i}" for i in range(len(probs))]
+    if len(labels) != len(probs):
+        raise CodecError(f"{len(labels)} labels but {len(probs)} probabilities")
+    msg = Belief()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.probabilities = [float(p) for p in probs]
+    msg.labels = labels
+    return msg
+
+
 def encode_distribution(name: str, labels: Sequence[str], probs: Sequence[float], stamp_ns: int, message: str = ""):
     """A ``diagnostic_msgs/DiagnosticStatus`` whose key/value pairs are label -> probability.
 
@@ -300,7 +383,17 @@ def encode_distribution(name: str, labels: Sequence[str], probs: Sequence[float]
 
 
 def decode_distribution(msg: Any) -> tuple[int, list[str], list[float]]:
-    """(stamp_ns, labels, probabilities) of a distribution encoded by :func:`encode_distribution`."""
+    """(stamp_ns, labels, probabilities) of a learner distribution, in any of its forms.
+
+    ``lfo_interfaces/ActionDistribution`` (labels = action names), ``lfo_interfaces/Belief`` (labels), or the
+    older ``DiagnosticStatus`` of :func:`encode_distribution` (bags recorded before the typed messages).
+    """
+    if hasattr(msg, "probabilities"):
+        try:
+            labels = [str(x) for x in (msg.action_names if hasattr(msg, "action_names") else msg.labels)]
+            return stamp_to_ns(msg.header.stamp), labels, [float(p) for p in msg.probabilities]
+        except (AttributeError, TypeError, ValueError) as exc:
+            raise CodecError(f"not an lfo distribution: {exc}") from None
     try:
         stamp = int(msg.hardware_id)
         labels = [kv.key for kv in msg.values]

@@ -3,6 +3,26 @@
 No rclpy import here: the bag reader and other pure cores need the names and type strings too. QoS is
 given as plain :class:`~lfo_msgs_py.qos.QosSpec` values; :mod:`lfo_msgs_py.qos` holds every conversion of them
 (rclpy profiles, rosbag2's ``offered_qos_profiles``).
+
+Names and namespaces (the one convention every node follows):
+
+* The ``TOPIC_*`` constants are the names **as seen from the root namespace**: what a bag recorded there holds
+  (``/lfo/scan``), what feature specs and ``lfo bag info`` name, what tests and the README use.
+* A node never creates these absolute names. It creates :func:`node_topic` of them, the same name without the
+  leading slash (``lfo/scan``, ``tf``), which ROS resolves in the node's namespace: in the root namespace that
+  is ``/lfo/scan`` again; with ``--ros-args -r __ns:=/robot2`` it is ``/robot2/lfo/scan``. So a second world
+  (simulator, expert, recorder, learner...) runs beside the first on one domain by giving every node of it
+  the same namespace, and nothing else changes.
+* Exception, :data:`ABSOLUTE_TOPICS`: ``/clock`` stays absolute, as ROS's time source requires (one sim
+  clock per domain: two worlds side by side on one domain share ``/clock``, so nodes that need sim time
+  of *their* world belong on separate domains). TF (``tf``, ``tf_static``) is relative like the rest, as
+  Nav2 does for multi-robot setups (``/robot2/tf``): two worlds' ``map -> base_link`` must not mix.
+* Recorders write the names with their own namespace taken off (:func:`root_name`), so a bag recorded in
+  ``/robot2`` looks like one recorded in the root namespace, feature specs match it, and a player in any
+  namespace publishes its topics under that namespace (:func:`node_topic` again).
+
+The learner follows the same rule: it subscribes to ``node_topic(TOPIC_SCAN)`` / ``node_topic(TOPIC_CMD_VEL)``
+and publishes ``node_topic(TOPIC_PREDICTED_*)`` / ``node_topic(TOPIC_LEARNER_STATUS)``.
 """
 
 from __future__ import annotations
@@ -40,6 +60,9 @@ TOPIC_PREDICTED_CMD_VEL = "/lfo/predicted/cmd_vel"
 TOPIC_PREDICTED_ACTION_PROBS = "/lfo/predicted/action_probs"
 TOPIC_PREDICTED_BELIEF = "/lfo/predicted/belief"
 TOPIC_LEARNER_STATUS = "/lfo/learner/status"
+#: TF (REP 105): dynamic transforms every step / odometry tick, static ones latched.
+TOPIC_TF = "/tf"
+TOPIC_TF_STATIC = "/tf_static"
 
 #: Frames.
 FRAME_BASE = "base_link"
@@ -48,8 +71,8 @@ FRAME_MAP = "map"
 # --- the differential-drive robot world (``world:=diffdrive``) ----------------------------------------------
 # Why other names than /lfo/...: the robot world speaks as a real robot does (a TurtleBot3-like driver), so the
 # same learner, recorder and feature spec work on a real robot's bag. Nodes create these with the *relative*
-# names (``scan``, ``cmd_vel``, ``odom``), so a namespace (``-r __ns:=/tb3_0``) moves them all; the absolute
-# names below are what they resolve to in the root namespace (what the recorder and feature specs name).
+# names (``scan``, ``cmd_vel``, ``odom``, = node_topic of the absolute ones), so a namespace (``-r __ns:=/tb3_0``)
+# moves them all; the absolute names below are what they resolve to in the root namespace.
 ROBOT_SCAN = "scan"
 ROBOT_CMD_VEL = "cmd_vel"
 ROBOT_ODOM = "odom"
@@ -73,6 +96,11 @@ QOS_LATCHED = QosSpec(durability="transient_local", depth=10)
 QOS_EPISODE = QosSpec(durability="transient_local", depth=100)
 #: Visual / monitoring data.
 QOS_MONITOR = QosSpec(depth=10)
+#: Dynamic TF: a stream like the others (a recorder or viewer must not lose a step's transform).
+QOS_TF = QosSpec(depth=10000)
+#: Static TF, as tf2_ros's StaticTransformBroadcaster offers it: transient local, depth 1 would lose all but
+#: the last message, so a little deeper (each episode re-sends its static frames).
+QOS_TF_STATIC = QosSpec(durability="transient_local", depth=10)
 
 
 @dataclass(frozen=True)
@@ -99,17 +127,21 @@ TOPICS: dict[str, Topic] = {
         Topic(TOPIC_PREDICTED_CMD_VEL, "geometry_msgs/msg/TwistStamped", QOS_STREAM, "learner's predicted action"),
         Topic(
             TOPIC_PREDICTED_ACTION_PROBS,
-            "diagnostic_msgs/msg/DiagnosticStatus",
+            "lfo_interfaces/msg/ActionDistribution",
             QOS_STREAM,
-            "learner's predicted action distribution (key = action name, value = probability)",
+            "learner's predicted action distribution p(Y_t | x_t, past), and the chosen action",
         ),
         Topic(
             TOPIC_PREDICTED_BELIEF,
-            "diagnostic_msgs/msg/DiagnosticStatus",
+            "lfo_interfaces/msg/Belief",
             QOS_STREAM,
-            "learner's belief over the hidden state C_t (key = c0, c1, ..., value = probability)",
+            "learner's belief over the hidden state C_t (labels c0, c1, ...)",
         ),
         Topic(TOPIC_LEARNER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", QOS_MONITOR, "learner status"),
+        Topic(TOPIC_TF, "tf2_msgs/msg/TFMessage", QOS_TF,
+              "dynamic transforms: grid map -> base_link each step; robot odom -> base_link per odometry tick"),
+        Topic(TOPIC_TF_STATIC, "tf2_msgs/msg/TFMessage", QOS_TF_STATIC,
+              "static transforms (robot base_link -> base_scan), re-sent at each episode start"),
         Topic(TOPIC_ROBOT_SCAN, "sensor_msgs/msg/LaserScan", QOS_STREAM,
               "robot world: 360-beam lidar scan (5 Hz, frame base_scan, stamp = acquisition time)"),
         Topic(TOPIC_ROBOT_CMD_VEL, "geometry_msgs/msg/Twist", QOS_STREAM,
@@ -129,6 +161,8 @@ RECORDED_TOPICS: tuple[str, ...] = (
     TOPIC_DIRT,
     TOPIC_EPISODE,
     TOPIC_EXPERT_STATE,
+    TOPIC_TF,
+    TOPIC_TF_STATIC,
 )
 
 
@@ -140,7 +174,51 @@ ROBOT_RECORDED_TOPICS: tuple[str, ...] = (
     TOPIC_ROBOT_ODOM,
     TOPIC_EPISODE,
     TOPIC_EXPERT_STATE,
+    TOPIC_TF,
+    TOPIC_TF_STATIC,
 )
+
+#: The learner's outputs: what predict and control runs record too (the learned belief, inspectable offline).
+PREDICTED_TOPICS: tuple[str, ...] = (
+    TOPIC_PREDICTED_CMD_VEL,
+    TOPIC_PREDICTED_ACTION_PROBS,
+    TOPIC_PREDICTED_BELIEF,
+)
+
+#: Names that stay absolute in every namespace (ROS's time source subscribes to ``/clock`` itself).
+ABSOLUTE_TOPICS: frozenset[str] = frozenset({TOPIC_CLOCK})
+
+
+def node_topic(name: str) -> str:
+    """The name a node creates for a topic: relative (resolved in the node's namespace), ``/clock`` absolute.
+
+    ``/lfo/scan`` -> ``lfo/scan``; ``/tf`` -> ``tf``; ``/clock`` -> ``/clock``; a name already relative (or
+    private, ``~/x``) is returned as it is. Works for any name, not only contract ones (a bag's topics).
+    """
+    if name in ABSOLUTE_TOPICS or not name.startswith("/"):
+        return name
+    return name.lstrip("/") or name
+
+
+def resolve(name: str, namespace: str = "/") -> str:
+    """The absolute name :func:`node_topic` of ``name`` resolves to in ``namespace`` (pure: no rclpy needed)."""
+    rel = node_topic(name)
+    if rel.startswith("/"):
+        return rel
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    return f"{ns}/{rel}"
+
+
+def root_name(resolved: str, namespace: str = "/") -> str:
+    """The inverse of :func:`resolve`: a resolved name with ``namespace`` taken off (what a recorder writes).
+
+    ``root_name("/robot2/lfo/scan", "/robot2") == "/lfo/scan"``; a name outside the namespace (``/clock``, another
+    world's topic seen with ``all_topics``) is returned unchanged.
+    """
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    if ns and resolved.startswith(ns + "/"):
+        return resolved[len(ns):]
+    return resolved
 
 
 def recorded_topics(world: str) -> tuple[str, ...]:

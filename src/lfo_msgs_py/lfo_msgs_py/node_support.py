@@ -24,6 +24,14 @@ class ParameterError(ValueError):
     """A parameter value that cannot be used (out of range, unknown name...). The node exits with code 2."""
 
 
+class NodeFailure(RuntimeError):
+    """A failure the node understands (another world on its topics, foreign stamps...): one line, exit code 1.
+
+    Why not a plain exception: :func:`run_node` prints a traceback for the unexpected; a refusal the node
+    decided on deserves the sentence that explains it, and nothing else.
+    """
+
+
 class StopFlag:
     """Set by SIGINT/SIGTERM (or by code); loops poll :meth:`is_set` and :meth:`wait`."""
 
@@ -144,6 +152,61 @@ def print_help(executable: str, summary: str, params: Sequence[Param]) -> None:
         print(f"  {p.name:<18} default {p.default!r}{extra}\n      {p.description}")
 
 
+def contract_publisher(node: Any, topic: str, qos: Any = None) -> Any:
+    """A publisher of contract topic ``topic``: its type, its QoS, and its name made relative (the namespace
+    applies; :func:`lfo_msgs_py.contract.node_topic`)."""
+    from lfo_msgs_py import contract as C
+    from lfo_msgs_py.message_types import load_message_type
+    from lfo_msgs_py.qos import qos_profile
+
+    spec = C.topic(topic)
+    return node.create_publisher(load_message_type(spec.type), C.node_topic(topic), qos or qos_profile(spec.qos))
+
+
+def contract_subscription(node: Any, topic: str, callback: Any, qos: Any = None, raw: bool = False) -> Any:
+    """A subscription to contract topic ``topic`` (its type and QoS, relative name), like :func:`contract_publisher`."""
+    from lfo_msgs_py import contract as C
+    from lfo_msgs_py.message_types import load_message_type
+    from lfo_msgs_py.qos import qos_profile
+
+    spec = C.topic(topic)
+    return node.create_subscription(load_message_type(spec.type), C.node_topic(topic), callback,
+                                    qos or qos_profile(spec.qos), raw=raw)
+
+
+def wall_timer(node: Any, period: float, callback: Any) -> Any:
+    """A timer on the steady (wall) clock, whatever ``use_sim_time`` says.
+
+    Why: rclpy timers run on the node's clock, which is ``/clock`` under ``use_sim_time:=true``. Housekeeping
+    (graph polls, chunk flushes, retries) must go on when sim time stands still, e.g. before the simulator starts.
+    """
+    from rclpy.clock import Clock, ClockType
+
+    return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+def uses_sim_time(node: Any) -> bool:
+    """The ``use_sim_time`` parameter rclpy declares on every node (True: the node's clock follows /clock)."""
+    return bool(node.get_parameter("use_sim_time").value) if node.has_parameter("use_sim_time") else False
+
+
+def now_ns(node: Any) -> int:
+    """The node's clock (``/clock`` under ``use_sim_time``, else system time) in ns: stamps for status messages."""
+    return int(node.get_clock().now().nanoseconds)
+
+
+def describe_endpoints(infos: Sequence[Any]) -> str:
+    """``/ns/node`` names of graph endpoints (``get_publishers_info_by_topic``), for a one-line error."""
+    names = []
+    for i in infos:
+        if "_UNKNOWN_" in i.node_name:  # discovered endpoint whose node is not named yet
+            names.append("a node not yet discovered")
+            continue
+        ns = i.node_namespace.rstrip("/")
+        names.append(f"{ns}/{i.node_name}")
+    return ", ".join(sorted(names)) or "an unknown node"
+
+
 def spin_until_stopped(node: Any, stop: StopFlag, period: float = 0.1) -> None:
     """Spin ``node`` until SIGINT/SIGTERM (our :class:`StopFlag`, polled every ``period`` s)."""
     from rclpy.executors import SingleThreadedExecutor
@@ -208,6 +271,9 @@ def run_node(executable: str, summary: str, params: Sequence[Param], args: Seque
     except ParameterError as exc:
         print(f"{executable}: {exc}", file=sys.stderr)
         code = EXIT_BAD_INPUT
+    except NodeFailure as exc:
+        print(f"{executable}: {exc}", file=sys.stderr)
+        code = EXIT_ERROR
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK
     except Exception:  # report, but still run the cleanup (a recorder must finish its file)

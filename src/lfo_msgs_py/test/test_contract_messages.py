@@ -67,9 +67,49 @@ def test_scan_round_trips_and_checks_the_beam_count():
 
 
 def test_distribution_round_trips_through_diagnostic_status():
+    """The older form (bags recorded before the typed messages) still decodes."""
     msg = codecs.encode_distribution("action_probs", ACTIONS, [0.1, 0.2, 0.3, 0.4, 0.0], 42, message="right")
-    assert type(msg) is _message_class(TOPICS["/lfo/predicted/action_probs"].type)
+    assert type(msg) is _message_class("diagnostic_msgs/msg/DiagnosticStatus")
     assert codecs.decode_distribution(msg) == (42, list(ACTIONS), [0.1, 0.2, 0.3, 0.4, 0.0])
     msg.hardware_id = "not a stamp"
     with pytest.raises(codecs.CodecError):
         codecs.decode_distribution(msg)
+
+
+def test_tf_encoders_round_trip():
+    (tf,) = codecs.decode_tf(codecs.encode_grid_tf(2.5, 3.5, 7))
+    assert tf == (7, "map", "base_link", (2.5, 3.5, 0.0), 0.0)
+    ((stamp, parent, child, (x, y, _z), heading),) = codecs.decode_tf(codecs.encode_odom_tf((1.0, -2.0, 0.75), 9))
+    assert (stamp, parent, child, x, y) == (9, "odom", "base_link", 1.0, -2.0)
+    assert math.isclose(heading, 0.75)
+    ((_s, parent, child, (x, y, z), _h),) = codecs.decode_tf(codecs.encode_scan_mount_tf(0, 0.0, 0.17))
+    assert (parent, child, x, y, z) == ("base_link", "base_scan", 0.0, 0.0, 0.17)
+    assert type(codecs.encode_tf()).__name__ == "TFMessage"
+
+
+def test_typed_distributions_round_trip_and_refuse_mismatches():
+    msg = codecs.encode_action_distribution(ACTIONS, [0.1, 0.2, 0.3, 0.4, 0.0], 3, 42)
+    assert type(msg) is _message_class(TOPICS["/lfo/predicted/action_probs"].type)
+    assert (msg.chosen, msg.chosen_name) == (3, "right")
+    assert codecs.decode_distribution(msg) == (42, list(ACTIONS), [0.1, 0.2, 0.3, 0.4, 0.0])
+    belief = codecs.encode_belief([0.25, 0.75], 5)
+    assert type(belief) is _message_class(TOPICS["/lfo/predicted/belief"].type)
+    assert codecs.decode_distribution(belief) == (5, ["c0", "c1"], [0.25, 0.75])
+    with pytest.raises(codecs.CodecError):
+        codecs.encode_action_distribution(ACTIONS, [1.0], 0, 0)
+    with pytest.raises(codecs.CodecError):
+        codecs.encode_action_distribution(ACTIONS, [0.2] * 5, 5, 0)
+
+
+def test_names_are_relative_but_clock_and_resolve_in_a_namespace():
+    from lfo_msgs_py import contract as C
+
+    assert C.node_topic(C.TOPIC_SCAN) == "lfo/scan" and C.node_topic(C.TOPIC_TF) == "tf"
+    assert C.node_topic(C.TOPIC_CLOCK) == "/clock" and C.node_topic("scan") == "scan"
+    assert C.resolve(C.TOPIC_SCAN) == "/lfo/scan" and C.resolve(C.TOPIC_SCAN, "/robot2") == "/robot2/lfo/scan"
+    assert C.resolve(C.TOPIC_CLOCK, "/robot2") == "/clock"
+    for name in C.TOPICS:
+        assert C.root_name(C.resolve(name, "/a/b"), "/a/b") == name
+    assert C.root_name("/other/lfo/scan", "/robot2") == "/other/lfo/scan"
+    assert C.topic(C.TOPIC_TF).type == "tf2_msgs/msg/TFMessage"
+    assert {C.TOPIC_TF, C.TOPIC_TF_STATIC} <= set(C.recorded_topics("grid")) & set(C.recorded_topics("diffdrive"))

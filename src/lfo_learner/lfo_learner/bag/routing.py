@@ -26,12 +26,23 @@ counts received and written messages per topic so the node can log "nothing lost
 
 Latched (transient_local) topics, e.g. /lfo/map and /lfo/dirt, are re-written at the start of every new
 file so each file stands alone; every episode file starts with its own /lfo/episode message.
+
+``tf2_msgs/TFMessage`` (/tf, /tf_static) has no header of its own: it is routed by the stamp of its first
+transform (a sequence length, then that transform's header), so a step's TF lands in its step's file.
+
+Log times (``log_time``): ``receive`` writes each message's receive time (wall clock). ``sim`` writes the newest
+``/clock`` received so far, as ``ros2 bag record --use-sim-time`` does, so a bag's duration is its sim duration
+(a 1000-step episode at 0.1 s per step lasts 100 s) and ``ros2 bag play`` replays it at sim speed. Before the
+first ``/clock`` the log time is 0 (rosbag2 does the same: its clock has no time yet). The clock comes from
+the recorded ``/clock`` messages or, when /clock is not recorded, from :meth:`RecordingSession.on_clock`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
+import string
 import struct
 import threading
 import time
@@ -46,9 +57,12 @@ from lfo_learner.bag.errors import BagFormatError
 from lfo_learner.bag.msgdefs import has_leading_stamp
 from lfo_learner.bag.reader import decode_string_cdr
 from lfo_learner.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
-from lfo_msgs_py.contract import TOPIC_EPISODE, TOPIC_EXPERT_STATE, TOPICS
+from lfo_msgs_py.contract import TOPIC_CLOCK, TOPIC_EPISODE, TOPIC_EXPERT_STATE, TOPICS
 from lfo_msgs_py.episode import NS, Episode, EpisodeError
 
+#: What a file name pattern may name: the episode's fields, the robot world's extra ones, and the session's.
+PATTERN_FIELDS = frozenset({f.name for f in dataclasses.fields(Episode)} - {"extra", "map_text"}) | {
+    "world", "room", "demonstrator", "session", "start", "n"}
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
 
@@ -75,6 +89,21 @@ def stamp_from_cdr(data: bytes | memoryview) -> int | None:
         return None
     ns = sec * NS + nsec
     return ns or None
+
+
+def stamp_from_tf_cdr(data: bytes | memoryview) -> int | None:
+    """The stamp of the first transform of a CDR ``tf2_msgs/TFMessage``; None if it has none."""
+    if len(data) < 16 or data[0] != 0:
+        return None
+    fmt = "<IiI" if data[1] & 1 else ">IiI"
+    n, sec, nsec = struct.unpack_from(fmt, data, 4)
+    if n == 0 or sec < 0 or nsec >= NS:
+        return None
+    return sec * NS + nsec or None
+
+
+#: Types routed by a stamp that is not their first field.
+_STAMP_READERS = {"tf2_msgs/msg/TFMessage": stamp_from_tf_cdr}
 
 
 def _counts(value: Any) -> dict[str, int]:
@@ -164,14 +193,23 @@ class RecordingSession:
         expert_state_topic: str = TOPIC_EXPERT_STATE,
         latched_topics: set[str] | None = None,
         fsync: bool = False,
+        log_time: str = "receive",
+        clock_topic: str = TOPIC_CLOCK,
     ) -> None:
         if split not in ("episode", "session"):
             raise ValueError(f"split must be 'episode' or 'session', not {split!r}")
+        if log_time not in ("receive", "sim"):
+            raise ValueError(f"log_time must be 'receive' or 'sim', not {log_time!r}")
         for pat in (name_pattern, session_pattern):
             try:
                 pat.format_map(_Fields())
+                fields = {f.split(".")[0].split("[")[0] for _, f, _, _ in string.Formatter().parse(pat) if f}
             except (ValueError, IndexError, AttributeError) as exc:
                 raise ValueError(f"bad file name pattern {pat!r}: {exc}") from None
+            unknown = sorted(fields - PATTERN_FIELDS)
+            if unknown:
+                raise ValueError(f"file name pattern {pat!r} names {', '.join(unknown)}, not an episode field "
+                                 f"(fields: {', '.join(sorted(PATTERN_FIELDS))})")
         if max_open_files < 1 or max_pending < 1:
             raise ValueError("max_open_files and max_pending must be >= 1")
         self.output_dir = Path(output_dir)
@@ -184,7 +222,12 @@ class RecordingSession:
         self.episode_topic = episode_topic
         self.expert_state_topic = expert_state_topic
         self._latched_override = set(latched_topics) if latched_topics is not None else None
-        self._writer_kw = {"chunk_size": chunk_size, "compression": compression, "fsync": fsync}
+        self.log_time = log_time
+        self.clock_topic = clock_topic
+        self._sim_ns = 0  # newest /clock seen (log time under log_time="sim")
+        self._writer_kw: dict[str, Any] = {"chunk_size": chunk_size, "compression": compression, "fsync": fsync}
+        if log_time == "sim":  # sim time may run 100x wall time: the node's wall-clock flush bounds the loss
+            self._writer_kw["flush_interval_ns"] = None
         self._date = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         self._lock = threading.Lock()
         self._episodes: list[_Episode] = []  # sorted by start
@@ -221,7 +264,10 @@ class RecordingSession:
                 raise RuntimeError("recording session is closed")
             s = self._stats
             s.received[topic] = s.received.get(topic, 0) + 1
-            msg = _Msg(topic, type, qos, bytes(data), int(receive_ns), int(source_ns or receive_ns), None)
+            if topic == self.clock_topic:
+                self._advance_clock(stamp_from_cdr(data))
+            log_ns = self._sim_ns if self.log_time == "sim" else int(receive_ns)
+            msg = _Msg(topic, type, qos, bytes(data), log_ns, int(source_ns or receive_ns), None)
             if self._is_latched(topic, qos):
                 self._last_latched[topic] = msg
             if topic == self.episode_topic:
@@ -235,6 +281,16 @@ class RecordingSession:
                 msg.ordinal = self._unstamped_seen.get(topic, 0)
                 self._unstamped_seen[topic] = msg.ordinal + 1
             self._route(msg)
+
+    def on_clock(self, stamp_ns: int) -> None:
+        """The sim time now, for ``log_time="sim"`` when /clock is not recorded (the node subscribes for it)."""
+        with self._lock:
+            self._advance_clock(stamp_ns)
+
+    def _advance_clock(self, stamp_ns: int | None) -> None:
+        # Never backwards: log times of one file stay ordered even if an old /clock arrives late.
+        if stamp_ns is not None and stamp_ns > self._sim_ns:
+            self._sim_ns = int(stamp_ns)
 
     def flush(self) -> None:
         """Hand the open chunks of every open file to the OS (call from a timer, e.g. once a second)."""
@@ -313,6 +369,9 @@ class RecordingSession:
                 return int(v) if v else None
             except (BagFormatError, ValueError, TypeError, AttributeError):
                 return None
+        reader = _STAMP_READERS.get(msg.type)
+        if reader is not None:
+            return reader(msg.data)
         kind = self._stamp_kind.get(msg.type)
         if kind is None:
             kind = self._stamp_kind[msg.type] = has_leading_stamp(msg.type)

@@ -6,7 +6,8 @@ What a file holds, and why:
   :mod:`lfo_learner.bag.msgdefs`); one channel per topic (``cdr``) whose metadata carries
   ``offered_qos_profiles`` (rosbag2's YAML list, version-9 string enums) and ``topic_type_hash`` (RIHS01),
   so ``ros2 bag play`` can re-offer the right QoS and check types;
-* messages with ``log_time`` = receive time and ``publish_time`` = source time, like rosbag2;
+* messages with ``log_time`` = receive time (wall clock, or sim time from /clock when the recorder runs with
+  ``log_time:=sim``, as ``ros2 bag record --use-sim-time``) and ``publish_time`` = source time, like rosbag2;
 * zstd-compressed chunks (never whole-file compression, which would make a crashed file unreadable),
   message indexes, chunk indexes, statistics and summary offsets written on :meth:`BagWriter.close`;
 * a metadata record ``rosbag2`` with ``serialized_metadata`` = the YAML rosbag2 writes there, and one
@@ -14,8 +15,10 @@ What a file holds, and why:
 
 Crash safety: every completed chunk goes straight to the OS (the stream below has no user-space buffer),
 chunks are small (:data:`DEFAULT_CHUNK_SIZE`) and also closed after :data:`DEFAULT_FLUSH_INTERVAL_NS` of
-log time, so a SIGKILL loses at most the open chunk; :func:`lfo_learner.bag.recover.recover` rebuilds
-the summary. Not thread-safe: call it from one thread (the recorder's executor).
+log time (with sim log times the recorder passes ``flush_interval_ns=None`` and flushes on its own wall-clock
+timer instead: sim time may run a hundred times faster), so a SIGKILL loses at most the open chunk;
+:func:`lfo_learner.bag.recover.recover` rebuilds the summary. Not thread-safe: call it from one thread (the
+recorder's executor).
 """
 
 from __future__ import annotations
@@ -240,7 +243,7 @@ class BagWriter:
         *,
         sequence: int = 0,
     ) -> None:
-        """Append one serialized (CDR) message; ``log_time`` = receive time, ``publish_time`` = source time."""
+        """Append one serialized (CDR) message; ``log_time`` = receive (or sim) time, ``publish_time`` = source time."""
         self._check_open()
         t = self._topics.get(topic)
         if t is None:

@@ -64,7 +64,7 @@ def cmd_info(args: argparse.Namespace) -> int:
             if isinstance(exc, TruncatedBagError):
                 _err(str(exc))
             else:
-                hint = f"\n  if it is a recording, try: {recover_cmd}" if recover_cmd else ""
+                hint = f" (if it is a recording, repair it with: {recover_cmd})" if recover_cmd else ""
                 _err(f"{path} is damaged or not a ROS 2 bag: {exc}{hint}")
             results.append({"path": path, "error": str(exc), **({"recover": recover_cmd} if recover_cmd else {})})
             code = EXIT_BAD_INPUT

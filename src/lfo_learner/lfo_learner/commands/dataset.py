@@ -8,7 +8,9 @@ one bag per episode, ``<expert>-<map>-<seed>.mcap``, into ``bags/``.
 ``--seconds`` of sim time per room, 120 s by default: at least 5 turn onsets of ``alternating``, 20 corners of
 ``wall_follower`` and 5 waypoint visits of ``patrol`` in every built-in room), into ``bags/diffdrive/``.
 
-The same seeds give the same steps (perceptions, actions, expert states); only receive times differ.
+The same seeds give the same steps (perceptions, actions, expert states). Log times come from the recorded
+/clock (the recorder's ``log_time:=sim``), so a bag lasts its sim time (1000 steps: 100 s); only publish
+times (wall clock) differ between two recordings.
 """
 
 from __future__ import annotations

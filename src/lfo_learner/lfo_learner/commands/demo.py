@@ -8,6 +8,11 @@
 
 Leaves the bags, the model and the plots in ``--out`` (default ``runs/demo``), and no processes or Fast DDS
 shared-memory segments behind.
+
+``--world diffdrive`` runs the same job on the differential-drive robot world: demonstrations in four rooms
+(``--seconds`` of sim time each), LfODBN on the shipped TurtleBot3 feature spec (360-beam scan sectors,
+unstamped Twist commands aligned in time), live prediction in the held-out room, then the learned model
+drives the robot there; bumps, distance and waypoints next to the demonstrator's own run.
 """
 
 from __future__ import annotations
@@ -24,8 +29,13 @@ from pathlib import Path
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the main job end to end (real ROS 2 processes)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--expert", default="zz", help="expert to learn from: rnd, str, zz, seq, exp (default zz)")
-    p.add_argument("--test-map", default="8x8-4", help="held-out map (default 8x8-4); the other six train")
+    p.add_argument("--world", default="grid", choices=("grid", "diffdrive"),
+                   help="grid: the paper's vacuum world (default); diffdrive: the differential-drive robot")
+    p.add_argument("--expert", default=None, help="expert to learn from: rnd, str, zz, seq, exp (grid, default zz); "
+                   "alternating, wall_follower, patrol, reactive (diffdrive, default alternating)")
+    p.add_argument("--test-map", default=None, help="held-out map (grid, default 8x8-4; the other six train) or "
+                   "room (diffdrive, default lwall-6x6; the others train)")
+    p.add_argument("--seconds", type=float, default=120.0, help="diffdrive: sim seconds per episode (default 120)")
     p.add_argument("--steps", type=int, default=1000, help="steps per demonstration and per test run")
     p.add_argument("--control-steps", type=int, default=1000, help="steps of the closed-loop run")
     p.add_argument("--seed", type=int, default=0)
@@ -42,11 +52,14 @@ def run(args: argparse.Namespace) -> int:
     from lfo_learner.tools.processes import ros_env, shm_orphans, shm_segments
     from lfo_learner.tools.sessions import builtin_maps, run_session
 
+    if args.world == "diffdrive":
+        return _run_robot(args)
     maps = builtin_maps()
+    args.test_map = args.test_map or "8x8-4"
     if args.test_map not in maps:
         print(f"lfo demo: --test-map must be one of {', '.join(maps)}", file=sys.stderr)
         return 2
-    expert = args.expert.lower()
+    expert = (args.expert or "zz").lower()
     out = Path(args.out)
     for sub in ("bags", "logs"):
         shutil.rmtree(out / sub, ignore_errors=True)
@@ -129,7 +142,8 @@ def run(args: argparse.Namespace) -> int:
             a, b = f"{a}/{exp_run['dirt_total']}", f"{b}/{ctl_run['dirt_total']}"
         print(f"{label:<22}{str(a if a is not None else '-'):>14}{str(b if b is not None else '-'):>16}")
     summary = {"expert": expert, "test_map": args.test_map, "live_accuracy": live["accuracy"],
-               "offline_accuracy": offline.accuracy, "oracle_accuracy": oracle.accuracy,
+               "live_steps": live["steps"], "offline_accuracy": offline.accuracy, "offline_steps": offline.steps,
+               "oracle_accuracy": oracle.accuracy,
                "expert_run": exp_run, "control_run": ctl_run, "model": str(model_path),
                "seconds": round(time.monotonic() - t_start, 1)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -139,6 +153,107 @@ def run(args: argparse.Namespace) -> int:
          f"{'plot ' + str(plot) + ', ' if plot else ''}summary {out / 'summary.json'}; "
          f"{'no' if not left else len(left)} shared-memory segment(s) left")
     return 0
+
+
+def _run_robot(args: argparse.Namespace) -> int:
+    """The main job on the differential-drive robot world (see the module docstring)."""
+    import numpy as np
+
+    from lfo_learner.data.dataset import load_traces
+    from lfo_learner.data.spec import FeatureSpec
+    from lfo_learner.learning.metrics import change_point_accuracy, filter_trace
+    from lfo_learner.learning.training import train_from_bags
+    from lfo_learner.models.base import evaluate
+    from lfo_learner.models.registry import make_model
+    from lfo_learner.tools.processes import ros_env, shm_orphans, shm_segments
+    from lfo_learner.tools.progress import progress_bar
+    from lfo_learner.tools.sessions import builtin_maps, run_session
+
+    rooms = builtin_maps("diffdrive")
+    test = args.test_map or "lwall-6x6"
+    if test not in rooms:
+        print(f"lfo demo: --test-map must be one of the rooms {', '.join(rooms)}", file=sys.stderr)
+        return 2
+    expert = (args.expert or "alternating").lower()
+    train_rooms = [r for r in rooms if r != test][:4]
+    out = Path(args.out)
+    for sub in ("bags", "logs"):
+        shutil.rmtree(out / sub, ignore_errors=True)
+    out.mkdir(parents=True, exist_ok=True)
+    domain = args.domain_id if args.domain_id is not None else random.SystemRandom().randint(100, 232)
+    env = ros_env(domain_id=domain, log_dir=out / "logs" / "roslog")
+    shm_before = shm_segments()
+    t_start = time.monotonic()
+    spec = FeatureSpec.load("turtlebot3")
+    session = {"env": env, "log_dir": out / "logs", "steps": 0, "seed": args.seed, "world": "diffdrive",
+               "seconds": args.seconds}
+    _say(f"ROS_DOMAIN_ID={domain}; robot world, demonstrator {expert}; training rooms {', '.join(train_rooms)}; "
+         f"held-out room {test}; {args.seconds:g} s each; output in {out}/")
+    t0 = time.monotonic()
+    rec = run_session(**session, maps=train_rooms, expert=expert, record_dir=out / "bags" / "train", tag="record")
+    if not rec.ok or len(rec.files) != len(train_rooms):
+        return _fail("recording", rec, out)
+    _say(f"1/4 recorded {len(rec.files)} demonstrations in {time.monotonic() - t0:.1f} s -> {out / 'bags' / 'train'}/")
+    t0 = time.monotonic()
+    model_path = out / "model.npz"
+    with progress_bar("train LfODBN") as bar:
+        model, meta = train_from_bags(rec.files, model_path, kind="lfodbn", spec=spec, progress=bar)
+    _say(f"2/4 trained LfODBN (|C| = {getattr(model, 'n_states_', '?')}) on {meta['steps']} steps of the "
+         f"TurtleBot3 spec in {time.monotonic() - t0:.1f} s -> {model_path}")
+    t0 = time.monotonic()
+    learner = {"model_path": str(model_path), "mode": "predict", "use_sim_time": True}
+    pred = run_session(**session, maps=[test], expert=expert, record_dir=out / "bags" / "test", tag="predict",
+                       learner=learner)
+    if not pred.ok or not pred.files:
+        return _fail("prediction run", pred, out)
+    live = _learner_summary(pred.logs.get("learner"))
+    traces = load_traces(pred.files, spec, lenient=True)
+    offline = evaluate(model, traces)
+    oracle = evaluate(make_model("oracle"), traces) if all(t.oracle_probs is not None for t in traces) else None
+    pred_y = [np.argmax(filter_trace(model, t).probs, axis=1) for t in traces]
+    cp_acc, cp_n = change_point_accuracy(pred_y, [t.y for t in traces])
+    cp_oracle = (change_point_accuracy([np.argmax(t.oracle_probs, axis=1) for t in traces], [t.y for t in traces])[0]
+                 if oracle is not None else None)
+    _say(f"3/4 predicted {expert} in the held-out room {test}: live accuracy {live.get('accuracy', '?')} over "
+         f"{live.get('steps', '?')} steps; lfo eval of the recorded bag {offline.accuracy:.1f}% "
+         f"(Oracle {oracle.accuracy if oracle else float('nan'):.1f}%), on the {cp_n} turn/change points "
+         f"{cp_acc:.1f}% (Oracle {cp_oracle if cp_oracle is not None else float('nan'):.1f}%) "
+         f"({time.monotonic() - t0:.1f} s)")
+    t0 = time.monotonic()
+    ctl = run_session(**session, maps=[test], expert=None, label="lfodbn", tag="control",
+                      learner={"model_path": str(model_path), "mode": "control", "seed": args.seed,
+                               "use_sim_time": True})
+    if not ctl.ok or not ctl.episodes:
+        return _fail("closed-loop run", ctl, out)
+    exp_run, ctl_run = pred.episodes[0], ctl.episodes[0]
+    _say(f"4/4 closed loop in {test}: the learned model drove for {ctl_run.get('ticks', 0) / 20:.0f} s of sim time "
+         f"({time.monotonic() - t0:.1f} s)")
+    print(f"\n{'':22}{'expert ' + expert:>20}{'learned LfODBN':>16}")
+    for key, label in (("bumps", "bumps"), ("distance_m", "distance (m)"), ("timeouts", "missed commands")):
+        print(f"{label:<22}{str(exp_run.get(key, '-')):>20}{str(ctl_run.get(key, '-')):>16}")
+    summary = {"world": "diffdrive", "expert": expert, "test_map": test, "live": live,
+               "offline_accuracy": offline.accuracy, "offline_steps": offline.steps,
+               "oracle_accuracy": oracle.accuracy if oracle else None, "change_point_accuracy": cp_acc,
+               "change_point_oracle": cp_oracle, "change_points": cp_n, "expert_run": exp_run, "control_run": ctl_run,
+               "model": str(model_path), "seconds": round(time.monotonic() - t_start, 1)}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    left = shm_orphans(shm_before)
+    print()
+    _say(f"done in {summary['seconds']} s: bags in {out / 'bags'}/, model {model_path}, summary "
+         f"{out / 'summary.json'}; {'no' if not left else len(left)} shared-memory segment(s) left")
+    return 0
+
+
+def _learner_summary(log: Path | None) -> dict:
+    """Steps and accuracy the learner node reported when it stopped (its last log line says them)."""
+    import re
+
+    text = log.read_text(errors="replace") if log is not None and log.exists() else ""
+    m = re.findall(r"stopping \([^)]*\): (\d+) steps, (?:accuracy ([0-9.]+)%|no steps yet)", text)
+    if not m:
+        return {}
+    steps, acc = m[-1]
+    return {"steps": int(steps), "accuracy": f"{float(acc):.1f}%" if acc else "no steps yet"}
 
 
 def _fail(what: str, res, out: Path) -> int:

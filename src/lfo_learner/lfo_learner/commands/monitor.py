@@ -19,6 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=0, help="stop after this many judged steps (0 = no limit)")
     p.add_argument("--save-plot", metavar="PNG", help="write the belief-over-time plot here at the end")
     p.add_argument("--no-live", action="store_true", help="no live view; print a summary at the end only")
+    p.add_argument("--namespace", default="", metavar="NS",
+                   help="watch the learner running in this ROS namespace (e.g. /robot2)")
     p.set_defaults(func=run)
 
 
@@ -33,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
     stop = init_rclpy(None)
     import rclpy
 
-    node = MonitorNode()
+    ns = getattr(args, "namespace", "")
+    node = MonitorNode(namespace=f"/{ns.strip('/')}") if ns else MonitorNode()
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     t0 = time.monotonic()

@@ -32,6 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="address to bind (default 127.0.0.1, this machine only; 0.0.0.0 exposes it to the network)")
     p.add_argument("--topics", default="", metavar="T1,T2,...",
                    help="topics to forward (default: the /lfo contract topics, /clock, /tf, /tf_static)")
+    p.add_argument("--namespace", default="", metavar="NS",
+                   help="watch the world running in this ROS namespace (e.g. /robot2; channels keep the root names)")
     p.add_argument("--save-layout", metavar="FILE",
                    help="write the Foxglove layout for this view to FILE and exit (Foxglove: Layouts > Import)")
     p.set_defaults(func=run)
@@ -43,6 +45,8 @@ def node_args(args: argparse.Namespace) -> list[str]:
     topics = [t.strip() for t in args.topics.split(",") if t.strip()]
     if topics:
         argv += ["-p", "topics:=[" + ",".join(f"'{t}'" for t in topics) + "]"]
+    if args.namespace:
+        argv += ["-r", f"__ns:=/{args.namespace.strip('/')}"]
     return argv
 
 

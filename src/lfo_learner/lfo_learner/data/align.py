@@ -198,6 +198,17 @@ class StepAligner:
         self._reset()
         return out
 
+    def open_ticks(self) -> list[tuple[int, tuple[int, ...] | None]]:
+        """Steps begun but not yet emitted, oldest first, with x_t as known now (None: not observable yet).
+
+        What an online predictor needs: it can predict step t as soon as t is the oldest open step (every
+        earlier one has come out of :meth:`push`), from the perception the aligner holds for it. By stamp a step
+        begins with its perception; by time, with its tick.
+        """
+        if self.by_stamp:
+            return [(s, self._p[s][0]) for s in sorted(self._p)]
+        return [(t, self.observe(t, count=False)[0]) for t in self._ticks[self._tick_lo:]]
+
     # --- by stamp -------------------------------------------------------------------------------------
     def _stamp_push(self, topic: str, stamp: int, part: Any, index: int) -> list[Step]:
         if topic == self._action:
@@ -294,7 +305,7 @@ class StepAligner:
     def _time_flush(self) -> list[Step]:
         return self._time_emit(final=True)
 
-    def observe(self, t: int) -> tuple[tuple[int, ...] | None, str | None]:
+    def observe(self, t: int, *, count: bool = True) -> tuple[tuple[int, ...] | None, str | None]:
         """x at time ``t`` from the latest perceptions received (control mode: before any action), and the
         drop reason if there is none to give (``no_perception``, ``stale``, ``all_stale``)."""
         x = [0] * len(self.spec.features)
@@ -317,7 +328,8 @@ class StepAligner:
         if stale:
             if self.spec.pairing.stale != "hold":
                 return None, "stale"
-            self.counts["stale_held"] += 1
+            if count:
+                self.counts["stale_held"] += 1
         return tuple(x), None
 
     def _finish_tick(self, t: int, end: int | None, last: bool) -> Step:

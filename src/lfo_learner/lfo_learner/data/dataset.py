@@ -151,6 +151,15 @@ def _check_topics(reader: BagReader, spec: FeatureSpec, path: Path) -> None:
         have, want = normalize_type(topics[topic].type), spec.topic_type(topic)
         if have != want:
             raise SpecTypeMismatchError(f"{path}: topic {topic} has type {have}, the feature spec expects {want}")
+    for topic in (*spec.topics, spec.expert_state_topic, spec.episode_topic):
+        info = topics.get(topic) if topic else None
+        if info is None:
+            continue
+        # ROS 2 messages: CDR with a ros2msg / ros2idl schema (empty for rosbag2 directories without schemas)
+        if (info.message_encoding or "cdr") != "cdr" or info.schema_encoding not in ("", "ros2msg", "ros2idl"):
+            raise SpecTypeMismatchError(
+                f"{path}: topic {topic} is encoded as {info.message_encoding!r} with a "
+                f"{info.schema_encoding or 'no'!r} schema; lfo reads ROS 2 CDR messages with ros2msg/ros2idl schemas")
 
 
 def load_bag(

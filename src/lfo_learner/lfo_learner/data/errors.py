@@ -16,6 +16,10 @@ class DataError(LfoLearnerError):
     """Base class of every feature-spec and dataset error."""
 
 
+class JointIndexError(DataError, ValueError):
+    """Features whose joint value space does not fit the models' 64-bit context index."""
+
+
 class FeatureSpecError(DataError):
     """A feature spec file that is malformed (missing keys, unknown rule)."""
 
@@ -130,6 +134,7 @@ __all__ = [
     "CommandOutOfBinsError",
     "DataError",
     "FeatureSpecError",
+    "JointIndexError",
     "NoActionStepsError",
     "NoCommandsError",
     "SpecTopicMissingError",

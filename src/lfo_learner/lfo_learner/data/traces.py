@@ -63,8 +63,31 @@ class Trace:
         return encode_x(self.x, self.x_cards)
 
 
+#: The largest joint perception space a 64-bit index holds with room for the models' context keys (the joint
+#: value times up to 1024 previous-action groups, see LfODBN's transition keys).
+MAX_JOINT_VALUES = 2**62 // 1024
+
+
+def joint_size(x_cards: Sequence[int]) -> int:
+    """How many joint perception values the features span (exact, a Python int)."""
+    n = 1
+    for card in x_cards:
+        n *= int(card)
+    return n
+
+
 def encode_x(x: np.ndarray, x_cards: Sequence[int]) -> np.ndarray:
-    """Mixed-radix index of feature rows (feature 0 most significant); works on (F,) or (T, F)."""
+    """Mixed-radix index of feature rows (feature 0 most significant); works on (F,) or (T, F).
+
+    Refuses (:class:`~lfo_learner.data.errors.JointIndexError`) feature spaces whose joint index would not fit
+    a 64-bit integer, instead of an index that silently wraps around (a model that could never load again).
+    """
+    if joint_size(x_cards) > MAX_JOINT_VALUES:
+        from lfo_learner.data.errors import JointIndexError
+
+        raise JointIndexError(
+            f"the perception's {len(x_cards)} features span {joint_size(x_cards):.3g} joint values, more than a "
+            f"64-bit context index holds ({MAX_JOINT_VALUES:.3g}): use fewer or coarser features in the spec")
     x = np.asarray(x, dtype=np.int64)
     idx = np.zeros(x.shape[:-1], dtype=np.int64)
     for f, card in enumerate(x_cards):

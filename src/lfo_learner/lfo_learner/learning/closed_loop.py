@@ -183,37 +183,73 @@ class ClosedLoopRow:
 
 def run_fold(world: str, expert: str, test_map: str, train_traces: Sequence[Trace], spec: FeatureSpec,
              steps: int, policies: Sequence[str], kind: str = "lfodbn", config: dict[str, Any] | None = None,
-             seed: int = 0, temperature: float = 0.5) -> list[ClosedLoopRow]:
-    """Train on ``train_traces``, drive ``test_map`` once per policy, and stand the expert's own run beside it."""
+             seed: int = 0, temperature: float = 0.5, teach_rounds: int = 0) -> list[ClosedLoopRow]:
+    """Train on ``train_traces``, drive ``test_map`` once per policy, and stand the expert's own run beside it.
+
+    ``teach_rounds`` > 0: after the passive run, each round trains again with the expert's corrections of
+    the learner's own runs on the *training* maps added (the expert, shadowing the learner, labels every
+    step with the action it would have taken: DAgger-style aggregation), then drives the test map again.
+    The corrections never come from the held-out map. In these correction traces the label stands in for
+    the action in the transition too (what was executed is not kept apart yet).
+    """
     from lfo_learner.learning.training import train
 
     env_cls = world_class(world)
-    model = train(list(train_traces), kind, config)
     ref = expert_reference(env_cls, test_map, expert, steps, seed=seed)
+    data = list(train_traces)
+    train_maps = [str(t.meta.get("map")) for t in train_traces]
     rows = []
-    for policy in policies:
-        env = env_cls(test_map, expert, seed=seed)
-        run = drive(model, spec, env, steps, Controller(policy, temperature, seed))
-        learned = dict(run.task)
-        learned["agreement"] = run.agreement
-        learned["path_match_steps"] = (path_match_steps(run.positions, ref["positions"])
-                                       if ref["deterministic"] else None)
-        rows.append(ClosedLoopRow(world, expert, str(test_map), policy, dict(ref["task"]), learned))
+    for rnd in range(int(teach_rounds) + 1):
+        model = train(data, kind, config)
+        for policy in policies:
+            env = env_cls(test_map, expert, seed=seed)
+            run = drive(model, spec, env, steps, Controller(policy, temperature, seed))
+            learned = dict(run.task)
+            learned["agreement"] = run.agreement
+            learned["path_match_steps"] = (path_match_steps(run.positions, ref["positions"])
+                                           if ref["deterministic"] else None)
+            rows.append(ClosedLoopRow(world, expert, str(test_map), policy, dict(ref["task"]), learned, rnd))
+        if rnd < teach_rounds:
+            data += [corrections(model, spec, env_cls, m, expert, steps, policies[0], temperature, seed + rnd + 1)
+                     for m in train_maps]
     return rows
 
 
+def corrections(model: Model, spec: FeatureSpec, env_cls: Any, map_name: Any, expert: str, steps: int,
+                policy: str, temperature: float, seed: int) -> Trace:
+    """The learner drives ``map_name``; the trace of what it perceived, labelled with the expert's choices."""
+    env = env_cls(map_name, expert, seed=seed)
+    names = list(env.action_names)
+    labels: list[int] = []
+
+    def on_step(_t: int, _msgs: dict, _probs: np.ndarray, _a: int) -> None:
+        labels.append(spec.action_names.index(names[int(np.argmax(env.expert_probs()))]))
+
+    xs: list[tuple[int, ...]] = []
+
+    def record(t: int, msgs: dict, probs: np.ndarray, a: int) -> None:
+        xs.append(tuple(spec.features_from_msg(msgs[spec.perception_topic])))
+        on_step(t, msgs, probs, a)
+
+    drive(model, spec, env, steps, Controller(policy, temperature, seed), on_step=record)
+    return Trace(np.asarray(xs, dtype=np.int64), np.asarray(labels, dtype=np.int64), spec.x_cards, spec.n_actions,
+                 feature_names=spec.feature_names, action_names=spec.action_names,
+                 meta={"map": str(map_name), "expert": expert, "id": f"teach-{map_name}-{seed}"})
+
+
 def _fold_job(args: tuple) -> list[dict[str, Any]]:
-    world, expert, test_map, train_traces, spec_dict, steps, policies, kind, config, seed, temperature = args
+    world, expert, test_map, train_traces, spec_dict, steps, policies, kind, config, seed, temperature, teach = args
     spec = FeatureSpec.from_dict(spec_dict)
-    rows = run_fold(world, expert, test_map, train_traces, spec, steps, policies, kind, config, seed, temperature)
+    rows = run_fold(world, expert, test_map, train_traces, spec, steps, policies, kind, config, seed, temperature,
+                    teach)
     return [r.to_dict() for r in rows]
 
 
 def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureSpec, *, world: str = "grid",
                     steps: int = 1000, policies: Sequence[str] = ("sample",), kind: str = "lfodbn",
                     config: dict[str, Any] | None = None, seed: int = 0, temperature: float = 0.5,
-                    workers: int | None = None, progress: Callable[[str, float], None] | None = None
-                    ) -> list[dict[str, Any]]:
+                    workers: int | None = None, progress: Callable[[str, float], None] | None = None,
+                    teach_rounds: int = 0) -> list[dict[str, Any]]:
     """Leave-one-map-out closed loop per expert: every map is held out once (folds in parallel processes)."""
     import os
     from concurrent.futures import ProcessPoolExecutor
@@ -224,7 +260,7 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
         for test_map in maps:
             train_tr = [t for t, m in zip(traces, maps) if m != test_map]
             jobs.append((world, expert, test_map, train_tr, spec.to_dict(), steps, tuple(policies), kind, config,
-                         seed, temperature))
+                         seed, temperature, int(teach_rounds)))
     n_workers = workers or min(len(jobs), os.cpu_count() or 1) or 1
     rows: list[dict[str, Any]] = []
     if n_workers <= 1:

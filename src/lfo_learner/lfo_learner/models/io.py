@@ -82,6 +82,9 @@ def save_model(
     path = Path(path)
     kind = getattr(model, "kind", "")
     resolve_kind(kind)  # an unregistered kind could never be loaded again
+    problems = table_problems(model)
+    if problems:
+        raise ValueError(f"refusing to save a model whose tables are broken: {'; '.join(problems)}")
     arrays = {str(k): np.asarray(v) for k, v in model.get_arrays().items()}
     for name, arr in arrays.items():
         if name == META_KEY or name.startswith("__"):
@@ -114,6 +117,36 @@ def save_model(
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+#: Probability tables of the EM models (attribute, axis whose entries sum to 1): checked when loaded and saved.
+_DISTRIBUTIONS = (("start_", 0), ("trans_table_", -1), ("trans_backoff_", -1), ("emit_table_", -2),
+                  ("emit_backoff_", 0))
+
+
+def table_problems(model: Model) -> list[str]:
+    """What is wrong with a fitted model's numbers: non-finite values anywhere, and probability tables that
+    are negative or do not sum to 1 (an all-NaN emission table once gave ln(1/5) per step and loaded fine)."""
+    problems = []
+    for name, arr in model.get_arrays().items():
+        a = np.asarray(arr)
+        if "histor" in name or "score" in name:  # fit diagnostics (NaN pads unequal histories): not parameters
+            continue
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            problems.append(f"array {name!r} holds {int((~np.isfinite(a)).sum())} non-finite value(s)")
+    for attr, axis in _DISTRIBUTIONS:
+        table = getattr(model, attr, None)
+        if table is None:
+            continue
+        t = np.asarray(table, dtype=float)
+        if t.size == 0 or not np.isfinite(t).all():
+            continue  # reported above (or an empty table of a model with no such context)
+        if (t < 0).any():
+            problems.append(f"{attr.rstrip('_')} has negative probabilities")
+        elif not np.allclose(t.sum(axis=axis), 1.0, atol=1e-6):
+            problems.append(f"{attr.rstrip('_')} is not normalised (its distributions sum to "
+                            f"{float(t.sum(axis=axis).min()):.4g}..{float(t.sum(axis=axis).max()):.4g}, not 1)")
+    return problems
 
 
 def _read_archive(path: Path) -> dict[str, np.ndarray]:
@@ -222,6 +255,9 @@ def load_model(path: str | os.PathLike) -> tuple[Model, dict[str, Any]]:
         raise ModelArraysError(
             path, f"arrays do not fit a {kind!r} model with config {meta['config']}: {exc}; damaged file?"
         ) from exc
+    problems = table_problems(model)
+    if problems:
+        raise ModelArraysError(path, "; ".join(problems) + ": a damaged or hand-edited file, re-train it")
     stats = meta.get("metadata", {}).get("fit_stats") if isinstance(meta.get("metadata"), dict) else None
     if stats is not None and getattr(model, "fit_stats_", None) is None:
         try:

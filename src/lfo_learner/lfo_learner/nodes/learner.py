@@ -4,22 +4,29 @@ Start-up: load ``model_path``, or train from ``train_bags`` first (progress in t
 ``model_path``. A missing, corrupted or incompatible model file stops the node with a clear message and
 exit code 2, before any topic is touched.
 
-``predict`` mode, per step t: on ``/lfo/scan`` it publishes, stamped like the scan,
+Inputs come from the feature spec stored in the model (or ``feature_spec``): every perception topic and the
+command topic, with their message types (``sensor_msgs/LaserScan``, ``geometry_msgs/Twist`` or
+``TwistStamped``...), so the node watches and drives a standard robot on ``/scan`` and ``/cmd_vel`` as well as
+the vacuum world. Spec topic names are resolved in the node's namespace (``-r __ns:=/robot2`` moves them;
+``-r /scan:=/my/scan`` remaps one). Steps are cut by the same :class:`~lfo_learner.data.align.StepAligner`
+``lfo eval`` uses, on the same clock (the node clock: sim time with ``use_sim_time``), so replaying a bag
+through the node gives ``lfo eval``'s predictions step for step.
 
-* ``/lfo/predicted/cmd_vel`` (``geometry_msgs/TwistStamped``): the most likely action;
-* ``/lfo/predicted/action_probs`` (``diagnostic_msgs/DiagnosticStatus``): key = action name, value = p;
-* ``/lfo/predicted/belief`` (``diagnostic_msgs/DiagnosticStatus``): key = ``c0``, ``c1``..., value =
-  p(C_t = c | x_t, o_<t) (models with a hidden state only);
+``predict`` mode, per step t, as soon as it begins, stamped like the step:
 
-then conditions on the expert's ``/lfo/cmd_vel`` of step t when it arrives. It resets at each
-``/lfo/episode``. ``/lfo/learner/status`` (``diagnostic_msgs/DiagnosticArray``, every ``status_period``)
-reports running accuracy, steps, every anomaly counter and latency. The pairing/ordering policy for late,
-missing, duplicated and out-of-order messages is :mod:`lfo_learner.learning.online`'s (all counted, none fatal).
+* ``/lfo/predicted/cmd_vel`` (``geometry_msgs/TwistStamped``): the command of the most likely action;
+* ``/lfo/predicted/action_probs`` (``lfo_interfaces/ActionDistribution``): p(Y_t | x_t, past) per action;
+* ``/lfo/predicted/belief`` (``lfo_interfaces/Belief``): p(C_t = c | x_t, past) (models with a hidden state);
 
-``control`` mode: the learned model drives. It publishes its chosen action on ``/lfo/cmd_vel`` (so the
-simulator follows it) and conditions its belief on that action.
+then conditions on the expert's command of step t when the step completes. It resets at each new episode
+(``/lfo/episode``). ``/lfo/learner/status`` (``diagnostic_msgs/DiagnosticArray``, every ``status_period``,
+stamped on the node clock) reports running accuracy ("no steps yet" before the first), steps, every anomaly
+counter and latency. The policy for late, missing, duplicated, out-of-order and unaligned messages, and for
+joining mid-episode (``late_join``), is :mod:`lfo_learner.learning.online`'s (all counted, none fatal).
 
-Topic names are the contract's; remap them with ``--ros-args -r /lfo/scan:=/my/scan`` as for any node.
+``control`` mode: the learned model drives. It publishes the command of its chosen action
+(``control_policy``: argmax, sample or sharpen) on the spec's command topic (so the simulator follows it)
+and conditions its belief on that action.
 """
 
 from __future__ import annotations
@@ -32,9 +39,11 @@ from typing import Sequence
 import numpy as np
 from rclpy.node import Node
 
+from lfo_learner.learning.closed_loop import Controller
 from lfo_learner.learning.online import OnlineStepper, Outcome, Prediction
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
+from lfo_msgs_py.episode import Episode
 from lfo_msgs_py.message_types import MessageTypeError, load_message_type
 from lfo_msgs_py.node_support import (
     EXIT_OK,
@@ -42,9 +51,11 @@ from lfo_msgs_py.node_support import (
     ParameterError,
     StopFlag,
     declare_all,
+    now_ns,
     run_node,
     spin_until_stopped,
     wait_acked,
+    wall_timer,
 )
 from lfo_msgs_py.qos import qos_profile
 
@@ -56,8 +67,14 @@ PARAMS: tuple[Param, ...] = (
     Param("feature_spec", "", "feature spec file or name; empty = the one stored in the model"),
     Param("mode", "predict", "predict: publish predictions of the expert; control: drive the vacuum",
           choices=("predict", "control")),
-    Param("control_policy", "sample", "control mode: sample from the predicted distribution, or argmax",
-          choices=("sample", "argmax")),
+    Param("control_policy", "sample", "control mode: argmax, sample (from the predicted distribution) or "
+          "sharpen (sample from it raised to 1/temperature)", choices=("argmax", "sample", "sharpen")),
+    Param("temperature", 0.5, "control_policy sharpen: the temperature (< 1 moves toward argmax)",
+          float_range=(0.01, 100.0)),
+    Param("perception_qos", "reliable", "QoS of the perception subscriptions: reliable, or sensor_data for "
+          "best-effort drivers", choices=("reliable", "sensor_data")),
+    Param("late_join", "adopt", "started mid-episode: adopt it (start at the next step) or wait for the next one",
+          choices=("adopt", "wait")),
     Param("seed", 0, "seed of the control-mode sampling", int_range=(0, 2**31 - 1)),
     Param("action_timeout", 2.0, "seconds to wait for a step's action before closing it as missing",
           float_range=(0.01, 3600.0)),
@@ -76,34 +93,57 @@ class LearnerNode(Node):
         self.p = declare_all(self, PARAMS)
         self.model, self.spec, self.info = self._load_or_train()
         self.filter = self.model.make_filter()
-        self.stepper = OnlineStepper(self.filter)
+        self.stepper = OnlineStepper(self.filter, self.spec, late_join=self.p["late_join"])
         self.control = self.p["mode"] == "control"
-        self.rng = np.random.default_rng(self.p["seed"])
+        self.controller = Controller(self.p["control_policy"], self.p["temperature"], self.p["seed"])
         self.action_names = list(self.spec.action_names)
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import TwistStamped
         from std_msgs.msg import String
 
-        try:
-            perception_type = load_message_type(self.spec.perception_type)
-        except MessageTypeError as exc:
-            raise ParameterError(f"feature spec perception: {exc}") from None
-        self.create_subscription(perception_type, self.spec.perception_topic, self._on_scan, qos_profile(C.QOS_STREAM))
-        self.create_subscription(String, C.TOPIC_EPISODE, self._on_episode, qos_profile(C.TOPIC_EPISODE))
+        from lfo_interfaces.msg import ActionDistribution, Belief
+
+        types = {}
+        for topic in self.spec.topics:
+            try:
+                types[topic] = load_message_type(self.spec.topic_type(topic))
+            except MessageTypeError as exc:
+                raise ParameterError(f"feature spec topic {topic}: {exc}") from None
+        perception_qos = self._perception_qos()
+        action = self.spec.action.topic
+        for topic in self.spec.topics:
+            if topic == action:
+                continue
+            self.create_subscription(types[topic], C.node_topic(topic), self._on_message(topic), perception_qos)
+        self.create_subscription(String, C.node_topic(C.TOPIC_EPISODE), self._on_episode, qos_profile(C.TOPIC_EPISODE))
+        self.cmd_type = types[action]
         if self.control:
-            self.pub_cmd = self.create_publisher(TwistStamped, C.TOPIC_CMD_VEL, qos_profile(C.TOPIC_CMD_VEL))
+            self.pub_cmd = self.create_publisher(self.cmd_type, C.node_topic(action), qos_profile(C.QOS_STREAM))
         else:
-            self.create_subscription(TwistStamped, self.spec.action.topic, self._on_cmd, qos_profile(C.QOS_STREAM))
-        self.pub_pred = self.create_publisher(TwistStamped, C.TOPIC_PREDICTED_CMD_VEL,
+            self.create_subscription(self.cmd_type, C.node_topic(action), self._on_message(action),
+                                     qos_profile(C.QOS_STREAM))
+        self.pub_pred = self.create_publisher(TwistStamped, C.node_topic(C.TOPIC_PREDICTED_CMD_VEL),
                                               qos_profile(C.TOPIC_PREDICTED_CMD_VEL))
-        self.pub_probs = self.create_publisher(DiagnosticStatus, C.TOPIC_PREDICTED_ACTION_PROBS,
+        self.pub_probs = self.create_publisher(ActionDistribution, C.node_topic(C.TOPIC_PREDICTED_ACTION_PROBS),
                                                qos_profile(C.TOPIC_PREDICTED_ACTION_PROBS))
-        self.pub_belief = self.create_publisher(DiagnosticStatus, C.TOPIC_PREDICTED_BELIEF,
+        self.pub_belief = self.create_publisher(Belief, C.node_topic(C.TOPIC_PREDICTED_BELIEF),
                                                 qos_profile(C.TOPIC_PREDICTED_BELIEF))
-        self.pub_status = self.create_publisher(DiagnosticArray, C.TOPIC_LEARNER_STATUS,
+        self.pub_status = self.create_publisher(DiagnosticArray, C.node_topic(C.TOPIC_LEARNER_STATUS),
                                                 qos_profile(C.TOPIC_LEARNER_STATUS))
-        self.create_timer(self.p["status_period"], self._publish_status)
-        self.create_timer(0.05, self._check_missing)
+        # Control of a robot whose commands carry no stamp (the robot world's lock-step, a real base): one
+        # command per control tick of the sim clock, the latest decision held between steps.
+        self.ticked = self.control and self.spec.action.stamp is None
+        self._episode: Episode | None = None
+        self._held: int | None = None  # the action decided last (ticked control)
+        self._decided_upto: int | None = None  # stamp of the last step decided
+        self._waiting_tick: int | None = None  # a control tick that waits for its step's decision
+        if self.ticked:
+            from rosgraph_msgs.msg import Clock
+
+            self.create_subscription(Clock, C.TOPIC_CLOCK, self._on_clock, qos_profile(C.TOPIC_CLOCK))
+        # housekeeping on the steady clock: it goes on while sim time stands still (use_sim_time)
+        wall_timer(self, self.p["status_period"], self._publish_status)
+        wall_timer(self, 0.05, self._check_missing)
         self.latency_us: deque[float] = deque(maxlen=2000)
         self.bad_messages = 0
         self._waiting_since: tuple[int, float] | None = None
@@ -154,6 +194,13 @@ class LearnerNode(Node):
         n = getattr(self.model, "n_states_", None)
         return f"|C|={n}" if n else "no hidden state"
 
+    def _perception_qos(self):
+        from rclpy.qos import qos_profile_sensor_data
+
+        if self.p["perception_qos"] == "sensor_data":
+            return qos_profile_sensor_data
+        return qos_profile(C.QOS_STREAM)
+
     # --- callbacks -----------------------------------------------------------------------------------------
     def _on_episode(self, msg) -> None:
         try:
@@ -162,30 +209,57 @@ class LearnerNode(Node):
             self.bad_messages += 1
             self.get_logger().warning(f"ignoring a malformed episode description: {exc}")
             return
-        self.stepper.episode(desc.start_stamp_ns, desc.end_stamp_ns, desc.id)
+        self._episode = desc
+        self._emit(*self.stepper.episode(desc), time.perf_counter())
 
-    def _on_scan(self, msg) -> None:
-        t0 = time.perf_counter()
-        try:
-            stamp = self.spec.perception_stamp_ns(msg)
-            x = np.asarray(self.spec.features_from_msg(msg), dtype=np.int64)
-        except Exception as exc:  # a message the spec cannot read must not kill the node
-            self.bad_messages += 1
-            self.get_logger().warning(f"ignoring a perception message: {exc}", throttle_duration_sec=5.0)
-            return
-        preds, outs = self.stepper.scan(stamp, x)
-        self._emit(preds, outs, t0)
+    def _on_clock(self, msg) -> None:
+        """Ticked control: answer each control tick with one command (see the robot world's protocol).
 
-    def _on_cmd(self, msg) -> None:
-        try:
-            stamp = self.spec.action_stamp_ns(msg)
-            y = self.spec.action_from_msg(msg)
-        except Exception as exc:
-            self.bad_messages += 1
-            self.get_logger().warning(f"ignoring an action message: {exc}", throttle_duration_sec=5.0)
+        A tick that is also a perception tick of the episode waits until that step is decided, so the command
+        answers the perception of its own tick, as the demonstrator's does; other ticks repeat the held one.
+        """
+        t = codecs.stamp_to_ns(msg.clock)
+        ep = self._episode
+        rates = (ep.extra.get("rates") or {}) if ep is not None and ep.holds(t) else {}
+        tick_hz, cmd_hz = float(rates.get("tick_hz", 0) or 0), float(rates.get("cmd_hz", 0) or 0)
+        if not (tick_hz > 0 and cmd_hz > 0):
             return
-        preds, outs = self.stepper.action(stamp, y)
-        self._emit(preds, outs, time.perf_counter())
+        k = ep.step_of(t)
+        if k % max(int(round(tick_hz / cmd_hz)), 1):
+            return
+        scan_hz = float(rates.get("scan_hz", 0) or 0)
+        perception_tick = scan_hz > 0 and k % max(int(round(tick_hz / scan_hz)), 1) == 0
+        if perception_tick and (self._decided_upto is None or self._decided_upto < t):
+            self._waiting_tick = t
+            return
+        self._send_held()
+
+    def _send_held(self) -> None:
+        if self._held is None:
+            self._held = self._stop_action()
+        self.pub_cmd.publish(self._command(self._held, now_ns(self)))
+
+    def _stop_action(self) -> int:
+        """The action to hold before the first decision: one named stop/stand, else the first."""
+        for i, n in enumerate(self.action_names):
+            if n.lower() in ("stop", "stand"):
+                return i
+        return 0
+
+    def _on_message(self, topic: str):
+        """The callback of one spec topic: the message goes to the stepper with its receive time."""
+
+        def callback(msg) -> None:
+            t0 = time.perf_counter()
+            try:
+                preds, outs = self.stepper.message(topic, now_ns(self), msg)
+            except Exception as exc:  # a message the spec cannot read must not kill the node
+                self.bad_messages += 1
+                self.get_logger().warning(f"ignoring a {topic} message: {exc}", throttle_duration_sec=5.0)
+                return
+            self._emit(preds, outs, t0)
+
+        return callback
 
     def _check_missing(self) -> None:
         waiting = self.stepper.waiting_for
@@ -203,38 +277,59 @@ class LearnerNode(Node):
     # --- outputs -------------------------------------------------------------------------------------------
     def _emit(self, preds: list[Prediction], outs: list[Outcome], t0: float) -> None:
         for pred in preds:
-            action = pred.action
-            if self.control and self.p["control_policy"] == "sample":
-                action = int(self.rng.choice(len(pred.probs), p=pred.probs / pred.probs.sum()))
-            self.pub_pred.publish(codecs.encode_action(action, pred.stamp_ns))
-            name = self.action_names[action] if action < len(self.action_names) else str(action)
-            self.pub_probs.publish(codecs.encode_distribution("action_probs", self.action_names, pred.probs,
-                                                              pred.stamp_ns, message=name))
+            action = self.controller.choose(pred.probs) if self.control else pred.action
+            self.pub_pred.publish(self._command(action, pred.stamp_ns, stamped=True))
+            self.pub_probs.publish(codecs.encode_action_distribution(self.action_names, pred.probs, action,
+                                                                     pred.stamp_ns))
             if pred.belief is not None:
-                labels = [f"c{i}" for i in range(len(pred.belief))]
-                top = int(np.argmax(pred.belief))
-                self.pub_belief.publish(codecs.encode_distribution("belief", labels, pred.belief, pred.stamp_ns,
-                                                                   message=f"c{top}"))
+                self.pub_belief.publish(codecs.encode_belief(pred.belief, pred.stamp_ns))
+            self.latency_us.append((time.perf_counter() - t0) * 1e6)
             if self.control:
-                self.pub_cmd.publish(codecs.encode_action(action, pred.stamp_ns))
-                self.latency_us.append((time.perf_counter() - t0) * 1e6)
+                if self.ticked:  # the command goes out on the control tick (now, if it waits for this step)
+                    self._held, self._decided_upto = action, pred.stamp_ns
+                    if self._waiting_tick is not None and self._waiting_tick <= pred.stamp_ns:
+                        self._waiting_tick = None
+                        self._send_held()
+                else:
+                    self.pub_cmd.publish(self._command(action, pred.stamp_ns))
                 preds2, outs2 = self.stepper.action(pred.stamp_ns, action)
                 self._emit(preds2, outs2, time.perf_counter())
-            else:
-                self.latency_us.append((time.perf_counter() - t0) * 1e6)
+
+    def _command(self, action: int, stamp_ns: int, stamped: bool = False):
+        """The command message of an action (the spec's inverse map), stamped like its step if it has a header.
+
+        ``stamped``: a ``TwistStamped`` whatever the spec's command type (the /lfo/predicted/cmd_vel topic).
+        """
+        from geometry_msgs.msg import TwistStamped
+
+        fields = self.spec.command_for(action)
+        if stamped and self.cmd_type is not TwistStamped:
+            msg = TwistStamped()
+            fields = {f"twist.{k}": v for k, v in fields.items()}
+        else:
+            msg = self.cmd_type()
+        for path, value in fields.items():
+            _set_field(msg, path, value)
+        if hasattr(msg, "header"):
+            msg.header.stamp = codecs.ns_to_stamp(stamp_ns)
+            msg.header.frame_id = C.FRAME_BASE
+        return msg
 
     def _publish_status(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
         st = DiagnosticStatus(name="lfo learner", hardware_id=self.get_name())
         c = self.stepper.counts
-        anomalies = sum(v for k, v in c.items() if k not in ("steps", "correct", "episodes")) + self.bad_messages
+        anomalies = sum(v for k, v in c.items() if k not in ("steps", "correct", "episodes", "dropped_trailing")) \
+            + self.bad_messages
         st.level = DiagnosticStatus.OK if anomalies == 0 else DiagnosticStatus.WARN
         acc = self.stepper.accuracy
-        st.message = (f"{self.p['mode']}: {c['steps']} steps, accuracy {acc:.1f}%" if not self.control
+        acc_text = "no steps yet" if acc is None else f"accuracy {acc:.1f}%"
+        st.message = (f"{self.p['mode']}: {c['steps']} steps, {acc_text}" if not self.control
                       else f"control: {c['steps']} steps")
         lat = np.array(self.latency_us) if self.latency_us else np.zeros(1)
-        values = {"mode": self.p["mode"], "accuracy_percent": f"{acc:.3f}", **{k: str(v) for k, v in c.items()},
+        values = {"mode": self.p["mode"], "accuracy_percent": "no steps yet" if acc is None else f"{acc:.3f}",
+                  **{k: str(v) for k, v in c.items()},
                   "bad_messages": str(self.bad_messages), "latency_p50_us": f"{np.percentile(lat, 50):.1f}",
                   "latency_p99_us": f"{np.percentile(lat, 99):.1f}"}
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
@@ -244,7 +339,17 @@ class LearnerNode(Node):
 
     def summary(self) -> str:
         c = self.stepper.counts
-        return f"{c['steps']} steps, accuracy {self.stepper.accuracy:.2f}%, counts {c}, bad {self.bad_messages}"
+        acc = self.stepper.accuracy
+        acc_text = "no steps yet" if acc is None else f"accuracy {acc:.2f}%"
+        return f"{c['steps']} steps, {acc_text}, counts {c}, bad {self.bad_messages}"
+
+
+def _set_field(msg, path: str, value) -> None:
+    """Set ``a.b.c`` on a message (the spec's command field paths)."""
+    *parents, last = path.split(".")
+    for name in parents:
+        msg = getattr(msg, name)
+    setattr(msg, last, type(getattr(msg, last))(value))
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -7,6 +7,15 @@ synthesised from the log times when ``clock`` is ``synthesize``. ``start_paused`
 ``~/resume`` service (std_srvs/Trigger); ``~/pause`` pauses again. ``wait_topics`` holds the start until
 each of those topics has a matched subscriber, so a learner started at the same time misses nothing.
 All reading is :class:`lfo_learner.bag.reader.BagReader`; this file only schedules and publishes.
+
+Sim speed: bags recorded with the recorder's ``log_time:=sim`` (its default when /clock is recorded) have log
+times on the sim timeline, so ``rate:=1`` replays them at sim speed (a 1000-step episode in 100 s), as
+``ros2 bag play`` does; ``clock:=pace`` paces by the recorded /clock instead of the log times, which replays at
+sim speed also a bag with wall-clock log times. Nodes that should follow the replayed time run with
+``use_sim_time:=true``.
+
+Names: the bag's topics are published under their relative names (:func:`lfo_msgs_py.contract.node_topic`), so a
+player started with ``-r __ns:=/robot2`` publishes ``/robot2/lfo/scan``...; ``/clock`` stays absolute.
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ from rclpy.utilities import remove_ros_args
 
 from lfo_learner.bag.errors import BagError
 from lfo_learner.bag.reader import BagReader
+from lfo_learner.bag.routing import stamp_from_cdr
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.codecs import ns_to_stamp
 from lfo_msgs_py.message_types import MessageTypeError, load_message_type
@@ -43,8 +53,10 @@ PARAMS: tuple[Param, ...] = (
     Param("loop", False, "start again at the end, until stopped"),
     Param("start_paused", False, "wait for the ~/resume service before publishing"),
     Param("topics", [""], "topics to play; empty = all topics in the bag"),
-    Param("clock", "bag", "bag: replay the recorded /clock; synthesize: publish /clock from log times "
-          "(for bags without one); none: no /clock", choices=("bag", "synthesize", "none")),
+    Param("clock", "bag", "bag: replay the recorded /clock with the log-time timeline (bags recorded with "
+          "log_time:=sim: sim speed at rate 1); pace: replay it and pace by it (sim speed whatever the log times); "
+          "synthesize: publish /clock from log times (for bags without one); none: no /clock",
+          choices=("bag", "pace", "synthesize", "none")),
     Param("wait_topics", [""], "start only when each of these topics has a matched subscriber"),
     Param("wait_timeout", 60.0, "seconds to wait for wait_topics (then play anyway, with a warning)",
           float_range=(0.0, 86400.0)),
@@ -104,7 +116,7 @@ class PlayerNode(Node):
         spec = spec_of_profiles(qos_profiles) or C.QOS_STREAM
         # keep-last and deep: a player must not lose what a slow subscriber has not taken yet
         profile = qos_profile(dataclasses.replace(spec, history="keep_last", depth=max(spec.depth, 1000)))
-        return self.create_publisher(msg_type, name, profile)
+        return self.create_publisher(msg_type, C.node_topic(name), profile)
 
     def _on_pause(self, _req, resp):
         self.paused, resp.success, resp.message = True, True, "paused"
@@ -138,9 +150,11 @@ class PlayerNode(Node):
         if self.paused:
             self.get_logger().info("paused: call ~/resume (std_srvs/srv/Trigger) to start")
         rate = float(self.p["rate"])
+        pace = self.p["clock"] == "pace" and C.TOPIC_CLOCK in self.pubs
         while not self.stop.is_set():
             for reader in self.readers:
                 first_log = None
+                sim_now: int | None = None
                 wall0 = time.monotonic()
                 for msg in reader.messages(self.pubs.keys()):
                     if self.paused:
@@ -150,10 +164,15 @@ class PlayerNode(Node):
                         wall0 += time.monotonic() - paused_at  # the timeline resumes where it stopped
                     if self.stop.is_set():
                         break
-                    if first_log is None:
-                        first_log = msg.log_time_ns
-                    if rate > 0:
-                        self._sleep_until(wall0 + (msg.log_time_ns - first_log) / 1e9 / rate)
+                    t_ns: int | None = msg.log_time_ns
+                    if pace:  # the timeline is the recorded /clock: each message goes out after the clock before it
+                        if msg.topic == C.TOPIC_CLOCK:
+                            sim_now = stamp_from_cdr(msg.data) or sim_now
+                        t_ns = sim_now  # None before the first /clock: no waiting
+                    if first_log is None and t_ns is not None:
+                        first_log, wall0 = t_ns, time.monotonic()
+                    if rate > 0 and t_ns is not None and first_log is not None:
+                        self._sleep_until(wall0 + (t_ns - first_log) / 1e9 / rate)
                     self.pubs[msg.topic].publish(msg.data)
                     if self.synth_clock is not None:
                         from rosgraph_msgs.msg import Clock

@@ -19,6 +19,10 @@ Every channel is advertised from the start, but a stream topic is subscribed on 
 watches it (or a view derived from it): an unwatched topic costs the lock-step run nothing. Latched topics
 (map, dirt, episode, /tf_static) are always subscribed, kept, and re-sent to each client that subscribes
 later, as a late DDS reader would get them. The layout shipped in :mod:`lfo_learner.viz_layout` shows them.
+
+Names: topics are subscribed by their relative names (:func:`lfo_msgs_py.contract.node_topic`), so ``lfo viz``
+with ``-r __ns:=/robot2`` shows the world of that namespace; channels keep the root names (``/lfo/scan``), so
+the shipped layout works in every namespace.
 """
 
 from __future__ import annotations
@@ -37,11 +41,11 @@ from lfo_learner.viz_layout import VIZ_ACCURACY, VIZ_ACTION_PROBS, VIZ_ACTIONS, 
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.message_types import MessageTypeError, load_message_type
-from lfo_msgs_py.node_support import Param, ParameterError, StopFlag, declare_all, run_node
+from lfo_msgs_py.node_support import Param, ParameterError, StopFlag, declare_all, run_node, wall_timer
 from lfo_msgs_py.qos import QosSpec, compatible_subscription, qos_profile
 
-TOPIC_TF = "/tf"
-TOPIC_TF_STATIC = "/tf_static"
+TOPIC_TF = C.TOPIC_TF
+TOPIC_TF_STATIC = C.TOPIC_TF_STATIC
 
 PARAMS: tuple[Param, ...] = (
     Param("port", 8765, "TCP port of the Foxglove WebSocket server (0 = any free port, logged)",
@@ -203,7 +207,7 @@ class VizNode(Node):
         self.server = start_foxglove(self.p["host"], int(self.p["port"]), self.listener, self.fg_context)
         self.port = self.server.port
         wanted = [t for t in self.p["topics"] if t]
-        self.wanted: list[str] = wanted or [*C.TOPICS, TOPIC_TF, TOPIC_TF_STATIC]
+        self.wanted: list[str] = wanted or list(dict.fromkeys([*C.TOPICS, TOPIC_TF, TOPIC_TF_STATIC]))
         self.forwards: dict[str, _Forward] = {}
         self.failed: set[tuple[str, str]] = set()  # (topic, type) we could not forward: logged once
         self.json_channels = {
@@ -229,27 +233,34 @@ class VizNode(Node):
         for name in self.wanted:  # contract topics at once (the run may start right away), the rest on discovery
             if name in C.TOPICS:
                 self._forward(name, C.TOPICS[name].type)
-        self.create_timer(self.p["discovery_period"], self._discover)
-        self.create_timer(0.05, self._on_client_events)
+        wall_timer(self, self.p["discovery_period"], self._discover)
+        wall_timer(self, 0.05, self._on_client_events)
         self.get_logger().info(f"Foxglove WebSocket server on ws://{self.p['host']}:{self.port} "
                                f"(protocol foxglove.sdk.v1), forwarding {len(self.wanted)} topic(s)")
 
     # --- subscriptions -------------------------------------------------------------------------------------
     def _discover(self) -> None:
         """Subscribe to wanted topics that appeared, and follow a topic whose type changed."""
-        for name, types in self.get_topic_names_and_types():
-            if name not in self.wanted or not types:
+        ns = self.get_namespace()
+        for resolved, types in self.get_topic_names_and_types():
+            name = C.root_name(resolved, ns)
+            if name not in self.wanted or not types or self._resolved(name) != resolved:
                 continue
+            offered = [i.topic_type for i in self.get_publishers_info_by_topic(resolved)] or types
             current = self.forwards.get(name)
-            if current is None or current.type_name not in types:
-                self._forward(name, types[0])
+            if current is None or current.type_name not in offered:
+                self._forward(name, offered[0])
         self._reconcile()  # also catches a subscription event the listener could not report
+
+    def _resolved(self, name: str) -> str:
+        """The graph name of a wanted topic in this node's namespace (``/clock`` stays absolute)."""
+        return self.resolve_topic_name(C.node_topic(name))
 
     def _profile(self, name: str) -> Any:
         if name in C.TOPICS:
             spec = C.TOPICS[name].qos
             return qos_profile(spec if spec.durability == "transient_local" else spec.with_depth(self.p["queue_depth"]))
-        offered = [QosSpec.from_rclpy(i.qos_profile) for i in self.get_publishers_info_by_topic(name)]
+        offered = [QosSpec.from_rclpy(i.qos_profile) for i in self.get_publishers_info_by_topic(self._resolved(name))]
         return qos_profile(compatible_subscription(offered, self.p["queue_depth"]))
 
     def _forward(self, name: str, type_name: str) -> None:
@@ -303,8 +314,8 @@ class VizNode(Node):
                 continue
             needed = self._needed(name, fwd)
             if needed and fwd.subscription is None:
-                fwd.subscription = self.create_subscription(fwd.msg_type, name, self._callback(name, fwd),
-                                                            fwd.profile, raw=True)
+                fwd.subscription = self.create_subscription(fwd.msg_type, C.node_topic(name),
+                                                            self._callback(name, fwd), fwd.profile, raw=True)
             elif not needed and fwd.subscription is not None:
                 self.destroy_subscription(fwd.subscription)
                 fwd.subscription = None

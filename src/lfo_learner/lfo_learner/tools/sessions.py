@@ -7,6 +7,9 @@ order (SIGTERM, which every lfo node handles: the recorder drains and finishes i
 Who waits for whom, so that no subscriber misses a step: the simulator starts stepping once
 ``min_subscribers`` readers match its scan writer; the expert sends its first action once its ``cmd_vel``
 writer (and its state writer) match ``min_subscribers`` readers. Nothing sleeps for a fixed time.
+
+A run with a learner (predict or control) records its outputs too (:data:`lfo_msgs_py.contract.PREDICTED_TOPICS`),
+whatever their message types: the recorder takes the type its publishers offer.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 from typing import Mapping
 
 from lfo_learner.tools.processes import NodeProcess, node_command, stop_all
+from lfo_msgs_py import contract as C
 
 
 def builtin_maps(world: str = "grid") -> list[str]:
@@ -91,8 +95,10 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
     if record_dir is not None:
         record_dir.mkdir(parents=True, exist_ok=True)
         before = set(record_dir.glob("*.mcap"))
-        procs.append(NodeProcess(node_command("lfo_learner", "recorder", {"output_dir": str(record_dir),
-                                                                          "world": world}),
+        rec_params: dict[str, object] = {"output_dir": str(record_dir), "world": world}
+        if learner is not None:  # predict and control runs keep the learned belief too, for offline inspection
+            rec_params["topics"] = [C.node_topic(t) for t in (*C.recorded_topics(world), *C.PREDICTED_TOPICS)]
+        procs.append(NodeProcess(node_command("lfo_learner", "recorder", rec_params),
                                  name="recorder", env=env, log_path=log_dir / f"recorder{sfx}.log"))
         readers += 1
         cmd_readers += 1

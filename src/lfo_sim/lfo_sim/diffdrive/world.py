@@ -23,6 +23,9 @@ from lfo_sim.diffdrive.perception import Odometry, Scan
 from lfo_sim.diffdrive.rooms import RoomSpec
 
 LIDAR_STREAM, ODOM_STREAM = 1, 2
+#: Where the lidar sits on the robot, (x, z) in ``base_link`` (``base_link -> base_scan`` on /tf_static). The rays
+#: are cast from the robot's centre, so x is 0; z (a TurtleBot3's lidar height) only places the scan for viewers.
+LIDAR_MOUNT: tuple[float, float] = (0.0, 0.17)
 
 
 @dataclass(frozen=True)

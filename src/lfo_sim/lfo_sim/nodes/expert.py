@@ -14,7 +14,8 @@ Before each ``cmd_vel`` it publishes ``/lfo/expert/state``: the step's stamp, it
 its full action distribution (for the Oracle and analysis; the learner never reads it).
 
 Scans are matched to episodes by stamp, not by arrival order: a scan that arrives before its episode
-description waits (bounded) until the description does.
+description waits (bounded) until the description does. Topic names are relative (``lfo/scan``...), so the
+expert drives the world of its own namespace; its retry timer runs on wall time whatever ``use_sim_time`` says.
 """
 
 from __future__ import annotations
@@ -34,12 +35,14 @@ from lfo_msgs_py.node_support import (
     Param,
     ParameterError,
     StopFlag,
+    contract_publisher,
+    contract_subscription,
     declare_all,
     run_node,
     spin_until_stopped,
     wait_acked,
+    wall_timer,
 )
-from lfo_msgs_py.qos import qos_profile
 from lfo_sim.experts.registry import expert_names, make_expert
 from lfo_sim.maps import MapError, parse_map
 from lfo_sim.nodes.robot_demonstrator import RobotDemonstrator
@@ -87,21 +90,17 @@ class ExpertNode(Node):
             self.expert = make_expert(name, seed=self.p["seed"], **extra)
         except (ValueError, TypeError) as exc:
             raise ParameterError(f"parameter 'expert': {exc}") from None
-        from geometry_msgs.msg import TwistStamped
-        from sensor_msgs.msg import LaserScan
-        from std_msgs.msg import String
-
-        self.pub_cmd = self.create_publisher(TwistStamped, C.TOPIC_CMD_VEL, qos_profile(C.TOPIC_CMD_VEL))
-        self.pub_state = self.create_publisher(String, C.TOPIC_EXPERT_STATE, qos_profile(C.TOPIC_EXPERT_STATE))
-        self.create_subscription(String, C.TOPIC_EPISODE, self._on_episode, qos_profile(C.TOPIC_EPISODE))
-        self.create_subscription(LaserScan, C.TOPIC_SCAN, self._on_scan, qos_profile(C.TOPIC_SCAN))
+        self.pub_cmd = contract_publisher(self, C.TOPIC_CMD_VEL)
+        self.pub_state = contract_publisher(self, C.TOPIC_EXPERT_STATE)
+        contract_subscription(self, C.TOPIC_EPISODE, self._on_episode)
+        contract_subscription(self, C.TOPIC_SCAN, self._on_scan)
         self.episodes: dict[int, Episode] = {}  # start stamp -> description
         self.current: Episode | None = None
         self.world: World | None = None
         self.next_t = 0
         self.pending: deque = deque()
         self.ready = False
-        self.create_timer(0.02, self._retry_pending)
+        wall_timer(self, 0.02, self._retry_pending)
         self.counts = {"steps": 0, "mismatch": 0, "late": 0, "missed": 0, "orphan_dropped": 0, "bad_episode": 0}
         self.get_logger().info(f"expert {self.expert.name} (seed {self.p['seed']}) ready")
 

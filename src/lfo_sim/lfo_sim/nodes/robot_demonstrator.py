@@ -20,7 +20,7 @@ from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.episode import Episode
 from lfo_msgs_py.message_types import load_message_type
-from lfo_msgs_py.node_support import ParameterError
+from lfo_msgs_py.node_support import ParameterError, contract_publisher, contract_subscription, wall_timer
 from lfo_msgs_py.qos import qos_profile
 from lfo_sim.diffdrive.demonstrators import ACTIONS, COMMANDS, Demonstrator
 from lfo_sim.diffdrive.perception import Observation, Odometry, Scan
@@ -55,15 +55,14 @@ class RobotDemonstrator:
             self.demo: Demonstrator = make_demonstrator(name, seed=p["seed"])
         except (ValueError, TypeError) as exc:
             raise ParameterError(f"parameter 'expert': {exc}") from None
-        from std_msgs.msg import String
 
         def typ(topic: str):
             return load_message_type(C.topic(topic).type)
 
         self.pub_cmd = node.create_publisher(typ(C.TOPIC_ROBOT_CMD_VEL), C.ROBOT_CMD_VEL,
                                              qos_profile(C.TOPIC_ROBOT_CMD_VEL))
-        self.pub_state = node.create_publisher(String, C.TOPIC_EXPERT_STATE, qos_profile(C.TOPIC_EXPERT_STATE))
-        node.create_subscription(String, C.TOPIC_EPISODE, self._on_episode, qos_profile(C.TOPIC_EPISODE))
+        self.pub_state = contract_publisher(node, C.TOPIC_EXPERT_STATE)
+        contract_subscription(node, C.TOPIC_EPISODE, self._on_episode)
         node.create_subscription(typ(C.TOPIC_CLOCK), C.TOPIC_CLOCK, lambda m: self._on("clock", m),
                                  qos_profile(C.TOPIC_CLOCK))
         node.create_subscription(typ(C.TOPIC_ROBOT_SCAN), C.ROBOT_SCAN, lambda m: self._on("scan", m),
@@ -75,7 +74,7 @@ class RobotDemonstrator:
         self.current: _Current | None = None
         self.pending: deque[tuple[str, int, Any]] = deque()
         self.ready = False
-        node.create_timer(0.02, self._advance)
+        wall_timer(node, 0.02, self._advance)
         self.counts = {"commands": 0, "episodes": 0, "orphan_dropped": 0, "bad_episode": 0, "bad_message": 0}
         node.get_logger().info(f"demonstrator {self.demo.name} (seed {p['seed']}) ready")
 

@@ -3,8 +3,10 @@
 Base tick k of an episode (stamp ``t_k``), in this order (that of :func:`lfo_sim.diffdrive.episode.
 run_diffdrive_episode`, which a DDS run equals decision for decision):
 
-1. publish ``/clock`` = t_k; on an odometry tick ``odom`` (frame ``odom``, child ``base_link``); on a scan tick
-   ``scan`` (frame ``base_scan``, header.stamp = t_k, the acquisition time);
+1. publish ``/clock`` = t_k; on an odometry tick ``odom`` (frame ``odom``, child ``base_link``) and ``tf``
+   (``odom -> base_link``, the same pose and stamp); on a scan tick ``scan`` (frame ``base_scan``,
+   header.stamp = t_k, the acquisition time). ``tf_static`` (``base_link -> base_scan``, latched) goes out
+   at each episode start;
 2. on a control tick, wait for the *next* ``cmd_vel`` (an unstamped ``geometry_msgs/Twist``);
 3. step the world with the command in force (stopped at contact: a bump).
 
@@ -14,7 +16,8 @@ n-th control tick of the session. A tick without an answer within ``step_timeout
 ``timeout_policy`` decides (``stand``: the stop command, go on; ``abort``: exit 1); ``max_timeouts`` consecutive
 ones always abort. A reply that comes after its tick timed out is skipped when it arrives (counted as
 ``late``), so the answers after it still pair with their own ticks. Topic names are relative (``scan``,
-``cmd_vel``, ``odom``), as a robot driver's: a namespace moves them all.
+``cmd_vel``, ``odom``, ``tf``), as a robot driver's: a namespace moves them all. Another publisher of the scan
+topic ends the session with exit code 1 (the simulator node's :class:`WorldGuard`).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from lfo_msgs_py.node_support import EXIT_ERROR, EXIT_OK, ParameterError, StopFl
 from lfo_msgs_py.qos import qos_profile
 from lfo_sim.diffdrive.rooms import RoomError
 from lfo_sim.diffdrive.session import RobotEpisodePlan, plan_robot_session
-from lfo_sim.diffdrive.world import DiffDriveWorld
+from lfo_sim.diffdrive.world import LIDAR_MOUNT, DiffDriveWorld
 from lfo_sim.session import parse_map_list
 
 
@@ -42,14 +45,18 @@ class RobotSimulation:
         self.pub_clock = self._pub(C.TOPIC_CLOCK, C.TOPIC_CLOCK)
         self.pub_scan = self._pub(C.ROBOT_SCAN, C.TOPIC_ROBOT_SCAN)
         self.pub_odom = self._pub(C.ROBOT_ODOM, C.TOPIC_ROBOT_ODOM)
-        self.pub_episode = self._pub(C.TOPIC_EPISODE, C.TOPIC_EPISODE)
+        self.pub_episode = self._pub(C.node_topic(C.TOPIC_EPISODE), C.TOPIC_EPISODE)
+        self.pub_tf = self._pub(C.node_topic(C.TOPIC_TF), C.TOPIC_TF)
+        self.pub_tf_static = self._pub(C.node_topic(C.TOPIC_TF_STATIC), C.TOPIC_TF_STATIC)
+        node.guard.watch(self.pub_scan)
         twist = load_message_type(C.topic(C.TOPIC_ROBOT_CMD_VEL).type)
         self.sub_cmd = node.create_subscription(twist, C.ROBOT_CMD_VEL, self._on_cmd,
                                                 qos_profile(C.TOPIC_ROBOT_CMD_VEL))
         try:
             self.plans: list[RobotEpisodePlan] = plan_robot_session(
                 parse_map_list(p["room"]), episodes=p["episodes"], seconds=p["seconds"], seed=p["seed"],
-                demonstrator=p["expert"].lower(), cmd_topic=self.sub_cmd.topic_name)
+                demonstrator=p["expert"].lower(),
+                cmd_topic=C.root_name(self.sub_cmd.topic_name, node.get_namespace()))
         except (RoomError, ValueError, OSError) as exc:
             raise ParameterError(f"parameter 'room': {exc}") from None
         self._twists: list[tuple[float, float]] = []
@@ -71,8 +78,10 @@ class RobotSimulation:
         need, log = self.p["min_subscribers"], self.node.get_logger()
         logged = False
         while not self.stop.is_set():
+            self.node.guard.check()
             if self.sub_cmd.get_publisher_count() >= 1 and self.pub_scan.get_subscription_count() >= need:
                 self._settle()
+                self.node.guard.check(force=True)
                 return True
             if self.p["wait_for_driver"] and time.monotonic() > deadline:
                 log.error(f"no driver after {self.p['wait_for_driver']} s: {self.sub_cmd.get_publisher_count()} "
@@ -85,9 +94,10 @@ class RobotSimulation:
         return False
 
     def _settle(self, timeout: float = 2.0) -> None:
-        """Give clock/odometry readers already on the graph a moment to match too (so tick 0 reaches them)."""
+        """Give clock/odometry/TF readers already on the graph a moment to match too (so tick 0 reaches them)."""
         deadline = time.monotonic() + timeout
-        pubs = ((self.pub_odom, self.pub_odom.topic_name), (self.pub_clock, C.TOPIC_CLOCK))
+        pubs = ((self.pub_odom, self.pub_odom.topic_name), (self.pub_clock, C.TOPIC_CLOCK),
+                (self.pub_tf, self.pub_tf.topic_name))
         while time.monotonic() < deadline and not self.stop.is_set():
             if all(p.get_subscription_count() >= self.node.count_subscribers(t) for p, t in pubs):
                 return
@@ -101,7 +111,7 @@ class RobotSimulation:
             if code is not None:
                 return code
         self.node.get_logger().info(f"session done: {len(self.plans)} episode(s), {self.counts}")
-        pubs = (self.pub_scan, self.pub_odom, self.pub_clock, self.pub_episode)
+        pubs = (self.pub_scan, self.pub_odom, self.pub_clock, self.pub_episode, self.pub_tf, self.pub_tf_static)
         for topic_name in wait_acked(pubs, 10.0):
             self.node.get_logger().warning(f"{topic_name}: not acknowledged by every reader within 10 s")
         return EXIT_OK
@@ -115,6 +125,7 @@ class RobotSimulation:
             if remaining <= 0:
                 return None
             self.node.executor_.spin_once(timeout_sec=min(remaining, 0.1))
+            self.node.guard.check()
         return self._twists[n] if len(self._twists) > n else None
 
     def _run_episode(self, plan: RobotEpisodePlan) -> int | None:
@@ -123,6 +134,7 @@ class RobotSimulation:
         rates, dt = plan.rates, plan.rates.dt
         lidar = world.lidar.config
         self.pub_episode.publish(codecs.encode_episode(plan.description))
+        self.pub_tf_static.publish(codecs.encode_scan_mount_tf(plan.stamp_ns(0), *LIDAR_MOUNT))
         log.info(f"episode {plan.index}: {plan.description.id} ({plan.ticks} ticks, {plan.commands} commands)")
         command = (0.0, 0.0)
         consecutive = 0
@@ -137,6 +149,7 @@ class RobotSimulation:
             if k % rates.odom_every == 0:
                 odom = world.odometry(t)
                 self.pub_odom.publish(codecs.encode_odometry(odom.pose, odom.twist, stamp))
+                self.pub_tf.publish(codecs.encode_odom_tf(odom.pose, stamp))
             if k % rates.scan_every == 0:
                 scan = world.scan(t)
                 self.pub_scan.publish(codecs.encode_laser_scan(

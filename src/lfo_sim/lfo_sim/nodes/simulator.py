@@ -7,7 +7,8 @@ lidar, odometry, unstamped Twist commands), run by :class:`lfo_sim.nodes.robot_s
 
 Step t of an episode, in this order (the same order as :func:`lfo_sim.episode.run_episode`):
 
-1. publish ``/clock`` (stamp of step t), ``/lfo/pose`` and ``/lfo/scan`` with that stamp;
+1. publish ``/clock`` (stamp of step t), ``/lfo/pose``, ``/tf`` (``map -> base_link``) and ``/lfo/scan`` with
+   that stamp;
 2. wait for a ``/lfo/cmd_vel`` carrying the same stamp (any node may send it: the expert, or the learner);
 3. apply the action to the world (a blocked move leaves the vacuum in place), republish the dirt if it changed.
 
@@ -16,6 +17,13 @@ step is counted and logged as a timeout and ``timeout_policy`` decides: ``stand`
 goes on, ``abort`` ends the session with exit code 1. ``max_timeouts`` consecutive timeouts always abort (the
 driver is gone). A ``cmd_vel`` with another stamp (late, early, or a second one for the same step) is
 ignored and counted; nothing is skipped silently. Counts are logged at the end of every episode.
+
+Names are relative (:func:`lfo_msgs_py.contract.node_topic`: ``lfo/scan``, ``tf``...; ``/clock`` absolute), so
+``--ros-args -r __ns:=/robot2`` runs a second world beside the first. A simulator never mixes with another
+world: another publisher of its scan topic (a second simulator in the same namespace), or a ``cmd_vel``
+whose stamp is not one of its own steps (an answer to another world's scan), ends the session with exit
+code 1 and one line naming the other publisher(s). The simulator is the source of ``/clock``, so it runs
+on wall time: ``use_sim_time:=true`` is refused (exit code 2).
 """
 
 from __future__ import annotations
@@ -34,12 +42,15 @@ from lfo_msgs_py.message_types import load_message_type
 from lfo_msgs_py.node_support import (
     EXIT_ERROR,
     EXIT_OK,
+    NodeFailure,
     Param,
     ParameterError,
     StopFlag,
     declare_all,
+    describe_endpoints,
     has_flag,
     run_node,
+    uses_sim_time,
     wait_acked,
 )
 from lfo_msgs_py.qos import qos_profile
@@ -87,6 +98,10 @@ class SimulatorNode(Node):
         super().__init__("simulator")
         self.stop = stop
         self.p = declare_all(self, PARAMS)
+        if uses_sim_time(self):
+            raise ParameterError("parameter 'use_sim_time': the simulator is the source of /clock and runs on "
+                                 "wall time; set use_sim_time only on the nodes that follow it")
+        self.guard = WorldGuard(self)
         self.executor_ = SingleThreadedExecutor()
         self.executor_.add_node(self)
         self.robot: RobotSimulation | None = None
@@ -111,23 +126,37 @@ class SimulatorNode(Node):
         self.pub_map = self._pub(C.TOPIC_MAP)
         self.pub_dirt = self._pub(C.TOPIC_DIRT)
         self.pub_episode = self._pub(C.TOPIC_EPISODE)
+        self.pub_tf = self._pub(C.TOPIC_TF)
         from geometry_msgs.msg import TwistStamped
 
         self.sub_cmd = self.create_subscription(
-            TwistStamped, C.TOPIC_CMD_VEL, self._on_cmd, qos_profile(C.TOPIC_CMD_VEL)
+            TwistStamped, C.node_topic(C.TOPIC_CMD_VEL), self._on_cmd, qos_profile(C.TOPIC_CMD_VEL)
         )
+        self.guard.watch(self.pub_scan)
+        self._published_step = 0  # session-wide number of the newest step whose scan went out
+        self._foreign: int | None = None  # the first cmd_vel stamp that is none of our steps
         self._waiting_stamp: int | None = None
         self._action: int | None = None
         self.counts = {"steps": 0, "timeouts": 0, "stale": 0, "duplicates": 0}
         self.summaries: list[dict] = []
 
     def _pub(self, topic: str):
-        """A publisher of a contract topic, with the contract's type and QoS."""
-        return self.create_publisher(load_message_type(C.topic(topic).type), topic, qos_profile(topic))
+        """A publisher of a contract topic (relative name), with the contract's type and QoS."""
+        return self.create_publisher(load_message_type(C.topic(topic).type), C.node_topic(topic), qos_profile(topic))
 
     # --- subscriptions -------------------------------------------------------------------------------------
+    def _is_own_stamp(self, stamp: int) -> bool:
+        """Whether ``stamp`` is one of the steps this simulator published (stamps are on one grid per session)."""
+        period = self.plans[0].step_period
+        g = round(stamp / (period * 1e9))
+        return 1 <= g <= self._published_step and codecs.step_stamp_ns(g, period) == stamp
+
     def _on_cmd(self, msg) -> None:
         stamp, action = codecs.decode_action(msg)
+        if not self._is_own_stamp(stamp):
+            if self._foreign is None:
+                self._foreign = stamp
+            return
         if self._waiting_stamp is None or stamp != self._waiting_stamp:
             self.counts["stale"] += 1
             self.get_logger().debug(f"ignored cmd_vel with stamp {stamp} (waiting for {self._waiting_stamp})")
@@ -143,8 +172,11 @@ class SimulatorNode(Node):
         need = self.p["min_subscribers"]
         logged = False
         while not self.stop.is_set():
+            self.guard.check()
+            self._refuse_foreign()  # nothing published yet: any cmd_vel answers another world
             if self.sub_cmd.get_publisher_count() >= 1 and self.pub_scan.get_subscription_count() >= need:
                 self._settle_other_topics()
+                self.guard.check(force=True)
                 return True
             if self.p["wait_for_driver"] and time.monotonic() > deadline:
                 self.get_logger().error(
@@ -159,9 +191,10 @@ class SimulatorNode(Node):
         return False
 
     def _settle_other_topics(self, timeout: float = 2.0) -> None:
-        """Give pose/clock/map readers already on the graph a moment to match too (so step 0 reaches them)."""
+        """Give pose/clock/TF readers already on the graph a moment to match too (so step 0 reaches them)."""
         deadline = time.monotonic() + timeout
-        pubs = ((self.pub_pose, C.TOPIC_POSE), (self.pub_clock, C.TOPIC_CLOCK))
+        pubs = ((self.pub_pose, self.pub_pose.topic_name), (self.pub_clock, C.TOPIC_CLOCK),
+                (self.pub_tf, self.pub_tf.topic_name))
         while time.monotonic() < deadline and not self.stop.is_set():
             if all(p.get_subscription_count() >= self.count_subscribers(t) for p, t in pubs):
                 return
@@ -175,8 +208,26 @@ class SimulatorNode(Node):
             if remaining <= 0:
                 break
             self.executor_.spin_once(timeout_sec=min(remaining, 0.1))
+            self._refuse_foreign()
+            self.guard.check()
         self._waiting_stamp = None
+        self._refuse_foreign()
+        self.guard.check()
         return self._action
+
+    def _refuse_foreign(self) -> None:
+        if self._foreign is not None:
+            # Most often another simulator is publishing on our topics: say so if the graph shows it (give
+            # discovery a moment to name the nodes), else name who sends cmd_vel.
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline:  # we are failing anyway: the better sentence is worth 2 s
+                self.guard.check(force=True)
+                time.sleep(0.05)
+            others = describe_endpoints(self.get_publishers_info_by_topic(self.sub_cmd.topic_name))
+            raise NodeFailure(f"refusing to mix worlds: a cmd_vel on {self.sub_cmd.topic_name} has stamp "
+                              f"{self._foreign} ns, which is none of this simulator's steps (another world's "
+                              f"answer?); cmd_vel publishers: {others}. Give each world its own namespace "
+                              "(--ros-args -r __ns:=/robot2) or domain")
 
     def run(self) -> int:
         """Run every planned episode; the exit code (0 done or stopped by a signal, 1 aborted)."""
@@ -194,7 +245,8 @@ class SimulatorNode(Node):
 
     def flush_reliable(self, timeout_s: float = 10.0) -> None:
         """Wait until every reliable reader acknowledged everything (a writer that exits cannot resend)."""
-        pubs = (self.pub_scan, self.pub_pose, self.pub_clock, self.pub_dirt, self.pub_map, self.pub_episode)
+        pubs = (self.pub_scan, self.pub_pose, self.pub_clock, self.pub_dirt, self.pub_map, self.pub_episode,
+                self.pub_tf)
         for topic_name in wait_acked(pubs, timeout_s):
             self.get_logger().warning(f"{topic_name}: not acknowledged by every reader within {timeout_s} s")
 
@@ -221,6 +273,8 @@ class SimulatorNode(Node):
             x, y = world.position
             self.pub_clock.publish(_clock(stamp))
             self.pub_pose.publish(codecs.encode_pose(x + half, y + half, stamp))
+            self.pub_tf.publish(codecs.encode_grid_tf(x + half, y + half, stamp))
+            self._published_step = plan.first_step + t
             self.pub_scan.publish(codecs.encode_scan(per.distances, per.dirt, stamp, world.range_max))
             action = self._wait_action(stamp)
             if action is None:
@@ -251,6 +305,39 @@ class SimulatorNode(Node):
         self.summaries.append(summary)
         self.get_logger().info(f"episode {plan.index} done: {json.dumps(summary)} counts {json.dumps(self.counts)}")
         return None
+
+
+class WorldGuard:
+    """Refuses a second world on this simulator's topics: another publisher of its scan topic.
+
+    Why: two simulators in one namespace both publish the scan its readers take, and an expert answering both
+    mixes the worlds silently (measured: ``mismatch 24, missed 53``, and a simulator still exiting 0). The
+    graph is asked at most every ``period`` s (cheap); the error names the other publisher(s). Before exiting
+    it lingers ``linger`` s, so that the other simulator sees it too and both refuse (none exits 0).
+    """
+
+    def __init__(self, node: Node, period: float = 0.25, linger: float = 1.0) -> None:
+        self.node, self.period, self.linger = node, period, linger
+        self.publishers: list = []
+        self._next = 0.0
+
+    def watch(self, publisher) -> None:
+        self.publishers.append(publisher)
+
+    def check(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now < self._next:
+            return
+        self._next = now + self.period
+        for pub in self.publishers:
+            if self.node.count_publishers(pub.topic_name) > 1:
+                time.sleep(self.linger)  # stay on the graph a moment, so the other world sees us and refuses too
+                infos = self.node.get_publishers_info_by_topic(pub.topic_name)
+                raise NodeFailure(
+                    f"refusing to mix worlds: {len(infos)} publishers of {pub.topic_name} "
+                    f"({describe_endpoints(infos)}): another simulator or player in namespace "
+                    f"{self.node.get_namespace()}; give each world its own namespace (--ros-args -r __ns:=/robot2) "
+                    "or domain")
 
 
 def _clock(stamp_ns: int):

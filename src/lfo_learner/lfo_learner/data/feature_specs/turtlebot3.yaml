@@ -51,3 +51,11 @@ pairing:
   clock: {topic: /scan, period: 0.25}
   stale: drop
   action: {select: first, fallback: hold}  # the command decided at the scan (the expert state of that tick)
+
+# our robot world records the demonstrator's true state and its episodes (a real robot's bag has neither: both
+# are optional, and a bag without them loads the same)
+expert_state:
+  topic: /lfo/expert/state
+
+episodes:
+  topic: /lfo/episode

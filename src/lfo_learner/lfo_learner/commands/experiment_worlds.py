@@ -1,0 +1,196 @@
+"""``lfo experiment robot`` and ``lfo experiment closed-loop``: the experiments beyond the paper's Table 1.
+
+* ``robot``: leave-one-room-out per demonstrator on the differential-drive robot bags (``bags/diffdrive`` by
+  default, read through the shipped TurtleBot3 feature spec), for BN, BNk2, IOHMM, LfODBN, the GRU (when
+  PyTorch is installed) and the Oracle; accuracy over all steps and on change points (steps whose action
+  differs from the previous one: the turn onsets, where the demonstrator's memory decides); a plot.
+* ``closed-loop``: per expert and held-out map, LfODBN trained on the other maps drives the world in the core
+  loop (the learner node's control mode without DDS), and the expert's own run stands beside it: task
+  metrics (dirt cleaned, steps to clean all, cells covered, path length) and behaviour metrics
+  (``agreement``: how likely the expert, shadowing the learner, finds the learner's actions;
+  ``path_match_steps``: for a deterministic expert, the steps before the learned run leaves its path).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROBOT_COLUMNS = ("BN", "BNk2", "IOHMM", "LfODBN", "GRU", "Oracle")
+
+
+def register(esub: argparse._SubParsersAction) -> None:
+    r = esub.add_parser("robot", help="leave-one-room-out on the robot world's bags (all steps, change points)",
+                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("--bags", default="bags/diffdrive", help="directory (or glob) of robot bags")
+    r.add_argument("--feature-spec", default="turtlebot3", help="feature spec (default: the shipped turtlebot3)")
+    r.add_argument("--out", default="runs/robot", help="output directory (default runs/robot)")
+    r.add_argument("--no-gru", action="store_true", help="leave the GRU column out")
+    r.add_argument("--no-plots", action="store_true")
+    r.add_argument("--workers", type=int, default=0, help="parallel processes (default: up to 2)")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.set_defaults(func=robot)
+    c = esub.add_parser("closed-loop", help="the learned model drives every held-out map; the expert beside it",
+                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("--world", default="grid", choices=("grid", "diffdrive"))
+    c.add_argument("--bags", default=None, help="bags to learn from (default bags/ or bags/diffdrive)")
+    c.add_argument("--experts", default=None, help="comma-separated (default: every expert with structure: "
+                   "str,zz,seq,exp on the grid; all demonstrators on diffdrive)")
+    c.add_argument("--policies", default="sample", help="comma-separated control policies: argmax, sample, sharpen")
+    c.add_argument("--temperature", type=float, default=0.5, help="sharpen's temperature")
+    c.add_argument("--steps", type=int, default=1000, help="steps of each closed-loop run")
+    c.add_argument("--teach-rounds", type=int, default=0, help="rounds of teacher mode after the passive run")
+    c.add_argument("--workers", type=int, default=0, help="parallel processes (default: up to 2)")
+    c.add_argument("--out", default="runs/closed-loop", help="output directory (table, plot, rows.json)")
+    c.add_argument("--json", action="store_true", help="print one JSON object")
+    c.set_defaults(func=closed_loop)
+
+
+def _files(spec: str) -> list[Path]:
+    p = Path(spec)
+    if p.is_dir():
+        return sorted(p.glob("*.mcap"))
+    import glob
+
+    return sorted(Path(x) for x in glob.glob(spec))
+
+
+def robot(args: argparse.Namespace) -> int:
+    from lfo_learner.data.dataset import load_traces
+    from lfo_learner.data.spec import FeatureSpec
+    from lfo_learner.errors import LfoLearnerError
+    from lfo_learner.learning.experiments import change_point_tables, group_by_expert, markdown_table, run_table1
+    from lfo_learner.models.gru import gru_available
+    from lfo_learner.tools.progress import progress_bar
+
+    files = _files(args.bags)
+    if not files:
+        print(f"lfo experiment robot: no bags in {args.bags} (record them: lfo dataset record --world diffdrive)",
+              file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    try:
+        spec = FeatureSpec.load(args.feature_spec)
+        traces = load_traces(files, spec, lenient=True)
+    except (LfoLearnerError, ValueError, OSError) as exc:
+        print(f"lfo experiment robot: {exc}", file=sys.stderr)
+        return 2
+    by_expert = {k: v for k, v in group_by_expert(traces).items() if len(v) >= 2}
+    if not by_expert:
+        print("lfo experiment robot: leave-one-room-out needs every demonstrator in at least two rooms",
+              file=sys.stderr)
+        return 2
+    columns = [c for c in ROBOT_COLUMNS if c != "GRU" or (not args.no_gru and gru_available())]
+    if any(t.oracle_probs is None for t in traces):
+        columns.remove("Oracle")
+    with progress_bar("robot", enabled=not args.json) as bar:
+        tables, folds = run_table1(by_expert, settings=("best",), columns=columns, workers=args.workers or None,
+                                   progress=bar)
+    changes = change_point_tables(folds, ("best",), columns)["best"]
+    table = tables["best"]
+    seconds = time.monotonic() - t0
+    result = {"experts": {e: {"all_steps": table[e], "change_points": changes[e]} for e in by_expert},
+              "seconds": round(seconds, 2)}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    md = [f"# Robot world — leave-one-room-out accuracy (%), {len(traces)} traces, {seconds:.0f} s\n",
+          markdown_table(table, title="all steps"),
+          markdown_table(changes, title="change points (the action differs from the previous step's)")]
+    (out / "robot.md").write_text("\n".join(md))
+    (out / "robot.json").write_text(json.dumps(result, indent=1))
+    if not args.no_plots:
+        from lfo_learner.tools.plots import accuracy_bars
+
+        accuracy_bars({e: table[e] for e in by_expert}, out / "robot-all-steps.png", title="robot world, all steps")
+        accuracy_bars({e: changes[e] for e in by_expert}, out / "robot-change-points.png",
+                      title="robot world, change points (turn onsets, corners, waypoints)")
+    print(json.dumps(result) if args.json else "\n".join(md))
+    return 0
+
+
+def closed_loop(args: argparse.Namespace) -> int:
+    from lfo_learner.data.dataset import load_traces
+    from lfo_learner.data.spec import FeatureSpec, default_spec
+    from lfo_learner.errors import LfoLearnerError
+    from lfo_learner.learning.closed_loop import POLICIES, WorldNotFoundError, run_closed_loop, world_class
+    from lfo_learner.learning.experiments import group_by_expert
+    from lfo_learner.tools.progress import progress_bar
+
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    bad = [p for p in policies if p not in POLICIES]
+    if bad or not policies:
+        print(f"lfo experiment closed-loop: unknown --policies {args.policies!r}; policies: {', '.join(POLICIES)}",
+              file=sys.stderr)
+        return 2
+    if args.teach_rounds < 0 or args.steps < 1:
+        print("lfo experiment closed-loop: --steps must be >= 1 and --teach-rounds >= 0", file=sys.stderr)
+        return 2
+    robot = args.world == "diffdrive"
+    files = _files(args.bags or ("bags/diffdrive" if robot else "bags"))
+    if not files:
+        print(f"lfo experiment closed-loop: no bags in {args.bags}", file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    try:
+        world_class(args.world)
+        spec = FeatureSpec.load("turtlebot3") if robot else default_spec()
+        traces = load_traces(files, spec, lenient=robot)
+    except (LfoLearnerError, WorldNotFoundError, ValueError, OSError) as exc:
+        print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
+        return 2
+    by_expert = group_by_expert(traces)
+    wanted = ([e.strip().upper() for e in args.experts.split(",") if e.strip()] if args.experts
+              else (list(by_expert) if robot else ["STR", "ZZ", "SEQ", "EXP"]))
+    missing = [e for e in wanted if e not in by_expert]
+    if missing:
+        print(f"lfo experiment closed-loop: no bags of {', '.join(missing)} (have {', '.join(by_expert)})",
+              file=sys.stderr)
+        return 2
+    chosen = {e.lower(): by_expert[e] for e in wanted}
+    with progress_bar("closed loop", enabled=not args.json) as bar:
+        rows = run_closed_loop(chosen, spec, world=args.world, steps=args.steps, policies=policies,
+                               temperature=args.temperature, workers=args.workers or None,
+                               teach_rounds=args.teach_rounds, progress=bar)
+    seconds = time.monotonic() - t0
+    result = {"rows": rows, "seconds": round(seconds, 2)}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "rows.json").write_text(json.dumps(result, indent=1))
+    text = _closed_loop_table(rows)
+    (out / "closed-loop.md").write_text(text)
+    try:
+        _closed_loop_plot(rows, out / "closed-loop.png")
+    except Exception as exc:  # a plot is a convenience: never lose the results for it
+        print(f"lfo experiment closed-loop: no plot ({exc})", file=sys.stderr)
+    print(json.dumps(result) if args.json else text + f"\n{len(rows)} runs in {seconds:.0f} s; written: {out}/")
+    return 0
+
+
+def _closed_loop_table(rows: list[dict]) -> str:
+    head = ("| expert | map | policy | round | dirt (expert → learned) | steps to clean | cells | agreement "
+            "| path match |\n|---|---|---|---:|---|---|---|---:|---:|")
+    lines = [head]
+    for r in rows:
+        e, lr = r["expert_run"], r["learned_run"]
+        dirt = (f"{e.get('dirt_cleaned')}/{e.get('dirt_total')} → {lr.get('dirt_cleaned')}/{lr.get('dirt_total')}"
+                if "dirt_total" in e else f"bumps {e.get('bumps')} → {lr.get('bumps')}")
+        stc = f"{e.get('steps_to_clean') or '–'} → {lr.get('steps_to_clean') or '–'}"
+        cells = f"{e.get('cells_covered', e.get('area_m2', '–'))} → {lr.get('cells_covered', lr.get('area_m2', '–'))}"
+        pm = lr.get("path_match_steps")
+        lines.append(f"| {r['expert']} | {r['map']} | {r['policy']} | {r['teach_round']} | {dirt} | {stc} | {cells} "
+                     f"| {lr['agreement']:.2f} | {'–' if pm is None else pm} |")
+    return "\n".join(lines) + "\n"
+
+
+def _closed_loop_plot(rows: list[dict], path: Path) -> None:
+    """Agreement and path match per expert and map (one bar group per expert, passive runs)."""
+    from lfo_learner.tools.plots import accuracy_bars
+
+    table: dict[str, dict[str, float]] = {}
+    for r in rows:
+        if r["teach_round"] == 0:
+            table.setdefault(f"{r['expert']} ({r['policy']})", {})[r["map"]] = 100.0 * r["learned_run"]["agreement"]
+    accuracy_bars(table, path, title="closed loop: agreement with the expert (%), per held-out map")
