@@ -62,6 +62,8 @@ DEPS: dict[str, Dep] = {
     "rich": Dep(None, "rich", _NO_KEY),
     "hmmlearn": Dep(None, "hmmlearn", _NO_KEY),
     "foxglove": Dep(None, "foxglove-sdk", _NO_KEY),
+    "distributed": Dep(None, "distributed", "comes with dask[distributed]; no rosdep key for Jazzy"),
+    "dask": Dep(None, "dask", _NO_KEY),
     "llvmlite": Dep(None, "llvmlite", "comes with numba (its JIT); no rosdep key"),
 }
 #: Keys a package declares for what it ships besides modules (its launch files), not for an import.

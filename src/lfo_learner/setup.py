@@ -39,6 +39,8 @@ setup(
         "rich",
         "hmmlearn",  # `lfo bench em` compares against it
         "foxglove-sdk",  # lfo viz
+        "dask[distributed]",  # lfo train --cluster
+        "distributed",
     ],
     extras_require={"test": ["pytest"], "gru": ["torch==2.13.0"]},  # "test": what colcon test runs with
     zip_safe=False,

@@ -55,6 +55,7 @@ _SCRIPTS = {
     "dataset": "bag -> traces steps/s against a bare rosbags read",
     "viz": "lock-step steps/s with and without lfo viz subscribed",
     "align": "robot bags -> time-aligned steps/s against a bare rosbags read",
+    "cluster": "LfODBN EM step·iter/s on 1 and 2 loopback Dask workers against one process",
 }
 
 

@@ -28,8 +28,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--no-plots", action="store_true")
     t.add_argument("--workers", type=int, default=0, help="parallel processes (default: up to 2)")
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--cluster", default=None, metavar="ADDRESS",
+                   help="run the folds as tasks on a Dask cluster (tcp://HOST:PORT, or local:N loopback workers)")
     t.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     t.set_defaults(func=table1)
+    from lfo_learner.commands import experiment_worlds  # lfo experiment robot, lfo experiment closed-loop
+
+    experiment_worlds.register(esub)
 
 
 def _bag_files(spec: str) -> list[Path]:
@@ -76,9 +81,13 @@ def table1(args: argparse.Namespace) -> int:
     columns = [c for c in COLUMNS if c != "GRU"]
     if not args.no_gru and gru_available():
         columns.append("GRU")
-    with progress_bar("table1", enabled=not args.json) as bar:
-        tables, folds = run_table1(by_expert, settings=settings, columns=columns, seed=args.seed,
-                                   workers=args.workers or None, progress=bar)
+    try:
+        with progress_bar("table1", enabled=not args.json) as bar:
+            tables, folds = run_table1(by_expert, settings=settings, columns=columns, seed=args.seed,
+                                       workers=args.workers or None, progress=bar, cluster=args.cluster)
+    except LfoLearnerError as exc:  # --cluster: bad address, unreachable scheduler
+        print(f"lfo experiment table1: {exc}", file=sys.stderr)
+        return 2
     seconds = time.monotonic() - t0
     changes = change_point_tables(folds, settings, columns)
     out = Path(args.out)

@@ -31,6 +31,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--setting", choices=("best", "paper"), default="best",
                    help="base configuration: best (default) or the paper's")
     p.add_argument("--feature-spec", default=None, help="feature spec file (default: the paper's 8 features)")
+    p.add_argument("--cluster", default=None, metavar="ADDRESS",
+                   help="run EM (lfodbn / iohmm) on a Dask cluster: a scheduler address (tcp://HOST:PORT) or "
+                        "local:N for N loopback worker processes; every worker must read the bag paths")
+    p.add_argument("--cluster-timeout", type=float, default=10.0, metavar="S",
+                   help="seconds to wait for the scheduler (default 10); an unreachable one exits with 2")
+    p.add_argument("--bags-per-shard", type=int, default=1, metavar="N",
+                   help="bag files per shard on the cluster (default 1)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=run)
 
@@ -67,12 +74,20 @@ def run(args: argparse.Namespace) -> int:
         name = "random_state" if "random_state" in model_params(args.model) else "seed"
         overrides[name] = args.seed
     config = model_config(args.model, overrides, setting=args.setting)
+    if args.cluster is not None and args.model not in ("lfodbn", "iohmm"):
+        print(f"lfo train: --cluster trains lfodbn and iohmm (EM), not {args.model}", file=sys.stderr)
+        return 2
+    if args.cluster_timeout <= 0 or args.bags_per_shard < 1:
+        print("lfo train: --cluster-timeout must be > 0 and --bags-per-shard >= 1", file=sys.stderr)
+        return 2
     try:
         with progress_bar(f"train {args.model}", enabled=not args.json) as bar:
             model, meta = train_from_bags(args.bags, args.output, kind=args.model, config=config,
-                                          spec=args.feature_spec, progress=bar)
+                                          spec=args.feature_spec, progress=bar, cluster=args.cluster,
+                                          cluster_timeout=args.cluster_timeout,
+                                          bags_per_shard=args.bags_per_shard)
     except (BagError, LfoLearnerError, ValueError, OSError) as exc:
-        print(f"lfo train: {exc}", file=sys.stderr)
+        print(f"lfo train: {exc or type(exc).__name__}", file=sys.stderr)
         return 2
     meta["output"] = args.output
     meta["n_states"] = getattr(model, "n_states_", None)
@@ -81,4 +96,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"trained {args.model} on {meta['traces']} trace(s), {meta['steps']} steps in {meta['fit_seconds']} s"
               + (f", |C| = {meta['n_states']}" if meta["n_states"] else "") + f" -> {args.output}")
+        if "cluster" in meta:
+            c = meta["cluster"]
+            print(f"cluster {c['address']}: {c['workers']} worker(s), {c['shards']} shard(s), "
+                  f"{c['bytes_per_step_on_workers']:.0f} bytes per step held on the workers, "
+                  f"E-step round {c['estep_round_seconds_median']} s (median)")
     return 0

@@ -118,8 +118,12 @@ def group_by_expert(traces: Sequence[Trace]) -> dict[str, list[Trace]]:
 def run_table1(by_expert: Mapping[str, Sequence[Trace]], *, settings: Sequence[str] = ("paper", "best"),
                columns: Sequence[str] = tuple(c for c in COLUMNS if c != "GRU"), seed: int = 0,
                workers: int | None = None,
-               progress: Callable[[str, float], None] | None = None) -> tuple[dict, list[FoldResult]]:
+               progress: Callable[[str, float], None] | None = None,
+               cluster: str | None = None) -> tuple[dict, list[FoldResult]]:
     """Run every (setting, expert, column, fold); returns ({setting: TABLE}, fold results).
+
+    ``cluster`` (``tcp://HOST:PORT`` or ``local:N``): every fold is one task on that Dask cluster instead of
+    a local process pool (the folds' traces are small; each fold is an independent fit and evaluation).
 
     TABLE maps each row (experts present, then ``Avg``) to {column: accuracy %} pooled over that row's folds.
     """
@@ -142,7 +146,9 @@ def run_table1(by_expert: Mapping[str, Sequence[Trace]], *, settings: Sequence[s
     order = sorted(jobs, key=lambda k: -weight.get(jobs[k][3], 1))
     done: dict[tuple, FoldResult] = {}
     workers = workers or min(os.cpu_count() or 1, 2)
-    if workers <= 1:
+    if cluster is not None:
+        done.update(_folds_on_cluster(cluster, order, jobs, progress))
+    elif workers <= 1:
         for n, key in enumerate(order):
             done[key] = _fold_job(jobs[key])
             if progress:
@@ -155,6 +161,25 @@ def run_table1(by_expert: Mapping[str, Sequence[Trace]], *, settings: Sequence[s
                     progress(f"{res.expert} {res.column}", (n + 1) / len(order))
     results = [dataclasses.replace(done[key], setting=setting) for setting, key in wanted]
     return tables_from_folds(results, settings, columns), results
+
+
+def _folds_on_cluster(address: str, order: list[tuple], jobs: dict[tuple, tuple],
+                      progress: Callable[[str, float], None] | None) -> dict[tuple, FoldResult]:
+    """Each fold as a task on the cluster, heaviest first; results as they complete."""
+    from distributed import as_completed
+
+    from lfo_learner.learning.cluster import connect
+
+    with connect(address) as client:
+        futures = {client.submit(_fold_job, jobs[k], pure=False, key=f"lfo-fold-{n}-{os.getpid()}-{id(jobs)}"): k
+                   for n, k in enumerate(order)}
+        out: dict[tuple, FoldResult] = {}
+        for n, fut in enumerate(as_completed(futures)):
+            res = fut.result()
+            out[futures[fut]] = res
+            if progress:
+                progress(f"{res.expert} {res.column}", (n + 1) / len(order))
+    return out
 
 
 def _worker_init() -> None:

@@ -66,13 +66,22 @@ def train(traces: Sequence[Trace], kind: str = "lfodbn", config: dict[str, Any] 
 
 def train_from_bags(bags: Iterable[str | os.PathLike], out: str | os.PathLike | None, *, kind: str = "lfodbn",
                     config: dict[str, Any] | None = None, spec: FeatureSpec | str | None = None,
-                    progress: Progress | None = None) -> tuple[Model, dict[str, Any]]:
-    """Load traces from bags, fit, save to ``out`` (if given); returns (model, training metadata)."""
-    from lfo_learner.data.dataset import load_traces
+                    progress: Progress | None = None, cluster: str | None = None,
+                    cluster_timeout: float = 10.0, bags_per_shard: int = 1) -> tuple[Model, dict[str, Any]]:
+    """Load traces from bags, fit, save to ``out`` (if given); returns (model, training metadata).
+
+    Bags are taken in sorted path order (traces in their order within a bag), so a fit is reproducible and
+    equal to the same fit on a cluster. ``cluster`` (``tcp://HOST:PORT`` or ``local:N``, LfODBN / IOHMM only):
+    the workers load the bags themselves, ``bags_per_shard`` at a time, and run the E-steps
+    (:mod:`lfo_learner.learning.cluster`); nothing but counts and tables passes through this process."""
+    from lfo_learner.data.dataset import bag_paths, load_traces
 
     fs = spec if isinstance(spec, FeatureSpec) else (FeatureSpec.load(spec) if spec else default_spec())
-    bag_list = [str(b) for b in bags]
+    bag_list = [str(b) for b in sorted(bag_paths(list(bags)))]
     t0 = time.monotonic()
+    if cluster is not None:
+        return _train_on_cluster(bag_list, out, kind, config, fs, progress, cluster, cluster_timeout,
+                                 bags_per_shard, t0)
     traces = load_traces(bag_list, fs)
     if not traces:
         raise ValueError(f"no traces in {', '.join(bag_list)}")
@@ -85,6 +94,45 @@ def train_from_bags(bags: Iterable[str | os.PathLike], out: str | os.PathLike | 
         "fit_seconds": round(time.monotonic() - t0, 3),
         "kind": kind,
         "config": model.get_config(),
+    }
+    if out is not None:
+        save_model(model, out, feature_spec=fs.to_dict(), metadata=meta)
+    return model, meta
+
+
+#: Model kinds whose fit runs on a cluster (EM: sums of expected counts over traces).
+CLUSTER_KINDS: tuple[str, ...] = ("lfodbn", "iohmm")
+
+
+def _train_on_cluster(bag_list: list[str], out: str | os.PathLike | None, kind: str, config: dict[str, Any] | None,
+                      fs: FeatureSpec, progress: Progress | None, address: str, timeout: float,
+                      bags_per_shard: int, t0: float) -> tuple[Model, dict[str, Any]]:
+    from lfo_learner.learning.cluster import ClusterSource, connect
+
+    if kind not in CLUSTER_KINDS:
+        raise ValueError(f"--cluster trains {' and '.join(CLUSTER_KINDS)} (EM), not {kind}")
+    model = make_model(kind, **model_config(kind, config))
+    n_fb = fs.n_actions if model.action_feedback else 1
+    with connect(address, timeout=timeout) as client:
+        source = ClusterSource.load(client, bag_list, fs, n_fb, bags_per_shard=bags_per_shard)
+        if source.n_traces == 0:
+            raise ValueError(f"no traces in {', '.join(bag_list)}")
+        model.fit_source(source, progress=progress)
+        memory = source.memory()
+        workers = len(client.scheduler_info().get("workers", {}))
+        rounds = sorted(r["seconds"] for r in source.shards.rounds)
+    meta = {
+        "bags": [os.path.basename(b) for b in bag_list],
+        "traces": source.n_traces,
+        "steps": source.n_steps,
+        "episodes": [t["id"] for t in source.traces],
+        "fit_seconds": round(time.monotonic() - t0, 3),
+        "kind": kind,
+        "config": model.get_config(),
+        "cluster": {"address": address, "workers": workers, "shards": len(source.shards.futures),
+                    "load_seconds": round(source.shards.load_seconds, 3),
+                    "bytes_per_step_on_workers": round(memory["bytes_per_step"], 1),
+                    "estep_round_seconds_median": round(rounds[len(rounds) // 2], 4) if rounds else None},
     }
     if out is not None:
         save_model(model, out, feature_spec=fs.to_dict(), metadata=meta)

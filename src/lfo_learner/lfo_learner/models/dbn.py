@@ -61,6 +61,15 @@ decrease Q, so EM is a generalised EM and J = log p(y | x) - L2 penalty (+ the s
 + the tabular transition's prior for ``"emission"``) is monotone, as the tests check. The E-step itself is
 one injectable call (:meth:`DBNModel._fit_em`, ``estep=``) for distributed runs.
 
+Data sources (lfo issue 14). EM reads the data only through a *source*: the context keys (a union), the
+empirical p(Y | X) and the history init's counts, the E-step and the final log-likelihood (sums over traces).
+:meth:`DBNModel.fit` uses a :class:`LocalSource` (one shard of flattened traces in this process);
+:meth:`DBNModel.fit_source` takes any other, e.g. :class:`lfo_learner.learning.cluster.ClusterSource` whose
+shards live on Dask workers, and gives the same fit up to floating-point summation order. Hence the history
+init's random softening is drawn per trace from (random_state, restart, the trace's global index) rather than
+from one stream over all steps, and restarts and ``"auto"`` candidates are separate fits the source may run
+in parallel.
+
 Restarts as a mixture (``combine="mixture"``, the LfODBN default): instead of keeping only the restart
 with the highest J, the R restarts are returned as one model with C = (restart, state): start weights 1/R,
 block-diagonal transitions (no switching between restarts), emissions side by side. It is exactly the
@@ -83,9 +92,10 @@ gives the paper's setting (the one definition: ``lfo train --setting paper`` and
 
 from __future__ import annotations
 
+import threading
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
@@ -139,22 +149,154 @@ def paper_config() -> dict[str, Any]:
     return dict(PAPER_CONFIG)
 
 
+#: Steps per call of the history init's soft-count kernel (bounds its (steps, K) scratch array).
+_INIT_CHUNK = 1 << 16
+
+
 @dataclass
 class _Data:
-    """Traces flattened for the kernels: per step the joint x, y and the two context keys."""
+    """Traces flattened for the kernels: per step y and the two context keys. Also EM's *shard*: every
+    computation EM needs from the data is a method here whose result reduces across shards (a union of
+    context keys, a sum of counts), so a cluster holds one ``_Data`` per bag group on each worker and the
+    client never sees a step (:mod:`lfo_learner.learning.cluster`); locally there is one.
+
+    ``index`` is each trace's position in the fit's global trace order: the history init's per-trace random
+    draws are seeded by it, so they do not depend on how the traces are sharded.
+    """
 
     offsets: np.ndarray  # (n_traces + 1,)
     y: np.ndarray  # (N,)
     tkey: np.ndarray  # (N,) transition context key x * A' + y_{t-1}; -1 at trace starts
     ekey: np.ndarray  # (N,) emission context key = joint x
     n_fb: int  # A' = number of back-off groups of the transition (n_actions, or 1 for IOHMM)
+    index: np.ndarray | None = None  # (n_traces,) global trace index; None = 0, 1, ...
+    tctx: np.ndarray | None = field(default=None, repr=False)  # per step: index into the bound tkeys
+    ectx: np.ndarray | None = field(default=None, repr=False)
+    _hist: dict[int, np.ndarray] = field(default_factory=dict, repr=False)  # history keys per depth (init)
+
+    def __post_init__(self) -> None:
+        if self.index is None:
+            self.index = np.arange(len(self.offsets) - 1, dtype=np.int64)
 
     @property
     def n_steps(self) -> int:
         return int(self.offsets[-1])
 
+    @property
+    def n_traces(self) -> int:
+        return len(self.offsets) - 1
 
-def _flatten(traces: Sequence[Trace], n_fb: int) -> _Data:
+    @property
+    def nbytes(self) -> int:
+        """Bytes held (what a worker keeps in memory for this shard), history-init scratch included."""
+        arrays = [self.offsets, self.y, self.tkey, self.ekey, self.index, self.tctx, self.ectx, *self._hist.values()]
+        return int(sum(a.nbytes for a in arrays if a is not None))
+
+    def __sizeof__(self) -> int:  # what Dask's memory accounting sees
+        return self.nbytes + 200
+
+    # --- the per-shard parts of EM (each sums or unions across shards) -------------------------------------
+    def context_keys(self) -> tuple[np.ndarray, np.ndarray]:
+        """Sorted unique transition / emission context keys of these steps (the union over shards is EM's)."""
+        return np.unique(self.tkey[self.tkey >= 0]), np.unique(self.ekey)
+
+    def bind(self, tkeys: np.ndarray, ekeys: np.ndarray) -> None:
+        """Per step, the index of its context in the (global, sorted) key arrays: what the kernels read."""
+        mask = self.tkey >= 0
+        tctx = np.full(len(self.tkey), -1, dtype=np.int64)
+        tctx[mask] = np.searchsorted(tkeys, self.tkey[mask])
+        self.tctx, self.ectx = tctx, np.searchsorted(ekeys, self.ekey).astype(np.int64)
+
+    def action_counts(self, n_ectx: int, n_actions: int) -> np.ndarray:
+        """(n_ectx, A) counts of each action per emission context (for the empirical p(Y | X) of the init)."""
+        out = np.zeros((n_ectx, n_actions))
+        np.add.at(out, (self.ectx, self.y), 1.0)
+        return out
+
+    def history_keys(self, depth: int, n_actions: int) -> np.ndarray:
+        if depth not in self._hist:
+            self._hist[depth] = _history_keys(self, depth, n_actions)
+        return self._hist[depth]
+
+    def history_key_counts(self, depth: int, n_actions: int) -> tuple[np.ndarray, np.ndarray]:
+        """Unique history keys of these steps with their counts (summed across shards by key)."""
+        return np.unique(self.history_keys(depth, n_actions), return_counts=True)
+
+    def init_counts(
+        self,
+        depth: int,
+        n_actions: int,
+        keys: np.ndarray,
+        state_of: np.ndarray,
+        K: int,
+        noise: float,
+        modes: int,
+        seed: Sequence[int],
+        n_tctx: int,
+        n_ectx: int,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Soft counts of the history init (see :meth:`DBNModel._fit_restart`): each step's state is
+        ``state_of`` of its history key (``keys`` sorted, global), softened by ``noise`` x a Dirichlet draw;
+        with ``modes`` > 1 each trace also draws a block of states. The random draws of trace ``index[k]``
+        come from ``default_rng([*seed, index[k]])``: the same whichever shard holds the trace."""
+        hard = np.asarray(state_of, dtype=np.int64)[np.searchsorted(keys, self.history_keys(depth, n_actions))]
+        ks = K // modes if modes > 1 else K
+        eye = np.eye(K)
+        cs, ct, ce = np.zeros(K), np.zeros((n_tctx, K, K)), np.zeros((n_ectx, n_actions, K))
+        k0 = 0
+        while k0 < self.n_traces:
+            k1 = k0 + 1
+            while k1 < self.n_traces and self.offsets[k1 + 1] - self.offsets[k0] <= _INIT_CHUNK:
+                k1 += 1
+            s0, s1 = int(self.offsets[k0]), int(self.offsets[k1])
+            gam = np.empty((s1 - s0, K))
+            for k in range(k0, k1):
+                a, b = int(self.offsets[k]) - s0, int(self.offsets[k + 1]) - s0
+                rng = np.random.default_rng([*(int(v) for v in seed), int(self.index[k])])
+                lab = hard[s0 + a : s0 + b] + (int(rng.integers(0, modes)) * ks if modes > 1 else 0)
+                gam[a:b] = (1 - noise) * eye[lab] + noise * rng.dirichlet(np.ones(K), size=b - a)
+            sl = slice(s0, s1)
+            c = fb.soft_counts(gam, self.tctx[sl], self.ectx[sl], self.y[sl], self.offsets[k0 : k1 + 1] - s0,
+                               n_tctx, n_ectx, n_actions)
+            cs, ct, ce = cs + c[0], ct + c[1], ce + c[2]
+            k0 = k1
+        return cs, ct, ce
+
+    def estep(self, start: np.ndarray, trans: np.ndarray, emit: np.ndarray) -> tuple[float, Any, Any, Any]:
+        """(log p(y | x), start, transition, emission expected counts) of these traces (sums over traces)."""
+        ll, cs, ct, ce, _ = fb.batch_estep(start, trans, emit, self.tctx, self.ectx, self.y, self.offsets)
+        return ll, cs, ct, ce
+
+    def loglik(self, start: np.ndarray, trans: np.ndarray, emit: np.ndarray) -> float:
+        return float(fb.batch_loglik(start, trans, emit, self.tctx, self.ectx, self.y, self.offsets).sum())
+
+    def score(self, model: DBNModel) -> float:
+        """Total log p(y | x) under a fitted model (its unseen-context tables included): :meth:`DBNModel.score`."""
+        trans, emit, tctx, ectx = model._tables_for(self)
+        return float(fb.batch_loglik(model.start_, trans, emit, tctx, ectx, self.y, self.offsets).sum())
+
+    def select(self, rows: Sequence[tuple[int, int, int, int]]) -> _Data:
+        """A new shard of trace pieces ``(trace k, start, stop, new global index)`` in that order; a piece
+        starts a trace (its first step has no transition context), as :func:`_flatten` of sliced traces."""
+        parts, lengths = [], []
+        for k, a, b, _ in rows:
+            s = int(self.offsets[k])
+            parts.append((s + int(a), s + int(b)))
+            lengths.append(int(b) - int(a))
+        offsets = np.concatenate([[0], np.cumsum(np.asarray(lengths, dtype=np.int64))]).astype(np.int64)
+        take = np.concatenate([np.arange(a, b) for a, b in parts]) if parts else np.zeros(0, dtype=np.int64)
+        tkey = self.tkey[take]
+        first = offsets[:-1][np.asarray(lengths, dtype=np.int64) > 0]
+        tkey[first] = -1
+        index = np.array([r[3] for r in rows], dtype=np.int64)
+        return _Data(offsets=offsets, y=self.y[take], tkey=tkey, ekey=self.ekey[take], n_fb=self.n_fb, index=index)
+
+    def release(self) -> None:
+        """Drop the history-init scratch (kept only while the restarts start)."""
+        self._hist.clear()
+
+
+def _flatten(traces: Sequence[Trace], n_fb: int, first_index: int = 0) -> _Data:
     lengths = np.array([len(tr) for tr in traces], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
     if len(traces):
@@ -169,7 +311,76 @@ def _flatten(traces: Sequence[Trace], n_fb: int) -> _Data:
     yprev[first] = 0
     tkey = x * n_fb + (yprev if n_fb > 1 else 0)
     tkey[first] = -1
-    return _Data(offsets=offsets, y=y, tkey=tkey, ekey=x.copy(), n_fb=n_fb)
+    index = np.arange(first_index, first_index + len(traces), dtype=np.int64)
+    return _Data(offsets=offsets, y=y, tkey=tkey, ekey=x.copy(), n_fb=n_fb, index=index)
+
+
+class LocalSource:
+    """EM's data source for traces in this process: one :class:`_Data` shard (what :meth:`DBNModel.fit` uses).
+
+    The source interface is what :meth:`DBNModel._fit_em` asks of the data, every answer a reduction over
+    shards; :class:`lfo_learner.learning.cluster.ClusterSource` answers the same calls from workers.
+    ``estep`` optionally replaces the E-step (and the final log-likelihood) by an injected call.
+    """
+
+    #: Restarts and |C| candidates run one after the other (numba is single-threaded here).
+    parallel = False
+
+    def __init__(self, data: _Data, estep: EStep | None = None, *, x_cards: Sequence[int] = (),
+                 n_actions: int = 0, feature_names: Sequence[str] = (), action_names: Sequence[str] = ()) -> None:
+        self.data = data
+        self.n_fb = data.n_fb
+        self._estep = estep
+        self.x_cards, self.n_actions = tuple(x_cards), int(n_actions)
+        self.feature_names, self.action_names = tuple(feature_names), tuple(action_names)
+
+    @property
+    def n_steps(self) -> int:
+        return self.data.n_steps
+
+    @property
+    def n_traces(self) -> int:
+        return self.data.n_traces
+
+    def contexts(self) -> tuple[np.ndarray, np.ndarray]:
+        tkeys, ekeys = self.data.context_keys()
+        self.data.bind(tkeys, ekeys)
+        return tkeys, ekeys
+
+    def action_counts(self, n_ectx: int, n_actions: int) -> np.ndarray:
+        return self.data.action_counts(n_ectx, n_actions)
+
+    def history_key_counts(self, depth: int, n_actions: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.data.history_key_counts(depth, n_actions)
+
+    def init_counts(self, *args: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.data.init_counts(*args)
+
+    def estep(self, params: dict[str, Any]) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        if self._estep is not None:
+            return self._estep(params)
+        return self.data.estep(params["start"], params["trans"], params["emit"])
+
+    def loglik(self, params: dict[str, Any]) -> float:
+        if self._estep is not None:
+            return float(self._estep(params)[0])
+        return self.data.loglik(params["start"], params["trans"], params["emit"])
+
+    def subset(self, rows: Sequence[tuple[int, int, int | None]]) -> LocalSource:
+        """Trace pieces ``(trace, start, stop or None)``, renumbered 0, 1, ... in that order."""
+        off = self.data.offsets
+        full = [(k, a, int(off[k + 1] - off[k]) if b is None else b, n) for n, (k, a, b) in enumerate(rows)]
+        return LocalSource(self.data.select(full), x_cards=self.x_cards, n_actions=self.n_actions,
+                           feature_names=self.feature_names, action_names=self.action_names)
+
+    def score(self, model: DBNModel) -> float:
+        return self.data.score(model)
+
+    def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
+        return [fn(x) for x in items]
+
+    def release(self) -> None:
+        self.data.release()
 
 
 def _normalize(a: np.ndarray, axis: int) -> np.ndarray:
@@ -392,25 +603,43 @@ class DBNModel(TraceModelMixin, Model):
 
     # --- fit -----------------------------------------------------------------------------------------------
     def fit(self, traces: Sequence[Trace], progress: Progress | None = None) -> DBNModel:
-        t0 = time.perf_counter()
         self._validate()
         traces = list(traces)
         self._record_traces(traces)
-        if sum(len(tr) for tr in traces) == 0:
+        return self._fit_source(LocalSource(_flatten(traces, self._n_fb)), progress)
+
+    def fit_source(self, source: Any, progress: Progress | None = None) -> DBNModel:
+        """Fit on an EM data source instead of traces in memory, e.g. a
+        :class:`lfo_learner.learning.cluster.ClusterSource` whose shards live on Dask workers. The source
+        answers the calls of :class:`LocalSource` (each a reduction over its shards) and carries the traces'
+        ``x_cards``, ``n_actions``, ``feature_names``, ``action_names`` and its ``n_fb``; the result equals
+        :meth:`fit` on the same traces in the source's order, to floating-point summation order."""
+        self._validate()
+        self.x_cards_, self.n_actions_ = tuple(int(c) for c in source.x_cards), int(source.n_actions)
+        self.feature_names_, self.action_names_ = tuple(source.feature_names), tuple(source.action_names)
+        if int(source.n_fb) != self._n_fb:
+            raise ModelConfigError(f"the data source was built with {source.n_fb} transition groups, this "
+                                   f"{self.kind} needs {self._n_fb}")
+        return self._fit_source(source, progress)
+
+    def _fit_source(self, source: Any, progress: Progress | None) -> DBNModel:
+        t0 = time.perf_counter()
+        if source.n_steps == 0:
             raise ValueError("the traces hold no steps")
+        if source.parallel:
+            progress = _monotone(progress)
         self.state_scores_: dict[int, float] = {}
         fit_progress = progress
         if self.n_states == "auto":
-            K = self._select_n_states(traces, _sub_progress(progress, 0.0, 0.5, "select |C|: "))
+            K = self._select_n_states(source, _sub_progress(progress, 0.0, 0.5, "select |C|: "))
             fit_progress = _sub_progress(progress, 0.5, 1.0)
         else:
             K = int(self.n_states)
-        data = _flatten(traces, self._n_fb)
         with _single_blas_thread(self._features):
-            self._fit_em(data, K, fit_progress)
+            self._fit_em(source, K, fit_progress)
         self.fit_stats_ = {
-            "n_traces": len(traces),
-            "n_steps": data.n_steps,
+            "n_traces": source.n_traces,
+            "n_steps": source.n_steps,
             "n_states": int(self.n_states_),
             "n_trans_contexts": int(len(self.trans_keys_)),
             "n_emit_contexts": int(len(self.emit_keys_)),
@@ -421,118 +650,93 @@ class DBNModel(TraceModelMixin, Model):
             "fit_seconds": time.perf_counter() - t0,
         }
         if progress is not None:
-            progress(f"done: |C|={self.n_states_}, loglik/step {self.data_loglik_history_[-1] / data.n_steps:.4f}", 1.0)
+            per_step = self.data_loglik_history_[-1] / source.n_steps
+            progress(f"done: |C|={self.n_states_}, loglik/step {per_step:.4f}", 1.0)
         return self
 
-    def _select_n_states(self, traces: list[Trace], progress: Progress | None) -> int:
-        """|C| with the best held-out log-likelihood per step (ties: the smaller |C|)."""
+    def _select_n_states(self, source: Any, progress: Progress | None) -> int:
+        """|C| with the best held-out log-likelihood per step (ties: the smaller |C|). The candidates are
+        separate fits (in parallel on a cluster source) on the same split of the traces."""
         rng = np.random.default_rng([int(self.random_state), 1])
-        if len(traces) >= 2:
-            order = rng.permutation(len(traces))
-            n_hold = max(1, len(traces) // 3)
-            held = [traces[i] for i in order[:n_hold]]
-            train = [traces[i] for i in order[n_hold:]]
+        if source.n_traces >= 2:
+            order = rng.permutation(source.n_traces)
+            n_hold = max(1, source.n_traces // 3)
+            held_rows = [(int(i), 0, None) for i in order[:n_hold]]
+            train_rows = [(int(i), 0, None) for i in order[n_hold:]]
         else:
-            tr = traces[0]
-            cut = max(1, int(round(0.75 * len(tr))))
-            train, held = [_slice(tr, 0, cut)], [_slice(tr, cut, len(tr))]
-        n_held = max(1, sum(len(t) for t in held))
+            T = source.n_steps
+            cut = max(1, int(round(0.75 * T)))
+            train_rows, held_rows = [(0, 0, cut)], [(0, cut, T)]
+        train, held = source.subset(train_rows), source.subset(held_rows)
+        n_held = max(1, held.n_steps)
         cands = sorted({int(c) for c in self.state_candidates})
-        best_k, best_score = cands[0], -np.inf
-        for n, k in enumerate(cands):
+
+        def score(nk: tuple[int, int]) -> float:
+            n, k = nk
             sub = _sub_progress(progress, n / len(cands), (n + 1) / len(cands), f"|C|={k}: ")
-            m = clone(self).set_params(n_states=k).fit(train, progress=sub)
-            score = m.score(held) / n_held
-            self.state_scores_[k] = float(score)
-            if score > best_score + 1e-9:
-                best_k, best_score = k, score
+            m = clone(self).set_params(n_states=k)
+            m.x_cards_, m.n_actions_ = self.x_cards_, self.n_actions_
+            m.feature_names_, m.action_names_ = self.feature_names_, self.action_names_
+            with _single_blas_thread(m._features):
+                m._fit_em(train, k, sub)
+            return held.score(m) / n_held
+
+        scores = source.map(score, list(enumerate(cands)))
+        for s in (train, held):
+            s.release()
+        best_k, best_score = cands[0], -np.inf
+        for k, sc in zip(cands, scores):
+            self.state_scores_[k] = float(sc)
+            if sc > best_score + 1e-9:
+                best_k, best_score = k, sc
         return best_k
 
     def _contexts(self, data: _Data) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Context keys present in the data and each step's context index (-1 at trace starts)."""
-        mask = data.tkey >= 0
-        tkeys, tinv = np.unique(data.tkey[mask], return_inverse=True)
-        tctx = np.full(len(data.tkey), -1, dtype=np.int64)
-        tctx[mask] = tinv.reshape(-1)
-        ekeys, einv = np.unique(data.ekey, return_inverse=True)
-        return tkeys, tctx, ekeys, einv.reshape(-1).astype(np.int64)
+        tkeys, ekeys = data.context_keys()
+        data.bind(tkeys, ekeys)
+        return tkeys, data.tctx, ekeys, data.ectx
 
-    def _fit_em(self, data: _Data, K: int, progress: Progress | None, estep: EStep | None = None) -> None:
-        """EM with restarts over the flattened ``data``; sets the fitted attributes.
+    def _fit_em(self, data: _Data | Any, K: int, progress: Progress | None, estep: EStep | None = None) -> None:
+        """EM with restarts over ``data`` (flattened traces, or an EM data source); sets the fitted attributes.
 
-        ``estep`` is the one call that touches the data, injectable so the E-step can run elsewhere (e.g. on a
-        cluster, sharded by trace). Contract: ``estep(params) -> (loglik, start_cnt, trans_cnt, emit_cnt)``
-        where ``params["start"]`` (K,), ``params["trans"]`` (n_tctx, K, K) and ``params["emit"]`` (n_ectx, A, K)
-        are the current tables for the contexts of :meth:`_contexts` (``data``'s sorted context keys, in that
-        order), ``loglik`` is the total log p(y | x) under them and the counts are the expected counts shaped
-        like the tables (sums over traces: shards simply add). The default is the local numba batch
-        (:func:`lfo_learner.models.inference.batch_estep`). It must not modify ``params``.
+        Everything EM reads from the data goes through the source (:class:`LocalSource` wraps a ``_Data``):
+        the context keys (a union), the empirical p(Y | X) and the history init's counts (sums), the E-step
+        and the final log-likelihood (sums), so the data can be sharded across machines. The restarts are
+        separate fits, run by ``source.map`` (one after the other locally, in parallel on a cluster).
+
+        ``estep`` (with a ``_Data``) replaces the E-step: ``estep(params) -> (loglik, start_cnt, trans_cnt,
+        emit_cnt)`` where ``params["start"]`` (K,), ``params["trans"]`` (n_tctx, K, K) and ``params["emit"]``
+        (n_ectx, A, K) are the current tables for the contexts of :meth:`_contexts` (``data``'s sorted context
+        keys, in that order), ``loglik`` is the total log p(y | x) under them and the counts are the expected
+        counts shaped like the tables (sums over traces: shards simply add). It must not modify ``params``.
         """
+        source = LocalSource(data, estep) if isinstance(data, _Data) else data
         A, G = int(self.n_actions_), self._n_fb
-        tkeys, tctx, ekeys, ectx = self._contexts(data)
+        tkeys, ekeys = source.contexts()
         tgroup = (tkeys % G).astype(np.int64)
-        local = estep is None
-        if local:
-            def estep(params: dict[str, Any]) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-                ll, cs, ct, ce, _ = fb.batch_estep(
-                    params["start"], params["trans"], params["emit"], tctx, ectx, data.y, data.offsets
-                )
-                return ll, cs, ct, ce
-
         if self._features:
             self._phi_e = feature_cpt.design(ekeys, self.x_cards_, bool(self.cpt_pairs))
             self._phi_t = feature_cpt.design(tkeys // G, self.x_cards_, bool(self.cpt_pairs))
         # empirical p(Y | X) over the seen x values, used by the init
-        emp = np.ones((len(ekeys), A))
-        np.add.at(emp, (ectx, data.y), 1.0)
-        emp = _normalize(emp, 1)
-        n_steps = max(data.n_steps, 1)
+        emp = _normalize(1.0 + source.action_counts(len(ekeys), A), 1)
         seeds = np.random.SeedSequence([int(self.random_state), 0]).spawn(int(self.n_restarts))
+        depths = [int(d) for d in self.history_depths]
+        hist_counts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        if self.init == "history":
+            for r in range(len(seeds)):
+                d = depths[r % len(depths)]
+                if d not in hist_counts:
+                    hist_counts[d] = source.history_key_counts(d, A)
+        ctx = _RestartContext(source, K, A, G, tgroup, emp, hist_counts, len(tkeys), len(ekeys),
+                              _RestartProgress(progress, len(seeds), int(self.n_iter)))
+        results = source.map(lambda r: self._fit_restart(ctx, r, seeds[r]), list(range(len(seeds))))
+        source.release()
         best = None
         self.restart_histories_: list[np.ndarray] = []
         self.restart_scores_: list[float] = []
-        hist_keys: dict[int, np.ndarray] = {}
         kept: list[dict[str, Any]] = []
-        for r, seed in enumerate(seeds):
-            rng = np.random.default_rng(seed)
-            params = self._init_params(rng, K, A, G, tgroup, emp)
-            if self.init == "history":
-                depth = int(list(self.history_depths)[r % len(self.history_depths)])
-                if depth not in hist_keys:
-                    hist_keys[depth] = _history_keys(data, depth)
-                gam = _history_gamma(hist_keys[depth], K, rng, modes=int(self.init_modes), offsets=data.offsets)
-                cs0, ct0, ce0 = fb.soft_counts(gam, tctx, ectx, data.y, data.offsets, len(tkeys), len(ekeys), A)
-                self._m_step(params, cs0, ct0, ce0, tgroup, _LBFGS_ITER_INIT)
-            elif self._features:
-                # the random tables as pseudo-counts: feature weights that start near them
-                ce0 = _INIT_ROW_COUNT * params["emit"]
-                ct0 = _INIT_ROW_COUNT * params["trans"]
-                self._m_step(params, _INIT_ROW_COUNT * params["start"], ct0, ce0, tgroup, _LBFGS_ITER_INIT)
-            hist, dhist = [], []
-            n_iter = int(self.n_iter)
-            pen = self._penalty(params, tgroup)
-            for it in range(n_iter):
-                ll, cs, ct, ce = estep(params)
-                J = ll + pen
-                hist.append(J)
-                dhist.append(ll)
-                pen = self._m_step(params, cs, ct, ce, tgroup)
-                if progress is not None:
-                    frac = (r + (it + 1) / max(n_iter, 1)) / len(seeds)
-                    progress(f"restart {r + 1}/{len(seeds)}, iteration {it + 1}: J/step {J / n_steps:.4f}", frac)
-                if it > 0 and hist[-1] - hist[-2] < float(self.tol) * n_steps:
-                    break
-            # J of the parameters actually returned (one M-step after the last E-step)
-            if local:
-                ll = float(
-                    fb.batch_loglik(
-                        params["start"], params["trans"], params["emit"], tctx, ectx, data.y, data.offsets
-                    ).sum()
-                )
-            else:
-                ll = float(estep(params)[0])
-            hist.append(ll + pen)
-            dhist.append(ll)
+        for r, (hist, dhist, params) in enumerate(results):
             self.restart_histories_.append(np.asarray(hist))
             self.restart_scores_.append(float(hist[-1]))
             kept.append(params)
@@ -553,6 +757,48 @@ class DBNModel(TraceModelMixin, Model):
         if self._features:
             self.emit_weights_, self.trans_weights_ = _feature_weights(params)
             del self._phi_e, self._phi_t
+
+    def _fit_restart(self, ctx: _RestartContext, r: int, seed: np.random.SeedSequence) -> tuple[list, list, dict]:
+        """One restart: init, EM iterations, J of the returned parameters -> (J history, log p history, params).
+
+        The history init labels each step by its history key: the K most frequent keys (counts summed over
+        the shards) get a state each in an order drawn from the restart's generator, rarer keys a random state;
+        each trace's softening draws come from its own generator, seeded by (random_state, restart, global
+        trace index), so the counts do not depend on the sharding."""
+        src, K, A, G, tgroup = ctx.source, ctx.K, ctx.A, ctx.G, ctx.tgroup
+        rng = np.random.default_rng(seed)
+        params = self._init_params(rng, K, A, G, tgroup, ctx.emp)
+        if self.init == "history":
+            depth = int(list(self.history_depths)[r % len(self.history_depths)])
+            keys, cnt = ctx.hist_counts[depth]
+            modes = max(1, min(int(self.init_modes), K))
+            state_of = _state_of(cnt, K // modes if modes > 1 else K, rng)
+            cs0, ct0, ce0 = src.init_counts(depth, A, keys, state_of, K, 0.3, modes, (int(self.random_state), 2, r),
+                                            ctx.n_tctx, ctx.n_ectx)
+            self._m_step(params, cs0, ct0, ce0, tgroup, _LBFGS_ITER_INIT)
+        elif self._features:
+            # the random tables as pseudo-counts: feature weights that start near them
+            ce0 = _INIT_ROW_COUNT * params["emit"]
+            ct0 = _INIT_ROW_COUNT * params["trans"]
+            self._m_step(params, _INIT_ROW_COUNT * params["start"], ct0, ce0, tgroup, _LBFGS_ITER_INIT)
+        hist, dhist = [], []
+        n_steps = max(src.n_steps, 1)
+        pen = self._penalty(params, tgroup)
+        for it in range(int(self.n_iter)):
+            ll, cs, ct, ce = src.estep(params)
+            J = ll + pen
+            hist.append(J)
+            dhist.append(ll)
+            pen = self._m_step(params, cs, ct, ce, tgroup)
+            ctx.progress.iteration(r, it, J / n_steps)
+            if it > 0 and hist[-1] - hist[-2] < float(self.tol) * n_steps:
+                break
+        ctx.progress.finished(r)
+        # J of the parameters actually returned (one M-step after the last E-step)
+        ll = src.loglik(params)
+        hist.append(ll + pen)
+        dhist.append(ll)
+        return hist, dhist, params
 
     def _init_params(
         self, rng: np.random.Generator, K: int, A: int, G: int, tgroup: np.ndarray, emp: np.ndarray
@@ -1005,15 +1251,13 @@ def _feature_weights(params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | N
     return params["fe"].W.copy(), (params["ft"].W[None].copy() if "ft" in params else None)
 
 
-def _slice(tr: Trace, a: int, b: int) -> Trace:
-    return Trace(x=tr.x[a:b], y=tr.y[a:b], x_cards=tr.x_cards, n_actions=tr.n_actions)
 
+def _history_keys(data: _Data, depth: int, n_actions: int) -> np.ndarray:
+    """Per step, a key of the last ``depth`` distinct actions before it (repeats collapsed: "RRRDD" -> R, D).
 
-
-def _history_keys(data: _Data, depth: int) -> np.ndarray:
-    """Per step, a key of the last ``depth`` distinct actions before it (repeats collapsed: "RRRDD" -> R, D)."""
+    Digits are action + 1 in base n_actions + 1: the keys' order (hence the init) is that of any valid base."""
     keys = np.zeros(data.n_steps, dtype=np.int64)
-    base = int(data.y.max()) + 2 if data.n_steps else 2
+    base = int(n_actions) + 1
     y = data.y.tolist()
     for k in range(len(data.offsets) - 1):
         hist: list[int] = []
@@ -1027,34 +1271,65 @@ def _history_keys(data: _Data, depth: int) -> np.ndarray:
     return keys
 
 
-def _history_gamma(
-    keys: np.ndarray,
-    K: int,
-    rng: np.random.Generator,
-    noise: float = 0.3,
-    modes: int = 1,
-    offsets: np.ndarray | None = None,
-) -> np.ndarray:
-    """Initial soft posteriors: the K most frequent history keys get a state each (random order), rarer
-    keys a random state; mixed with ``noise`` x a random distribution so no count is exactly zero.
-
-    ``modes`` > 1 splits the states into that many blocks and gives each trace (``offsets``) one random block,
-    so EM starts with trace-level "modes" (e.g. a behaviour that differs between maps)."""
-    modes = max(1, min(int(modes), K))
-    if modes > 1 and offsets is not None:
-        ks = K // modes
-        sub = _history_gamma(keys, ks, rng, noise=0.0)
-        hard = np.argmax(sub, axis=1)
-        lengths = np.diff(offsets)
-        mode = np.repeat(rng.integers(0, modes, len(lengths)), lengths)
-        hard = mode * ks + hard
-        return (1 - noise) * np.eye(K)[hard] + noise * rng.dirichlet(np.ones(K), size=len(keys))
-    uk, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
-    order = np.argsort(-cnt, kind="stable")
-    state_of = np.empty(len(uk), dtype=np.int64)
-    n_top = min(K, len(uk))
+def _state_of(counts: np.ndarray, K: int, rng: np.random.Generator) -> np.ndarray:
+    """The history init's state per history key (keys sorted, with their global counts): the K most frequent
+    keys a state each (random order), rarer keys a random state."""
+    order = np.argsort(-np.asarray(counts), kind="stable")
+    state_of = np.empty(len(counts), dtype=np.int64)
+    n_top = min(K, len(counts))
     state_of[order[:n_top]] = rng.permutation(K)[:n_top]
-    if len(uk) > K:
-        state_of[order[K:]] = rng.integers(0, K, len(uk) - K)
-    hard = state_of[inv.reshape(-1)]
-    return (1 - noise) * np.eye(K)[hard] + noise * rng.dirichlet(np.ones(K), size=len(keys))
+    if len(counts) > K:
+        state_of[order[K:]] = rng.integers(0, K, len(counts) - K)
+    return state_of
+
+
+@dataclass
+class _RestartContext:
+    """What every restart of one :meth:`DBNModel._fit_em` shares (read-only while they run)."""
+
+    source: Any
+    K: int
+    A: int
+    G: int
+    tgroup: np.ndarray
+    emp: np.ndarray
+    hist_counts: dict[int, tuple[np.ndarray, np.ndarray]]
+    n_tctx: int
+    n_ectx: int
+    progress: _RestartProgress
+
+
+class _RestartProgress:
+    """Per-iteration progress of R restarts, run one after the other or in parallel threads: the fraction is
+    (iterations done) / (R x n_iter), a restart stopping early counting as all its iterations."""
+
+    def __init__(self, progress: Progress | None, n_restarts: int, n_iter: int) -> None:
+        self._progress, self._R, self._n_iter = progress, n_restarts, max(n_iter, 1)
+        self._done = [0] * n_restarts
+        self._lock = threading.Lock()
+
+    def iteration(self, r: int, it: int, j_per_step: float) -> None:
+        if self._progress is None:
+            return
+        with self._lock:
+            self._done[r] = it + 1
+            frac = sum(self._done) / (self._R * self._n_iter)
+            self._progress(f"restart {r + 1}/{self._R}, iteration {it + 1}: J/step {j_per_step:.4f}", frac)
+
+    def finished(self, r: int) -> None:
+        with self._lock:
+            self._done[r] = self._n_iter
+
+
+def _monotone(progress: Progress | None) -> Progress | None:
+    """A thread-safe progress callback whose fraction never goes back (parallel fits report out of order)."""
+    if progress is None:
+        return None
+    lock, last = threading.Lock(), [0.0]
+
+    def call(msg: str, frac: float) -> None:
+        with lock:
+            last[0] = max(last[0], float(frac))
+            progress(msg, last[0])
+
+    return call
