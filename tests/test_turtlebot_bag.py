@@ -277,3 +277,37 @@ def test_spec_versions_and_headerless_stamps(tmp_path):
     d["action"]["time"] = "header.stamp"
     with pytest.raises(Exception, match=r"Twist has no field 'header'.*use 'time: log'"):
         FeatureSpec.from_dict(d).validate()
+
+
+def test_lfo_train_and_eval_lenient_drop_and_count_what_strict_refuses(tmp_path):
+    """A reversing command (in no action's bins): strict train/eval exit 2 in one line; --lenient drops it."""
+    import json
+    import subprocess
+    import sys
+
+    import yaml
+
+    d = FeatureSpec.load("turtlebot3").to_dict()
+    d["pairing"]["action"] = {**d["pairing"]["action"], "select": "last"}  # the reversal ends its window
+    spec_file = tmp_path / "tb3.yaml"
+    spec_file.write_text(yaml.safe_dump(d))
+    rev = write_turtlebot_bag(tmp_path / "reverse", seconds=4, reverse_at=2.0)
+    lfo = str(Path(sys.prefix) / "bin" / "lfo")
+    model = tmp_path / "m.npz"
+    base = [lfo, "train", "--feature-spec", str(spec_file), str(rev.path), "-o", str(model), "--json",
+            "--states", "2", "--iterations", "3", "--restarts", "1"]
+    strict = subprocess.run(base, capture_output=True, text=True, timeout=300)
+    assert strict.returncode == 2 and "outside every action's bins" in strict.stderr and not model.exists()
+    assert len(strict.stderr.strip().splitlines()) == 1
+    lenient = subprocess.run([*base, "--lenient"], capture_output=True, text=True, timeout=300)
+    assert lenient.returncode == 0, lenient.stderr
+    assert json.loads(lenient.stdout)["dropped"] == {"action_out_of_bins": 1}
+    ev = subprocess.run([lfo, "eval", str(model), str(rev.path), "--json"], capture_output=True, text=True,
+                        timeout=300)
+    assert ev.returncode == 2 and "outside every action's bins" in ev.stderr
+    ev = subprocess.run([lfo, "eval", str(model), str(rev.path), "--json", "--lenient"], capture_output=True,
+                        text=True, timeout=300)
+    assert ev.returncode == 0, ev.stderr
+    out = json.loads(ev.stdout)
+    assert out["dropped"] == {"action_out_of_bins": 1} and out["steps"] == len(rev.scan_stamps) - 1
+    assert "change_point_accuracy" in out

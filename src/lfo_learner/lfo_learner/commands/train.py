@@ -38,6 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="seconds to wait for the scheduler (default 10); an unreachable one exits with 2")
     p.add_argument("--bags-per-shard", type=int, default=1, metavar="N",
                    help="bag files per shard on the cluster (default 1)")
+    p.add_argument("--lenient", action="store_true",
+                   help="drop (and count) the steps strict loading refuses: unpaired, stale or unaligned ones "
+                        "(the feature spec README lists the reasons) instead of failing")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=run)
 
@@ -77,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
     if args.cluster is not None and args.model not in ("lfodbn", "iohmm"):
         print(f"lfo train: --cluster trains lfodbn and iohmm (EM), not {args.model}", file=sys.stderr)
         return 2
+    if args.lenient and args.cluster is not None:
+        print("lfo train: --lenient loads on this machine; the cluster's workers load strictly (drop --lenient)",
+              file=sys.stderr)
+        return 2
     if args.cluster_timeout <= 0 or args.bags_per_shard < 1:
         print("lfo train: --cluster-timeout must be > 0 and --bags-per-shard >= 1", file=sys.stderr)
         return 2
@@ -85,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
             model, meta = train_from_bags(args.bags, args.output, kind=args.model, config=config,
                                           spec=args.feature_spec, progress=bar, cluster=args.cluster,
                                           cluster_timeout=args.cluster_timeout,
-                                          bags_per_shard=args.bags_per_shard)
+                                          bags_per_shard=args.bags_per_shard, lenient=args.lenient)
     except (BagError, LfoLearnerError, ValueError, OSError) as exc:
         print(f"lfo train: {exc or type(exc).__name__}", file=sys.stderr)
         return 2
@@ -96,6 +103,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"trained {args.model} on {meta['traces']} trace(s), {meta['steps']} steps in {meta['fit_seconds']} s"
               + (f", |C| = {meta['n_states']}" if meta["n_states"] else "") + f" -> {args.output}")
+        if meta.get("dropped"):
+            print("dropped (lenient or trailing): " + ", ".join(f"{k} {v}" for k, v in sorted(meta["dropped"].items())))
         if "cluster" in meta:
             c = meta["cluster"]
             print(f"cluster {c['address']}: {c['workers']} worker(s), {c['shards']} shard(s), "

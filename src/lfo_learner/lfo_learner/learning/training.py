@@ -67,14 +67,17 @@ def train(traces: Sequence[Trace], kind: str = "lfodbn", config: dict[str, Any] 
 def train_from_bags(bags: Iterable[str | os.PathLike], out: str | os.PathLike | None, *, kind: str = "lfodbn",
                     config: dict[str, Any] | None = None, spec: FeatureSpec | str | None = None,
                     progress: Progress | None = None, cluster: str | None = None,
-                    cluster_timeout: float = 10.0, bags_per_shard: int = 1) -> tuple[Model, dict[str, Any]]:
+                    cluster_timeout: float = 10.0, bags_per_shard: int = 1,
+                    lenient: bool = False) -> tuple[Model, dict[str, Any]]:
     """Load traces from bags, fit, save to ``out`` (if given); returns (model, training metadata).
 
     Bags are taken in sorted path order (traces in their order within a bag), so a fit is reproducible and
     equal to the same fit on a cluster. ``cluster`` (``tcp://HOST:PORT`` or ``local:N``, LfODBN / IOHMM only):
     the workers load the bags themselves, ``bags_per_shard`` at a time, and run the E-steps
-    (:mod:`lfo_learner.learning.cluster`); nothing but counts and tables passes through this process."""
-    from lfo_learner.data.dataset import bag_paths, load_traces
+    (:mod:`lfo_learner.learning.cluster`); nothing but counts and tables passes through this process.
+    ``lenient``: drop (and count, in the metadata) the steps strict loading refuses. A spec that learns its
+    bins or action clusters from the data is fitted on these bags first, and the fitted spec is saved."""
+    from lfo_learner.data.dataset import bag_paths, fit_spec, load_traces
 
     fs = spec if isinstance(spec, FeatureSpec) else (FeatureSpec.load(spec) if spec else default_spec())
     bag_list = [str(b) for b in sorted(bag_paths(list(bags)))]
@@ -82,7 +85,9 @@ def train_from_bags(bags: Iterable[str | os.PathLike], out: str | os.PathLike | 
     if cluster is not None:
         return _train_on_cluster(bag_list, out, kind, config, fs, progress, cluster, cluster_timeout,
                                  bags_per_shard, t0)
-    traces = load_traces(bag_list, fs)
+    if fs.needs_fit:
+        fs = fit_spec(bag_list, fs)
+    traces = load_traces(bag_list, fs, lenient=lenient)
     if not traces:
         raise ValueError(f"no traces in {', '.join(bag_list)}")
     model = train(traces, kind, config, progress)
@@ -92,6 +97,7 @@ def train_from_bags(bags: Iterable[str | os.PathLike], out: str | os.PathLike | 
         "steps": int(sum(len(t) for t in traces)),
         "episodes": [t.meta.get("id") for t in traces],
         "fit_seconds": round(time.monotonic() - t0, 3),
+        "dropped": _dropped(traces),
         "kind": kind,
         "config": model.get_config(),
     }
@@ -157,3 +163,12 @@ def check_spec(model: Model, spec: FeatureSpec, where: str) -> None:
                          f"{tuple(spec.x_cards)}: use the spec the model was trained with")
     if n_act is not None and int(n_act) != spec.n_actions:
         raise ValueError(f"{where}: the model has {n_act} actions, the feature spec {spec.n_actions}")
+
+
+def _dropped(traces: Sequence[Trace]) -> dict[str, int]:
+    """Steps the loader dropped, per reason, over all traces (lenient loading, trailing half steps)."""
+    out: dict[str, int] = {}
+    for t in traces:
+        for reason, n in (t.meta.get("dropped") or {}).items():
+            out[reason] = out.get(reason, 0) + int(n)
+    return out
