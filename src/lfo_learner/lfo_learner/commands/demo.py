@@ -98,8 +98,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         pred = run_session(env=env, log_dir=out / "logs", maps=[args.test_map], steps=args.steps, seed=args.seed,
                            expert=expert, record_dir=out / "bags" / "test", tag="predict", extra_readers=1,
-                           learner={"model_path": str(model_path), "mode": "predict"})
-        monitor.wait_steps(args.steps, timeout=30)
+                           learner={"model_path": str(model_path), "mode": "predict",
+                                    "min_subscribers": 2})  # the monitor and the recorder see every prediction
+        monitor.wait_steps(args.steps, timeout=60)
     finally:
         live = monitor.close()
     if not pred.ok or not pred.files:
@@ -201,7 +202,7 @@ def _run_robot(args: argparse.Namespace) -> int:
     _say(f"2/4 trained LfODBN (|C| = {getattr(model, 'n_states_', '?')}) on {meta['steps']} steps of the "
          f"TurtleBot3 spec in {time.monotonic() - t0:.1f} s -> {model_path}")
     t0 = time.monotonic()
-    learner = {"model_path": str(model_path), "mode": "predict", "use_sim_time": True}
+    learner = {"model_path": str(model_path), "mode": "predict", "use_sim_time": True, "min_subscribers": 1}
     pred = run_session(**session, maps=[test], expert=expert, record_dir=out / "bags" / "test", tag="predict",
                        learner=learner)
     if not pred.ok or not pred.files:
@@ -275,11 +276,16 @@ class _LiveMonitor:
             os.environ[k] = env[k]
         self.every = every
         self._shown = 0
+        self._last_report = 0.0
         self._bg = BackgroundNode(lambda ctx: MonitorNode(name="demo_monitor", context=ctx), period=0.05,
                                   on_spin=self._report)
         self.node = self._bg.node
 
     def _report(self) -> None:
+        now = time.monotonic()  # stats() walks every step: at most twice a second, not after every callback
+        if now - self._last_report < 0.5:
+            return
+        self._last_report = now
         st = self.node.state.stats()
         if st["steps"] >= self._shown + self.every:
             self._shown = st["steps"] - st["steps"] % self.every

@@ -73,6 +73,8 @@ PARAMS: tuple[Param, ...] = (
           float_range=(0.01, 100.0)),
     Param("perception_qos", "reliable", "QoS of the perception subscriptions: reliable, or sensor_data for "
           "best-effort drivers", choices=("reliable", "sensor_data")),
+    Param("min_subscribers", 0, "readers of /lfo/predicted/cmd_vel (a monitor, a recorder...) to wait for before "
+          "subscribing to the inputs, so that none of them misses the first predictions", int_range=(0, 100)),
     Param("late_join", "adopt", "started mid-episode: adopt it (start at the next step) or wait for the next one",
           choices=("adopt", "wait")),
     Param("seed", 0, "seed of the control-mode sampling", int_range=(0, 2**31 - 1)),
@@ -99,7 +101,6 @@ class LearnerNode(Node):
         self.action_names = list(self.spec.action_names)
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import TwistStamped
-        from std_msgs.msg import String
 
         from lfo_interfaces.msg import ActionDistribution, Belief
 
@@ -109,19 +110,11 @@ class LearnerNode(Node):
                 types[topic] = load_message_type(self.spec.topic_type(topic))
             except MessageTypeError as exc:
                 raise ParameterError(f"feature spec topic {topic}: {exc}") from None
-        perception_qos = self._perception_qos()
         action = self.spec.action.topic
-        for topic in self.spec.topics:
-            if topic == action:
-                continue
-            self.create_subscription(types[topic], C.node_topic(topic), self._on_message(topic), perception_qos)
-        self.create_subscription(String, C.node_topic(C.TOPIC_EPISODE), self._on_episode, qos_profile(C.TOPIC_EPISODE))
+        self._types = types
         self.cmd_type = types[action]
         if self.control:
             self.pub_cmd = self.create_publisher(self.cmd_type, C.node_topic(action), qos_profile(C.QOS_STREAM))
-        else:
-            self.create_subscription(self.cmd_type, C.node_topic(action), self._on_message(action),
-                                     qos_profile(C.QOS_STREAM))
         self.pub_pred = self.create_publisher(TwistStamped, C.node_topic(C.TOPIC_PREDICTED_CMD_VEL),
                                               qos_profile(C.TOPIC_PREDICTED_CMD_VEL))
         self.pub_probs = self.create_publisher(ActionDistribution, C.node_topic(C.TOPIC_PREDICTED_ACTION_PROBS),
@@ -141,6 +134,13 @@ class LearnerNode(Node):
             from rosgraph_msgs.msg import Clock
 
             self.create_subscription(Clock, C.TOPIC_CLOCK, self._on_clock, qos_profile(C.TOPIC_CLOCK))
+        # Inputs are subscribed once min_subscribers readers of the predictions matched: whoever starts the
+        # world waits for this node's input subscriptions, so no reader misses the first predictions.
+        self._inputs_timer = None
+        if self.p["min_subscribers"] > 0:
+            self._inputs_timer = wall_timer(self, 0.02, self._subscribe_when_ready)
+        else:
+            self._subscribe_inputs()
         # housekeeping on the steady clock: it goes on while sim time stands still (use_sim_time)
         wall_timer(self, self.p["status_period"], self._publish_status)
         wall_timer(self, 0.05, self._check_missing)
@@ -193,6 +193,27 @@ class LearnerNode(Node):
     def _describe_model(self) -> str:
         n = getattr(self.model, "n_states_", None)
         return f"|C|={n}" if n else "no hidden state"
+
+    def _subscribe_when_ready(self) -> None:
+        if self.pub_pred.get_subscription_count() >= self.p["min_subscribers"]:
+            self.destroy_timer(self._inputs_timer)
+            self._inputs_timer = None
+            self._subscribe_inputs()
+
+    def _subscribe_inputs(self) -> None:
+        """The spec's perception topics, the episodes and (predict mode) the command topic."""
+        from std_msgs.msg import String
+
+        perception_qos = self._perception_qos()
+        action = self.spec.action.topic
+        for topic in self.spec.topics:
+            if topic != action:
+                self.create_subscription(self._types[topic], C.node_topic(topic), self._on_message(topic),
+                                         perception_qos)
+        self.create_subscription(String, C.node_topic(C.TOPIC_EPISODE), self._on_episode, qos_profile(C.TOPIC_EPISODE))
+        if not self.control:
+            self.create_subscription(self.cmd_type, C.node_topic(action), self._on_message(action),
+                                     qos_profile(C.QOS_STREAM))
 
     def _perception_qos(self):
         from rclpy.qos import qos_profile_sensor_data
