@@ -487,3 +487,23 @@ def test_mixture_of_restarts_is_their_bayesian_model_average() -> None:
     expected = np.log(np.exp(per - per.max(0)).mean(0)) + per.max(0)
     np.testing.assert_allclose([mix.score([t]) for t in test], expected, rtol=1e-9)
     assert mix.score(test) >= per.sum(axis=1).max() - len(test) * np.log(3) - 1e-9
+
+
+def test_a_toggle_needs_the_action_link_iohmm_cannot_learn_it() -> None:
+    """c' = c XOR [y = 2] with |C| = 2: the state flips on action 2. Only the Y_{t-1} -> C_t link can carry it,
+    so LfODBN matches the true model and an IOHMM (fitted, same |C|) falls well short of it."""
+    K, A, n_x = 2, 3, 1
+    trans = np.zeros((K, n_x, A, K))
+    for c in range(K):
+        for y in range(A):
+            trans[c, :, y, c ^ int(y == 2)] = 1.0
+    emit = np.array([[[0.6, 0.1, 0.3]], [[0.1, 0.6, 0.3]]])
+    params = DBNParams(np.full(K, 1 / K), trans, emit)
+    rng = np.random.default_rng(5)
+    train = sample_traces(params, 10, 300, rng)
+    test = sample_traces(params, 5, 300, rng)
+    truth = evaluate(params.model(), test).accuracy
+    lfo = evaluate(DBNModel(n_states=2, n_restarts=3).fit(train), test).accuracy
+    io = evaluate(IOHMM(n_states=2, n_restarts=3).fit(train), test).accuracy
+    assert lfo >= truth - 2.0, (lfo, truth)
+    assert io <= truth - 8.0, (io, truth)
