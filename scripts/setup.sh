@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Set up lfo on a fresh machine: a venv at .venv/, the pinned packages, and the three ROS packages.
 #   scripts/setup.sh          runtime dependencies
-#   scripts/setup.sh --dev    plus the test-only ones (pytest, hmmlearn, colcon, ruff)
+#   scripts/setup.sh --dev    plus the test-only ones (pytest, ruff, mcap-ros2-support, websockets, torch CPU)
 # Then builds the typed interfaces (src/lfo_interfaces, tf2_msgs if missing) into .venv: scripts/build_interfaces.sh.
 # Idempotent: re-running only reinstalls our own three packages (seconds); the interface build is skipped
 # while its inputs are unchanged.

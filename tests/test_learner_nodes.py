@@ -122,3 +122,22 @@ def test_live_prediction_and_closed_loop_control(start, zz_model):
     counts = json.loads(out.split("episode 0 done: ")[1].split(" counts ")[1].splitlines()[0])
     assert summary["steps"] == steps and counts["timeouts"] == 0
     assert control.stop() == 0
+
+
+def test_a_missing_action_is_closed_after_action_timeout_and_counted(start, zz_model):
+    """The expert goes silent after a scan: after action_timeout the step closes on the model's own guess."""
+    with Probe([C.TOPIC_LEARNER_STATUS, C.TOPIC_PREDICTED_CMD_VEL]) as probe:
+        start("learner", "lfo_learner", "learner", {"model_path": str(zz_model), "action_timeout": 0.3,
+                                                    "status_period": 0.1})
+        pub = probe.publisher(C.TOPIC_SCAN)
+        probe.wait_for(lambda: pub.get_subscription_count() >= 1, 60, "the learner's scan subscription")
+        probe.wait_matched([C.TOPIC_PREDICTED_CMD_VEL])
+        pub.publish(codecs.encode_scan([1, 2, 3, 4], [False, True, False, False], 100_000_000, 8))
+        probe.wait_for(lambda: probe.count(C.TOPIC_PREDICTED_CMD_VEL) >= 1, 30, "the prediction")
+
+        def status():
+            msgs = probe.msgs[C.TOPIC_LEARNER_STATUS]
+            return {kv.key: kv.value for kv in msgs[-1].status[0].values} if msgs else {}
+
+        probe.wait_for(lambda: status().get("missing_actions") == "1", 30, "the timed-out step")
+        assert status()["steps"] == "1" and status()["accuracy_percent"] == "no steps yet"
