@@ -39,11 +39,14 @@ from pathlib import Path
 
 import numpy as np
 
+from lfo_sim.catalog import Catalog
+
 #: Environment variable listing extra map directories.
 MAP_PATH_ENV = "LFO_MAP_PATH"
 #: Directory of the built-in maps (shipped as package data).
 BUILTIN_DIR = Path(__file__).resolve().parent / "maps"
 MAP_SUFFIX = ".txt"
+_CATALOG = Catalog(MAP_PATH_ENV, BUILTIN_DIR, MAP_SUFFIX)
 
 WALL = "#"
 FREE = "."
@@ -280,34 +283,14 @@ def format_map(spec: MapSpec) -> str:
 
 
 # --- lookup ------------------------------------------------------------------------------------------------
-def _natural_key(name: str) -> list:
-    return [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", name)]
-
-
-def _search_dirs() -> list[Path]:
-    dirs = [Path(p) for p in os.environ.get(MAP_PATH_ENV, "").split(os.pathsep) if p.strip()]
-    return dirs + [BUILTIN_DIR]
-
-
-def _index() -> dict[str, Path]:
-    """name -> file, earlier directories winning (LFO_MAP_PATH in order, then the built-ins)."""
-    found: dict[str, Path] = {}
-    for d in _search_dirs():
-        if not d.is_dir():
-            continue
-        for f in sorted(d.glob("*" + MAP_SUFFIX)):
-            found.setdefault(f.stem, f)
-    return found
-
-
 def map_names() -> list[str]:
     """Names :func:`load_map` accepts: the built-ins plus every ``*.txt`` in ``LFO_MAP_PATH``, naturally sorted."""
-    return sorted(_index(), key=_natural_key)
+    return _CATALOG.names()
 
 
 def builtin_map_names() -> list[str]:
     """The seven maps shipped with lfo_sim (the paper's maps), naturally sorted."""
-    return sorted((f.stem for f in BUILTIN_DIR.glob("*" + MAP_SUFFIX)), key=_natural_key)
+    return _CATALOG.builtin_names()
 
 
 def read_map_file(path: str | os.PathLike) -> MapSpec:
@@ -317,7 +300,7 @@ def read_map_file(path: str | os.PathLike) -> MapSpec:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise MapError(f"cannot read map file: {exc.strerror or exc}", str(p)) from None
-    return parse_map(text, p.stem if p.suffix == MAP_SUFFIX else p.name, str(p))
+    return parse_map(text, _CATALOG.name_of(p), str(p))
 
 
 def load_map(name_or_path: str | os.PathLike) -> MapSpec:
@@ -325,10 +308,10 @@ def load_map(name_or_path: str | os.PathLike) -> MapSpec:
     if isinstance(name_or_path, os.PathLike) or os.path.isfile(str(name_or_path)):
         return read_map_file(name_or_path)
     name = str(name_or_path)
-    found = _index().get(name)
+    found = _CATALOG.index().get(name)
     if found is not None:
         return read_map_file(found)
-    if os.sep in name or "/" in name or name.endswith(MAP_SUFFIX):
+    if _CATALOG.looks_like_path(name):
         raise MapError(f"no such map file: {name}")
-    extra = f" (searched {MAP_PATH_ENV} and the built-ins)" if os.environ.get(MAP_PATH_ENV) else ""
+    extra = _CATALOG.searched()
     raise MapError(f"unknown map {name!r}{extra}; valid names: {', '.join(map_names())}")

@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lfo_sim.catalog import Catalog
 from lfo_sim.diffdrive.geometry import clearance, grid_segments, path_clearance
 from lfo_sim.maps import MapError
 
@@ -53,6 +54,7 @@ ROOM_PATH_ENV = "LFO_ROOM_PATH"
 #: Directory of the built-in rooms (package data).
 BUILTIN_DIR = Path(__file__).resolve().parent / "rooms"
 ROOM_SUFFIX = ".txt"
+_CATALOG = Catalog(ROOM_PATH_ENV, BUILTIN_DIR, ROOM_SUFFIX)
 #: Radius of the robot disc the room is checked against (TurtleBot3 Burger footprint).
 ROBOT_RADIUS = 0.105
 #: Extra clearance along patrol legs (room for heading wobble of a discrete-action controller).
@@ -279,33 +281,14 @@ def format_room(spec: RoomSpec) -> str:
 
 
 # --- lookup ------------------------------------------------------------------------------------------------
-def _natural_key(name: str) -> list:
-    return [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", name)]
-
-
-def _search_dirs() -> list[Path]:
-    dirs = [Path(p) for p in os.environ.get(ROOM_PATH_ENV, "").split(os.pathsep) if p.strip()]
-    return dirs + [BUILTIN_DIR]
-
-
-def _index() -> dict[str, Path]:
-    """name -> file, earlier directories winning (LFO_ROOM_PATH in order, then the built-ins)."""
-    found: dict[str, Path] = {}
-    for d in _search_dirs():
-        if d.is_dir():
-            for f in sorted(d.glob("*" + ROOM_SUFFIX)):
-                found.setdefault(f.stem, f)
-    return found
-
-
 def room_names() -> list[str]:
     """Names :func:`load_room` accepts: the built-ins plus every ``*.txt`` in ``LFO_ROOM_PATH``, naturally sorted."""
-    return sorted(_index(), key=_natural_key)
+    return _CATALOG.names()
 
 
 def builtin_room_names() -> list[str]:
     """The rooms shipped with lfo_sim, naturally sorted."""
-    return sorted((f.stem for f in BUILTIN_DIR.glob("*" + ROOM_SUFFIX)), key=_natural_key)
+    return _CATALOG.builtin_names()
 
 
 def read_room_file(path: str | os.PathLike) -> RoomSpec:
@@ -315,7 +298,7 @@ def read_room_file(path: str | os.PathLike) -> RoomSpec:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise RoomError(f"cannot read room file: {getattr(exc, 'strerror', None) or exc}", str(p)) from None
-    return parse_room(text, p.stem if p.suffix == ROOM_SUFFIX else p.name, str(p))
+    return parse_room(text, _CATALOG.name_of(p), str(p))
 
 
 def load_room(name_or_path: str | os.PathLike) -> RoomSpec:
@@ -323,10 +306,10 @@ def load_room(name_or_path: str | os.PathLike) -> RoomSpec:
     if isinstance(name_or_path, os.PathLike) or os.path.isfile(str(name_or_path)):
         return read_room_file(name_or_path)
     name = str(name_or_path)
-    found = _index().get(name)
+    found = _CATALOG.index().get(name)
     if found is not None:
         return read_room_file(found)
-    if os.sep in name or "/" in name or name.endswith(ROOM_SUFFIX):
+    if _CATALOG.looks_like_path(name):
         raise RoomError(f"no such room file: {name}")
-    extra = f" (searched {ROOM_PATH_ENV} and the built-ins)" if os.environ.get(ROOM_PATH_ENV) else ""
+    extra = _CATALOG.searched()
     raise RoomError(f"unknown room {name!r}{extra}; valid names: {', '.join(room_names())}")
