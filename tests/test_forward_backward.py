@@ -206,3 +206,30 @@ def test_hmm_special_case_matches_hmmlearn() -> None:
     assert path_logprob(path_ours) == pytest.approx(lp_hmm, rel=1e-12)
     assert path_logprob(path_hmm) == pytest.approx(lp_hmm, rel=1e-12)
     np.testing.assert_allclose(dbn.posterior(traces[0]), hmm.predict_proba(ys[:50, None]), atol=1e-10)
+
+
+def test_em_iterations_learn_what_hmmlearn_learns() -> None:
+    """EM *learning*, not just inference: from the same start, our E-step's expected counts normalised (the
+    maximum-likelihood M-step of the paper setting) give hmmlearn's parameters after each of 5 iterations."""
+    from hmmlearn.hmm import CategoricalHMM
+
+    rng = np.random.default_rng(11)
+    K, A_act = 3, 4
+    start = rng.dirichlet(np.ones(K))
+    trans = rng.dirichlet(np.ones(K), size=K)
+    emit = rng.dirichlet(np.ones(A_act), size=K)
+    lengths = [80, 40, 120]
+    ys = rng.integers(0, A_act, sum(lengths))
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    ctx = np.zeros(len(ys), dtype=np.int64)
+    hmm = CategoricalHMM(n_components=K, n_features=A_act, init_params="", params="ste", n_iter=1, tol=0.0,
+                         implementation="scaling")
+    hmm.startprob_, hmm.transmat_, hmm.emissionprob_ = start.copy(), trans.copy(), emit.copy()
+    ours = (start.copy(), trans.copy(), emit.copy())
+    for _ in range(5):
+        hmm.fit(ys[:, None], lengths)
+        _ll, cs, ct, ce, _ = fb.batch_estep(ours[0], ours[1][None], ours[2].T[None], ctx, ctx, ys, offsets)
+        ours = (cs / cs.sum(), ct[0] / ct[0].sum(axis=1, keepdims=True), (ce[0] / ce[0].sum(axis=0)).T)
+        np.testing.assert_allclose(ours[0], hmm.startprob_, rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(ours[1], hmm.transmat_, rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(ours[2], hmm.emissionprob_, rtol=1e-8, atol=1e-12)
