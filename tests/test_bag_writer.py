@@ -1,7 +1,5 @@
 """The MCAP writer: rosbag2's file structure and metadata, QoS forms, chunking and crash behaviour, and
 interop: what it writes reads back identically through rosbags, mcap-ros2-support and our reader.
-
-The helpers of ``bagutil`` are re-exported here because other bag tests still import them from this module.
 """
 
 from __future__ import annotations
@@ -17,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from bagutil import CONTRACT_TYPES, NS, TS, make_vacuum_traces, random_message, serialize
+from bagutil import CONTRACT_TYPES, NS, TS, random_message, serialize
 from mcap.reader import make_reader
 
 from lfo_learner.bag.errors import BagError, SchemaMismatchError, TruncatedBagError
@@ -26,8 +24,6 @@ from lfo_learner.bag.reader import BagReader
 from lfo_learner.bag.recover import recover
 from lfo_learner.bag.writer import BagWriter, normalize_qos, qos_yaml
 from lfo_msgs_py import contract as C
-
-__all__ = ["TS", "make_vacuum_traces", "random_message", "serialize"]  # still imported from here by other tests
 
 
 def to_plain(obj):
