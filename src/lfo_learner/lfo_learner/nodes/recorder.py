@@ -114,7 +114,11 @@ class RecorderNode(Node):
         return C.root_name(resolved, self.namespace)
 
     def _subscribe_known(self) -> None:
-        for name in self.wanted:
+        # The scans last: a simulator starts once its scan readers matched, and endpoints are announced in the
+        # order they are created, so by then this recorder's readers of /tf, pose and /clock are known too and
+        # the simulator waits for them to match (no first step is lost on those topics).
+        scans = {C.TOPIC_SCAN, C.TOPIC_ROBOT_SCAN}
+        for name in sorted(self.wanted, key=lambda n: self.bag_name(n) in scans):
             spec = C.TOPICS.get(self.bag_name(name))
             if spec is not None:
                 self._subscribe(name, spec.type, spec.qos.to_rosbag2())
