@@ -147,6 +147,7 @@ class LearnerNode(Node):
         self.latency_us: deque[float] = deque(maxlen=2000)
         self.bad_messages = 0
         self._waiting_since: tuple[int, float] | None = None
+        self._last_input = time.monotonic()  # when an input message was last taken in
         self.get_logger().info(
             f"{self.p['mode']} mode, model {self.info.get('kind')} ({self._describe_model()}), "
             f"perception {self.spec.perception_topic}"
@@ -272,6 +273,7 @@ class LearnerNode(Node):
 
         def callback(msg) -> None:
             t0 = time.perf_counter()
+            self._last_input = time.monotonic()
             try:
                 preds, outs = self.stepper.message(topic, now_ns(self), msg)
             except Exception as exc:  # a message the spec cannot read must not kill the node
@@ -290,7 +292,10 @@ class LearnerNode(Node):
         now = time.monotonic()
         if self._waiting_since is None or self._waiting_since[0] != waiting:
             self._waiting_since = (waiting, now)
-        elif now - self._waiting_since[1] > self.p["action_timeout"]:
+        elif (now - self._waiting_since[1] > self.p["action_timeout"]
+              and now - self._last_input > self.p["action_timeout"]):
+            # silent for action_timeout: a stream that still flows is not missing its action, only behind
+            # (messages queued in this node); while it flows, the stepper's max_queue guesses instead
             self.get_logger().warning(f"no action for step stamped {waiting} within {self.p['action_timeout']} s")
             preds, outs = self.stepper.flush_missing()
             self._emit(preds, outs, time.perf_counter())
