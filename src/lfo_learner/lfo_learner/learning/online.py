@@ -72,7 +72,7 @@ class OnlineStepper:
     filter: Filter
     spec: FeatureSpec
     store: Any = None
-    max_queue: int = 50
+    max_queue: int | None = 50  # None: guess only on flush_missing (the node's timeout decides)
     late_join: str = "adopt"
     counts: dict[str, int] = field(default_factory=dict)
 
@@ -82,7 +82,7 @@ class OnlineStepper:
         for k in ("steps", "correct", "missing_actions", "unannounced_episodes", "episodes", "out_of_order",
                   "late_join_skipped", *(f"dropped_{r}" for r in REASONS)):
             self.counts.setdefault(k, 0)
-        self.aligner = StepAligner(self.spec, self.store, max_pending=max(self.max_queue, 1) * 4)
+        self.aligner = StepAligner(self.spec, self.store, max_pending=max(self.max_queue or 50, 1) * 4)
         self._perception_topic = self.spec.perception_topic
         self._action_topic = self.spec.action.topic
         self._open: Prediction | None = None  # predicted, waiting to be resolved
@@ -195,7 +195,7 @@ class OnlineStepper:
         while True:
             if self._open is not None:
                 ticks = self.aligner.open_ticks()
-                if len([1 for s, _ in ticks if s > self._open.stamp_ns]) < self.max_queue:
+                if self.max_queue is None or len([1 for s, _ in ticks if s > self._open.stamp_ns]) < self.max_queue:
                     return preds, outs
                 self.counts["missing_actions"] += 1
                 p = self._open

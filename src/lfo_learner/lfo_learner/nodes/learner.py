@@ -95,7 +95,9 @@ class LearnerNode(Node):
         self.p = declare_all(self, PARAMS)
         self.model, self.spec, self.info = self._load_or_train()
         self.filter = self.model.make_filter()
-        self.stepper = OnlineStepper(self.filter, self.spec, late_join=self.p["late_join"])
+        # no count-based guessing: under load a flowing command topic can lag its scans by many steps; an action
+        # is missing only when the command topic has been silent for action_timeout (_check_missing)
+        self.stepper = OnlineStepper(self.filter, self.spec, max_queue=None, late_join=self.p["late_join"])
         self.control = self.p["mode"] == "control"
         self.controller = Controller(self.p["control_policy"], self.p["temperature"], self.p["seed"])
         self.action_names = list(self.spec.action_names)
@@ -147,7 +149,7 @@ class LearnerNode(Node):
         self.latency_us: deque[float] = deque(maxlen=2000)
         self.bad_messages = 0
         self._waiting_since: tuple[int, float] | None = None
-        self._last_input = time.monotonic()  # when an input message was last taken in
+        self._last_input = time.monotonic()  # when a command-topic message was last taken in
         self.get_logger().info(
             f"{self.p['mode']} mode, model {self.info.get('kind')} ({self._describe_model()}), "
             f"perception {self.spec.perception_topic}"
@@ -273,7 +275,8 @@ class LearnerNode(Node):
 
         def callback(msg) -> None:
             t0 = time.perf_counter()
-            self._last_input = time.monotonic()
+            if topic == self.spec.action.topic:
+                self._last_input = time.monotonic()
             try:
                 preds, outs = self.stepper.message(topic, now_ns(self), msg)
             except Exception as exc:  # a message the spec cannot read must not kill the node
@@ -294,11 +297,12 @@ class LearnerNode(Node):
             self._waiting_since = (waiting, now)
         elif (now - self._waiting_since[1] > self.p["action_timeout"]
               and now - self._last_input > self.p["action_timeout"]):
-            # silent for action_timeout: a stream that still flows is not missing its action, only behind
-            # (messages queued in this node); while it flows, the stepper's max_queue guesses instead
+            # the command topic silent for action_timeout: every step waiting for it is closed on a guess (a
+            # command topic that still flows is only behind, e.g. messages queued in this node)
             self.get_logger().warning(f"no action for step stamped {waiting} within {self.p['action_timeout']} s")
-            preds, outs = self.stepper.flush_missing()
-            self._emit(preds, outs, time.perf_counter())
+            while self.stepper.waiting_for is not None:
+                preds, outs = self.stepper.flush_missing()
+                self._emit(preds, outs, time.perf_counter())
 
     # --- outputs -------------------------------------------------------------------------------------------
     def _emit(self, preds: list[Prediction], outs: list[Outcome], t0: float) -> None:
