@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from lfo_learner.commands.experiment import _bag_files  # one reading of --bags for every experiment
+
 ROBOT_COLUMNS = ("BN", "BNk2", "IOHMM", "LfODBN", "GRU", "Oracle")
 
 
@@ -49,15 +51,6 @@ def register(esub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=closed_loop)
 
 
-def _files(spec: str) -> list[Path]:
-    p = Path(spec)
-    if p.is_dir():
-        return sorted(p.glob("*.mcap"))
-    import glob
-
-    return sorted(Path(x) for x in glob.glob(spec))
-
-
 def robot(args: argparse.Namespace) -> int:
     from lfo_learner.data.dataset import load_traces
     from lfo_learner.data.spec import FeatureSpec
@@ -66,7 +59,7 @@ def robot(args: argparse.Namespace) -> int:
     from lfo_learner.models.gru import gru_available
     from lfo_learner.tools.progress import progress_bar
 
-    files = _files(args.bags)
+    files = _bag_files(args.bags)
     if not files:
         print(f"lfo experiment robot: no bags in {args.bags} (record them: lfo dataset record --world diffdrive)",
               file=sys.stderr)
@@ -129,7 +122,7 @@ def closed_loop(args: argparse.Namespace) -> int:
         print("lfo experiment closed-loop: --steps must be >= 1 and --teach-rounds >= 0", file=sys.stderr)
         return 2
     robot = args.world == "diffdrive"
-    files = _files(args.bags or ("bags/diffdrive" if robot else "bags"))
+    files = _bag_files(args.bags or ("bags/diffdrive" if robot else "bags"))
     if not files:
         print(f"lfo experiment closed-loop: no bags in {args.bags}", file=sys.stderr)
         return 2

@@ -171,7 +171,8 @@ class StepAligner:
         if s is None:
             return []
         last = s.last
-        if last is not None and time_ns <= last:
+        # a stamp must increase; a log time may repeat (two messages received at one sim-clock time)
+        if last is not None and (time_ns < last or (time_ns == last and topic in self._stamp_get)):
             if self.strict:
                 raise StampOrderError(
                     f"{topic} message {s.n} has stamp {time_ns} ns, not after the previous stamp {last} ns "
