@@ -218,9 +218,9 @@ class SimulatorNode(Node):
     def _refuse_foreign(self) -> None:
         if self._foreign is not None:
             # Most often another simulator is publishing on our topics: say so if the graph shows it (give
-            # discovery a moment to name the nodes), else name who sends cmd_vel.
-            deadline = time.monotonic() + 2.0
-            while time.monotonic() < deadline:  # we are failing anyway: the better sentence is worth 2 s
+            # discovery a moment to name the nodes: ~3 s, longer under load), else name who sends cmd_vel.
+            deadline = time.monotonic() + 6.0
+            while time.monotonic() < deadline:  # we are failing anyway: the better sentence is worth 6 s
                 self.guard.check(force=True)
                 time.sleep(0.05)
             others = describe_endpoints(self.get_publishers_info_by_topic(self.sub_cmd.topic_name))
