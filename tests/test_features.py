@@ -313,3 +313,33 @@ def test_another_robots_bag_with_only_a_spec_file(tmp_path):
     spec_file.write_text(yaml.safe_dump(bad))
     with pytest.raises(UnknownFeatureError, match="bot_msgs/msg/Sonar has no field 'rangez'"):
         load_traces(bag, spec_file)
+
+
+def test_per_message_readers_equal_the_vectorised_path():
+    """The online path decodes one message at a time with compiled readers (scalar rules, no numpy): on
+    values at, around and beyond every edge (NaN and inf included) they give the vectorised path's numbers."""
+    d = default_spec().to_dict()
+    d["version"] = 2
+    d["features"][0] = {"name": "r_bins", "field": "ranges[0]", "bins": [1.0, 2.5, 4.0]}
+    d["features"][1] = {"name": "r_ge", "field": "ranges[1]", "threshold": {"op": ">=", "value": 2.0}}
+    d["features"][2] = {"name": "r_lt", "field": "ranges[2]", "threshold": {"op": "<", "value": 3.0}}
+    spec = FeatureSpec.from_dict(d)
+    read = spec.message_reader(spec.perception_topic)
+    rng = np.random.default_rng(7)
+    special = [1.0, 2.0, 2.5, 3.0, 4.0, 0.0, -1.0, math.nan, math.inf, -math.inf, np.nextafter(2.0, 0.0)]
+    for i in range(400):
+        ranges = [special[rng.integers(len(special))] if rng.random() < 0.5 else float(rng.uniform(-1, 6))
+                  for _ in range(4)]
+        intens = rng.integers(0, 2, 4).astype(float)
+        msg = _scan(ranges, intens, stamp_ns=(i + 1) * NS)
+        cols = spec.topic_columns(spec.perception_topic, [msg])
+        assert read(msg) == tuple(int(v) for v in spec.discretize_topic(spec.perception_topic, cols)[0]), ranges
+    act = spec.message_action_reader()
+    edge = [0.5, -0.5, 0.0, -0.0, 0.49999, 1.0, -1.0, math.nan, math.inf]
+    for _ in range(400):
+        vx, vy = (edge[rng.integers(len(edge))] if rng.random() < 0.6 else float(rng.uniform(-2, 2))
+                  for _ in range(2))
+        if rng.random() < 0.2:
+            vy = vx if rng.random() < 0.5 else -vx  # |vx| == |vy|: the tie rule
+        msg = _twist(vx, vy)
+        assert act(msg) == spec.action_from_msg(msg) == int(planar_actions([vx], [vy])[0]), (vx, vy)

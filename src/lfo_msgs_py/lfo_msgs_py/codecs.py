@@ -333,36 +333,56 @@ def decode_odometry(msg: Any) -> tuple[int, tuple[float, float, float], tuple[fl
 
 
 # --- learner outputs ---------------------------------------------------------------------------------------
-def encode_action_distribution(names: Sequence[str], probs: Sequence[float], chosen: int, stamp_ns: int):
-    """An ``lfo_interfaces/ActionDistribution`` (``/lfo/predicted/action_probs``), stamped like the step's scan."""
+def encode_action_distribution(names: Sequence[str], probs: Sequence[float], chosen: int, stamp_ns: int,
+                               reuse: Any = None):
+    """An ``lfo_interfaces/ActionDistribution`` (``/lfo/predicted/action_probs``), stamped like the step's scan.
+
+    ``reuse``: a message this function returned for the same ``names``, filled again in place (a publisher
+    that sends one per step saves building it: rclpy serialises at publish, so reuse is safe).
+    """
     from lfo_interfaces.msg import ActionDistribution
 
-    names = [str(n) for n in names]
-    if len(names) != len(probs):
-        raise CodecError(f"{len(names)} action names but {len(probs)} probabilities")
-    if not 0 <= int(chosen) < len(names):
-        raise CodecError(f"chosen action {chosen} is not one of 0..{len(names) - 1}")
-    msg = ActionDistribution()
-    msg.header.stamp = ns_to_stamp(stamp_ns)
-    msg.action_names = names
+    n = len(reuse.action_names) if reuse is not None else len(names)
+    if n != len(probs):
+        raise CodecError(f"{n} action names but {len(probs)} probabilities")
+    if not 0 <= int(chosen) < n:
+        raise CodecError(f"chosen action {chosen} is not one of 0..{n - 1}")
+    if reuse is None:
+        msg = ActionDistribution()
+        msg.action_names = [str(x) for x in names]
+    else:
+        msg = reuse
+    _set_stamp(msg.header.stamp, stamp_ns)
     msg.probabilities = [float(p) for p in probs]
     msg.chosen = int(chosen)
-    msg.chosen_name = names[int(chosen)]
+    msg.chosen_name = msg.action_names[int(chosen)]
     return msg
 
 
-def encode_belief(probs: Sequence[float], stamp_ns: int, labels: Sequence[str] | None = None):
-    """An ``lfo_interfaces/Belief`` (``/lfo/predicted/belief``); labels default to ``c0``, ``c1``, ..."""
+def encode_belief(probs: Sequence[float], stamp_ns: int, labels: Sequence[str] | None = None, reuse: Any = None):
+    """An ``lfo_interfaces/Belief`` (``/lfo/predicted/belief``); labels default to ``c0``, ``c1``, ...
+
+    ``reuse``: a message this function returned for as many states, filled again in place (as above).
+    """
     from lfo_interfaces.msg import Belief
 
-    labels = [str(x) for x in labels] if labels is not None else [f"c{i}" for i in range(len(probs))]
-    if len(labels) != len(probs):
-        raise CodecError(f"{len(labels)} labels but {len(probs)} probabilities")
-    msg = Belief()
-    msg.header.stamp = ns_to_stamp(stamp_ns)
+    if reuse is not None and len(reuse.labels) == len(probs) and labels is None:
+        msg = reuse
+    else:
+        labels = [str(x) for x in labels] if labels is not None else [f"c{i}" for i in range(len(probs))]
+        if len(labels) != len(probs):
+            raise CodecError(f"{len(labels)} labels but {len(probs)} probabilities")
+        msg = Belief()
+        msg.labels = labels
+    _set_stamp(msg.header.stamp, stamp_ns)
     msg.probabilities = [float(p) for p in probs]
-    msg.labels = labels
     return msg
+
+
+def _set_stamp(stamp: Any, ns: int) -> None:
+    """Write integer nanoseconds into an existing ``builtin_interfaces/Time`` (no new message)."""
+    ns = int(ns)
+    stamp.sec, stamp.nanosec = ns // NS, ns % NS
 
 
 def encode_distribution(name: str, labels: Sequence[str], probs: Sequence[float], stamp_ns: int, message: str = ""):

@@ -7,6 +7,8 @@ therefore turns SIGINT and SIGTERM into one :class:`StopFlag` and polls it in it
 
 from __future__ import annotations
 
+import os
+
 import signal
 import threading
 from dataclasses import dataclass
@@ -207,11 +209,25 @@ def describe_endpoints(infos: Sequence[Any]) -> str:
     return ", ".join(sorted(names)) or "an unknown node"
 
 
+def make_executor(context: Any) -> Any:
+    """The executor nodes spin in: rclpy's C++ ``EventsExecutor`` unless ``LFO_EXECUTOR=single``.
+
+    Why: per message the Python ``SingleThreadedExecutor`` rebuilds its wait set and walks generators, which
+    costs a learner more than its filter step (measured with ``lfo bench latency``: learner p50 894 -> 744 µs,
+    the null relay 736 -> 635 µs). ``LFO_EXECUTOR=single`` keeps the classic one (to compare, or as a fallback).
+    """
+    if os.environ.get("LFO_EXECUTOR", "events") == "single":
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental.events_executor import EventsExecutor
+
+    return EventsExecutor(context=context)
+
+
 def spin_until_stopped(node: Any, stop: StopFlag, period: float = 0.1) -> None:
     """Spin ``node`` until SIGINT/SIGTERM (our :class:`StopFlag`, polled every ``period`` s)."""
-    from rclpy.executors import SingleThreadedExecutor
-
-    executor = SingleThreadedExecutor(context=node.context)
+    executor = make_executor(node.context)
     executor.add_node(node)
     try:
         while not stop.is_set():

@@ -37,12 +37,14 @@ def planar_actions(vx: np.ndarray, vy: np.ndarray, threshold: float = 0.5) -> np
     """Vectorised :func:`lfo_msgs_py.codecs.action_from_velocity` (contract action ids)."""
     vx, vy = np.asarray(vx, dtype=np.float64), np.asarray(vy, dtype=np.float64)
     ax, ay = np.abs(vx), np.abs(vy)
-    right, left = ACTION_DELTAS.index((1, 0)), ACTION_DELTAS.index((-1, 0))
-    up, down = ACTION_DELTAS.index((0, 1)), ACTION_DELTAS.index((0, -1))
-    horiz = np.where(vx > 0, right, left)
-    vert = np.where(vy > 0, up, down)
+    horiz = np.where(vx > 0, _RIGHT, _LEFT)
+    vert = np.where(vy > 0, _UP, _DOWN)
     out = np.where(ax >= ay, horiz, vert)
     return np.where((ax < threshold) & (ay < threshold), STAND, out).astype(np.int64)
+
+
+_RIGHT, _LEFT = ACTION_DELTAS.index((1, 0)), ACTION_DELTAS.index((-1, 0))
+_UP, _DOWN = ACTION_DELTAS.index((0, 1)), ACTION_DELTAS.index((0, -1))
 
 
 @dataclass(frozen=True)
@@ -255,6 +257,23 @@ class ActionSpec:
     @property
     def needs_fit(self) -> bool:
         return self.rule == "kmeans" and not self.centers
+
+    def planar_index(self, vx: float, vy: float) -> int:
+        """:meth:`indices` of one planar command (``planar_twist``), without numpy (the per-message path)."""
+        ax, ay, t = abs(vx), abs(vy), self.threshold
+        if ax < t and ay < t:
+            return self._planar_remap[STAND]
+        if ax >= ay:
+            return self._planar_remap[_RIGHT if vx > 0 else _LEFT]
+        return self._planar_remap[_UP if vy > 0 else _DOWN]
+
+    @property
+    def _planar_remap(self) -> tuple[int, ...]:
+        remap = self.__dict__.get("_remap_cache")
+        if remap is None:
+            remap = tuple(self.names.index(n) for n in ACTIONS)
+            object.__setattr__(self, "_remap_cache", remap)
+        return remap
 
     def indices(self, raws: Sequence[Any]) -> np.ndarray:
         """Action index per raw value tuple; -1 where a ``bins`` command falls in no action (or is NaN)."""

@@ -126,6 +126,9 @@ class StepAligner:
         self._stamp_get = {s.topic: s.stamp.getter() for s in spec.sources if s.stamp is not None}
         if spec.action.stamp is not None:
             self._stamp_get[self._action] = spec.action.stamp.getter()
+        # per-message decoders compiled once (a message at a time is the online path's unit)
+        self._readers = {t: spec.message_reader(t) for t in self._sources}
+        self._readers[self._action] = spec.message_action_reader()
         self._reset()
 
     def _reset(self) -> None:
@@ -153,10 +156,7 @@ class StepAligner:
             msg = self.store.deserialize_cdr(bytes(msg), self.spec.topic_type(topic))
         get = self._stamp_get.get(topic)
         t = stamp_value_ns(get(msg)) if get is not None else int(log_time_ns)
-        if topic == self._action:
-            return t, int(self.spec.action_from_msg(msg))
-        cols = self.spec.topic_columns(topic, [msg])
-        return t, tuple(int(v) for v in self.spec.discretize_topic(topic, cols)[0])
+        return t, self._readers[topic](msg)
 
     def push(self, topic: str, log_time_ns: int, msg: Any) -> list[Step]:
         """Feed one message (decoded, or raw CDR bytes); returns the steps it completed, in time order."""

@@ -17,6 +17,7 @@ the specs). Bins and clusters learned from data are written back by :meth:`Featu
 
 from __future__ import annotations
 
+import bisect
 import json
 import operator
 from collections.abc import Callable, Mapping, Sequence
@@ -156,6 +157,22 @@ class Feature:
             self._check_fitted()
             return int(np.searchsorted(np.asarray(self.bins), float(v), side="right"))
         return self._value_index(v)
+
+    def scalar_discretizer(self) -> Callable[[Any], int]:
+        """:meth:`discretize` compiled for one value at a time (the online per-message path).
+
+        Why: the learner decodes one message per callback, where numpy's per-call overhead costs more than
+        the rule itself. Gives exactly :meth:`discretize_column`'s value (NaN included: a threshold is
+        false, a bin search puts it past the last edge, as ``np.searchsorted`` does).
+        """
+        if self.rule == "threshold":
+            op, value = _OPS[self.op], float(self.value)
+            return lambda v: 1 if op(float(v), value) else 0
+        if self.rule == "bins":
+            self._check_fitted()
+            edges = [float(e) for e in self.bins]
+            return lambda v: bisect.bisect_right(edges, float(v))
+        return self._value_index
 
     def discretize_column(self, raw: Sequence[Any]) -> np.ndarray:
         """Vectorised :meth:`discretize` over one column of raw values."""
@@ -464,6 +481,27 @@ class FeatureSpec:
         if not idx:
             return np.zeros((0, 0), dtype=np.int64)
         return np.stack([self.features[i].discretize_column(c) for i, c in zip(idx, columns)], axis=1)
+
+    def message_reader(self, topic: str) -> Callable[[Any], tuple[int, ...]]:
+        """``decoded message -> x values of topic's features``, compiled once for the per-message path.
+
+        Plain fields are read and discretised one value at a time; a topic with a reduced slice (sector
+        minima...) goes through :meth:`topic_columns`, so both paths give the same numbers.
+        """
+        idx = self.features_of(topic)
+        if any(self.features[i].reduction is not None for i in idx):
+            return lambda msg: tuple(int(v) for v in self.discretize_topic(topic, self.topic_columns(topic, [msg]))[0])
+        pairs = [(self._getters[i], self.features[i].scalar_discretizer()) for i in idx]
+        return lambda msg: tuple([d(g(msg)) for g, d in pairs])
+
+    def message_action_reader(self) -> Callable[[Any], int]:
+        """``decoded command -> action index`` compiled once (:meth:`action_from_msg`, per message)."""
+        a = self.action
+        if a.rule == "planar_twist":
+            gx, gy = (fp.getter() for fp in a.fields)
+            index_of = a.planar_index
+            return lambda msg: index_of(float(gx(msg)), float(gy(msg)))
+        return self.action_from_msg
 
     def features_from_msg(self, msg: Any) -> tuple[int, ...]:
         """x_t of one perception message of a single-perception-topic spec."""

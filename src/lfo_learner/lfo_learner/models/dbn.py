@@ -101,7 +101,7 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 from sklearn.base import clone
 
-from lfo_learner.data.traces import Trace, encode_x
+from lfo_learner.data.traces import Trace
 from lfo_learner.errors import ModelConfigError, TraceMismatchError
 from lfo_learner.models import feature_cpt
 from lfo_learner.models import inference as fb
@@ -407,7 +407,21 @@ class DBNFilter(Filter):
         self._n_fb = int(model.trans_backoff_.shape[0])
         self._trans = {int(k): model.trans_table_[i] for i, k in enumerate(model.trans_keys_)}
         self._emit = {int(k): model.emit_table_[i] for i, k in enumerate(model.emit_keys_)}
+        self._cards = tuple(int(c) for c in model.x_cards_)
         self.reset()
+
+    def _x_index(self, x) -> int:
+        """The joint context index of one perception, in plain ints (``encode_x`` of one row, per step)."""
+        vals = x.reshape(-1).tolist() if isinstance(x, np.ndarray) else list(x)
+        if len(vals) != len(self._cards):
+            self._m._check_x(np.asarray(vals))  # raises with the model's message
+        xi = 0
+        for v, c in zip(vals, self._cards):
+            v = int(v)
+            if not 0 <= v < c:
+                self._m._check_x(np.asarray(vals))
+            xi = xi * c + v
+        return xi
 
     def reset(self) -> None:
         self._post: np.ndarray | None = None
@@ -418,7 +432,7 @@ class DBNFilter(Filter):
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         m = self._m
-        xi = int(encode_x(m._check_x(x), m.x_cards_))
+        xi = self._x_index(x)
         if self._post is None:
             prior = m.start_
         else:

@@ -101,6 +101,8 @@ class LearnerNode(Node):
         self.control = self.p["mode"] == "control"
         self.controller = Controller(self.p["control_policy"], self.p["temperature"], self.p["seed"])
         self.action_names = list(self.spec.action_names)
+        self._commands: dict[tuple[int, bool], object] = {}  # (action, stamped) -> its command message
+        self._probs_msg = self._belief_msg = None  # the per-step messages, refilled in place
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import TwistStamped
 
@@ -309,10 +311,12 @@ class LearnerNode(Node):
         for pred in preds:
             action = self.controller.choose(pred.probs) if self.control else pred.action
             self.pub_pred.publish(self._command(action, pred.stamp_ns, stamped=True))
-            self.pub_probs.publish(codecs.encode_action_distribution(self.action_names, pred.probs, action,
-                                                                     pred.stamp_ns))
+            self._probs_msg = codecs.encode_action_distribution(self.action_names, pred.probs, action,
+                                                                pred.stamp_ns, reuse=self._probs_msg)
+            self.pub_probs.publish(self._probs_msg)
             if pred.belief is not None:
-                self.pub_belief.publish(codecs.encode_belief(pred.belief, pred.stamp_ns))
+                self._belief_msg = codecs.encode_belief(pred.belief, pred.stamp_ns, reuse=self._belief_msg)
+                self.pub_belief.publish(self._belief_msg)
             self.latency_us.append((time.perf_counter() - t0) * 1e6)
             if self.control:
                 if self.ticked:  # the command goes out on the control tick (now, if it waits for this step)
@@ -329,7 +333,18 @@ class LearnerNode(Node):
         """The command message of an action (the spec's inverse map), stamped like its step if it has a header.
 
         ``stamped``: a ``TwistStamped`` whatever the spec's command type (the /lfo/predicted/cmd_vel topic).
+        Built once per action and kept (only the stamp changes): rclpy serialises at publish, so reusing the
+        message is safe, and building one costs as much as the whole filter step.
         """
+        key = (action, stamped)
+        msg = self._commands.get(key)
+        if msg is None:
+            msg = self._commands[key] = self._build_command(action, stamped)
+        if hasattr(msg, "header"):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), codecs.NS)
+        return msg
+
+    def _build_command(self, action: int, stamped: bool):
         from geometry_msgs.msg import TwistStamped
 
         fields = self.spec.command_for(action)
@@ -341,7 +356,6 @@ class LearnerNode(Node):
         for path, value in fields.items():
             _set_field(msg, path, value)
         if hasattr(msg, "header"):
-            msg.header.stamp = codecs.ns_to_stamp(stamp_ns)
             msg.header.frame_id = C.FRAME_BASE
         return msg
 
