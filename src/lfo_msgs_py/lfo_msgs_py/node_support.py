@@ -8,7 +8,6 @@ therefore turns SIGINT and SIGTERM into one :class:`StopFlag` and polls it in it
 from __future__ import annotations
 
 import os
-
 import signal
 import threading
 from dataclasses import dataclass
