@@ -56,6 +56,7 @@ TOPIC_MAP = "/lfo/map"
 TOPIC_DIRT = "/lfo/dirt"
 TOPIC_EPISODE = "/lfo/episode"
 TOPIC_EXPERT_STATE = "/lfo/expert/state"
+TOPIC_EXPERT_LABEL = "/lfo/expert/label"
 TOPIC_PREDICTED_CMD_VEL = "/lfo/predicted/cmd_vel"
 TOPIC_PREDICTED_ACTION_PROBS = "/lfo/predicted/action_probs"
 TOPIC_PREDICTED_BELIEF = "/lfo/predicted/belief"
@@ -124,6 +125,9 @@ TOPICS: dict[str, Topic] = {
         Topic(TOPIC_DIRT, "visualization_msgs/msg/MarkerArray", QOS_LATCHED, "remaining dirt spots"),
         Topic(TOPIC_EPISODE, "std_msgs/msg/String", QOS_EPISODE, "JSON description of the episode that starts"),
         Topic(TOPIC_EXPERT_STATE, "std_msgs/msg/String", QOS_STREAM, "JSON: expert's true state (analysis only)"),
+        Topic(TOPIC_EXPERT_LABEL, "geometry_msgs/msg/TwistStamped", QOS_STREAM,
+              "teacher mode: the action the expert would have taken at step t (stamped like the step's scan) "
+              "while another node drives"),
         Topic(TOPIC_PREDICTED_CMD_VEL, "geometry_msgs/msg/TwistStamped", QOS_STREAM, "learner's predicted action"),
         Topic(
             TOPIC_PREDICTED_ACTION_PROBS,
@@ -161,6 +165,7 @@ RECORDED_TOPICS: tuple[str, ...] = (
     TOPIC_DIRT,
     TOPIC_EPISODE,
     TOPIC_EXPERT_STATE,
+    TOPIC_EXPERT_LABEL,
     TOPIC_TF,
     TOPIC_TF_STATIC,
 )

@@ -151,7 +151,12 @@ def _check_topics(reader: BagReader, spec: FeatureSpec, path: Path) -> None:
         have, want = normalize_type(topics[topic].type), spec.topic_type(topic)
         if have != want:
             raise SpecTypeMismatchError(f"{path}: topic {topic} has type {have}, the feature spec expects {want}")
-    for topic in (*spec.topics, spec.expert_state_topic, spec.episode_topic):
+    if spec.label_topic and spec.label_topic in topics:
+        have = normalize_type(topics[spec.label_topic].type)
+        if have != spec.topic_type(spec.action.topic):
+            raise SpecTypeMismatchError(f"{path}: label topic {spec.label_topic} has type {have}, the feature spec "
+                                        f"expects the action topic's {spec.topic_type(spec.action.topic)}")
+    for topic in (*spec.topics, spec.expert_state_topic, spec.episode_topic, spec.label_topic):
         info = topics.get(topic) if topic else None
         if info is None:
             continue
@@ -185,9 +190,11 @@ def load_bag(
         expert_texts: list[str] = []
         episodes_msgs: list[dict] = []
         drops = _Drops()
+        labels: dict[int, int] = {}
         if spec.pairing.by == "stamp":
+            lb_topic = spec.label_topic if spec.label_topic in topics else None
             stamps, xs, ys, unpaired = _read_by_stamp(reader, spec, store, es_topic, ep_topic, expert_texts,
-                                                      episodes_msgs, drops, path)
+                                                      episodes_msgs, drops, path, lb_topic, labels)
         else:
             stamps, xs, ys = _read_by_time(reader, spec, store, es_topic, ep_topic, expert_texts, episodes_msgs,
                                            drops, path)
@@ -207,7 +214,12 @@ def load_bag(
     meta_base: dict[str, Any] = {"bag": str(path), "feature_spec": spec.name}
     if unpaired and lenient:
         meta_base["unpaired_dropped"] = unpaired
-    return _split(stamps, xs, ys, expert, episodes, spec, meta_base, split_episodes, drops)
+    executed = None
+    if labels:  # teacher mode: y is the label where the expert gave one, the command is what was executed
+        executed = ys
+        ys = np.asarray([labels.get(int(s), int(y)) for s, y in zip(stamps.tolist(), ys.tolist())], dtype=np.int64)
+        meta_base["labelled_steps"] = int(sum(int(s) in labels for s in stamps.tolist()))
+    return _split(stamps, xs, ys, expert, episodes, spec, meta_base, split_episodes, drops, executed)
 
 
 def _decode_error(path: Path, topic: str, t: int, exc: Exception) -> BagFormatError:
@@ -215,8 +227,12 @@ def _decode_error(path: Path, topic: str, t: int, exc: Exception) -> BagFormatEr
 
 
 # --- pairing by stamp (vectorised) ---------------------------------------------------------------------------
-def _read_by_stamp(reader, spec, store, es_topic, ep_topic, expert_texts, episodes_msgs, drops, path):
-    wanted = {spec.perception_topic, spec.action.topic} | {t for t in (es_topic, ep_topic) if t}
+def _read_by_stamp(reader, spec, store, es_topic, ep_topic, expert_texts, episodes_msgs, drops, path,
+                   lb_topic=None, labels=None):
+    """Perception and action by stamp; ``lb_topic``'s labels go into ``labels`` (stamp -> action index)."""
+    wanted = {spec.perception_topic, spec.action.topic} | {t for t in (es_topic, ep_topic, lb_topic) if t}
+    lb_stamps: list[int] = []
+    lb_raws: list[Any] = []
     perc, act = _StampSeries(spec.perception_topic, path), _StampSeries(spec.action.topic, path)
     p_rows: list[tuple] = []
     a_raws: list[Any] = []
@@ -236,10 +252,18 @@ def _read_by_stamp(reader, spec, store, es_topic, ep_topic, expert_texts, episod
                 expert_texts.append(decode_string_cdr(m.data))
             elif m.topic == ep_topic:
                 episodes_msgs.append(_json(m.data, path, m.topic))
+            elif m.topic == lb_topic:
+                stamp, raw = read_a(m.data)
+                lb_stamps.append(stamp)
+                lb_raws.append(raw)
         except (BagError, DataError):
             raise
         except Exception as exc:  # struct.error, IndexError, rosbags' SerdeError on damaged CDR ...
             raise _decode_error(path, m.topic, m.log_time_ns, exc) from None
+    if labels is not None and lb_raws:
+        for stamp, y in zip(lb_stamps, spec.actions_from_raw(lb_raws).tolist()):
+            if y >= 0:
+                labels[int(stamp)] = int(y)
     x_all = spec.features_from_raw(p_rows)
     y_all = spec.actions_from_raw(a_raws)
     return _pair(perc, act, x_all, y_all, a_raws, drops)
@@ -547,6 +571,7 @@ def _split(
     meta_base: dict[str, Any],
     split_episodes: bool,
     drops: _Drops | None = None,
+    executed: np.ndarray | None = None,
 ) -> list[Trace]:
     usable = sorted((e for e in episodes if _decodes(e)), key=order_key)
     groups: list[tuple[dict, np.ndarray]] = []
@@ -607,6 +632,7 @@ def _split(
                 meta=m,
                 oracle_probs=oracle,
                 expert_state=states,
+                executed=None if executed is None else executed[idx],
             )
         )
     return traces
@@ -647,7 +673,8 @@ def write_bag(
     """Write vacuum-world traces (the default spec's 8 features, 5 actions) as a bag our recorder would make.
 
     Per step: /clock, /lfo/scan (ranges/intensities that give back x_t), /lfo/cmd_vel (the velocity of y_t)
-    and, if the trace has ``oracle_probs`` and ``expert_state`` is set, /lfo/expert/state; per trace an
+    and, if the trace has ``oracle_probs`` and ``expert_state`` is set, /lfo/expert/state; a teacher-mode
+    trace (``executed`` set) has /lfo/cmd_vel carry the executed action and /lfo/expert/label its label; per trace an
     /lfo/episode message. Stamps follow the simulator (global steps from 1, ``step_period`` apart); receive
     times are the stamp plus a few microseconds. ``load_traces(path)`` gives the traces back.
     """
@@ -679,6 +706,8 @@ def write_bag(
         w.add_topic(C.TOPIC_CMD_VEL, "geometry_msgs/msg/TwistStamped")
         if expert_state:
             w.add_topic(C.TOPIC_EXPERT_STATE, "std_msgs/msg/String")
+        if any(tr.executed is not None for tr in traces):
+            w.add_topic(C.TOPIC_EXPERT_LABEL, "geometry_msgs/msg/TwistStamped")
         for k, tr in enumerate(traces):
             if tr.x.shape[1] != len(C.FEATURE_NAMES) or tr.n_actions != len(C.ACTIONS):
                 raise ValueError("write_bag writes vacuum-world traces: 8 binary features and 5 actions")
@@ -716,12 +745,17 @@ def write_bag(
                     intensities=np.array([1.0 if x[2 * b] else 0.0 for b in range(4)], dtype=np.float32),
                 )
                 w.write(C.TOPIC_SCAN, bytes(ts.serialize_cdr(scan, "sensor_msgs/msg/LaserScan")), s + 200, s)
-                dx, dy = C.ACTION_DELTAS[int(tr.y[t])]
-                cmd = T["geometry_msgs/msg/TwistStamped"](
-                    header=hdr,
-                    twist=twist(linear=vec(x=float(dx), y=float(dy), z=0.0), angular=vec(x=0.0, y=0.0, z=0.0)),
-                )
-                w.write(C.TOPIC_CMD_VEL, bytes(ts.serialize_cdr(cmd, "geometry_msgs/msg/TwistStamped")), s + 300, s)
+                def command(action: int) -> bytes:
+                    dx, dy = C.ACTION_DELTAS[int(action)]
+                    cmd = T["geometry_msgs/msg/TwistStamped"](
+                        header=hdr,
+                        twist=twist(linear=vec(x=float(dx), y=float(dy), z=0.0), angular=vec(x=0.0, y=0.0, z=0.0)),
+                    )
+                    return bytes(ts.serialize_cdr(cmd, "geometry_msgs/msg/TwistStamped"))
+
+                if tr.executed is not None:
+                    w.write(C.TOPIC_EXPERT_LABEL, command(tr.y[t]), s + 250, s)
+                w.write(C.TOPIC_CMD_VEL, command(tr.executed_actions()[t]), s + 300, s)
                 if expert_state and tr.oracle_probs is not None:
                     rec = {
                         "stamp_ns": s,

@@ -210,6 +210,7 @@ class FeatureSpec:
     pairing: Pairing = field(default_factory=Pairing)
     expert_state_topic: str | None = None
     episode_topic: str | None = None
+    label_topic: str | None = None  # teacher mode: the expert's labels (the action topic's type), if recorded
     description: str = ""
     version: int = 1
     source: str = ""
@@ -292,6 +293,7 @@ class FeatureSpec:
             raise SpecVersionError(f"{where}: {', '.join(used)} need 'version: 2' (the spec says version 1)")
         es = d.get("expert_state")
         ep = d.get("episodes")
+        lb = d.get("label")
         spec = cls(
             name=str(d.get("name", Path(source).stem if source else "spec")),
             sources=sources,
@@ -300,6 +302,7 @@ class FeatureSpec:
             pairing=pairing,
             expert_state_topic=str(es["topic"]) if isinstance(es, Mapping) and es.get("topic") else None,
             episode_topic=str(ep["topic"]) if isinstance(ep, Mapping) and ep.get("topic") else None,
+            label_topic=str(lb["topic"]) if isinstance(lb, Mapping) and lb.get("topic") else None,
             description=str(d.get("description", "")),
             version=version,
             source=source,
@@ -323,6 +326,8 @@ class FeatureSpec:
             d["expert_state"] = {"topic": self.expert_state_topic}
         if self.episode_topic:
             d["episodes"] = {"topic": self.episode_topic}
+        if self.label_topic:
+            d["label"] = {"topic": self.label_topic}
         return d
 
     # description

@@ -20,6 +20,11 @@ class Trace:
     ``y`` the action ids, shape (T,), values in ``0..n_actions-1``. ``oracle_probs`` (T, A) and
     ``expert_state`` (T dicts) are only present when the bag carried the expert's true state: they serve the
     Oracle and analysis, never training.
+
+    ``executed`` (teacher mode) holds the action actually executed at each step when it is not ``y``: then
+    ``y`` is the expert's *label* (what it would have done: the emission target) and ``executed`` what
+    happened (the transition's previous action, the windows' and the GRU's action inputs). None: the expert
+    drove, label and executed action are one (:meth:`executed_actions` gives ``y``).
     """
 
     x: np.ndarray
@@ -32,6 +37,7 @@ class Trace:
     meta: dict[str, Any] = field(default_factory=dict)
     oracle_probs: np.ndarray | None = None
     expert_state: list[dict] | None = None
+    executed: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.x = np.asarray(self.x, dtype=np.int64)
@@ -49,6 +55,16 @@ class Trace:
             raise ValueError(f"y holds values outside 0..{self.n_actions - 1}")
         if self.stamps_ns is not None:
             self.stamps_ns = np.asarray(self.stamps_ns, dtype=np.int64)
+        if self.executed is not None:
+            self.executed = np.asarray(self.executed, dtype=np.int64)
+            if self.executed.shape != self.y.shape:
+                raise ValueError(f"executed actions {self.executed.shape} do not match the labels {self.y.shape}")
+            if len(self.executed) and ((self.executed < 0).any() or (self.executed >= self.n_actions).any()):
+                raise ValueError(f"executed holds values outside 0..{self.n_actions - 1}")
+
+    def executed_actions(self) -> np.ndarray:
+        """The actions that happened: ``executed`` in teacher-mode traces, else the labels ``y`` themselves."""
+        return self.y if self.executed is None else self.executed
 
     def __len__(self) -> int:
         return len(self.y)

@@ -189,8 +189,9 @@ def run_fold(world: str, expert: str, test_map: str, train_traces: Sequence[Trac
     ``teach_rounds`` > 0: after the passive run, each round trains again with the expert's corrections of
     the learner's own runs on the *training* maps added (the expert, shadowing the learner, labels every
     step with the action it would have taken: DAgger-style aggregation), then drives the test map again.
-    The corrections never come from the held-out map. In these correction traces the label stands in for
-    the action in the transition too (what was executed is not kept apart yet).
+    The corrections never come from the held-out map. A correction trace keeps both actions, as a bag
+    recorded in teacher mode does: ``y`` the expert's label (the emission target), ``executed`` the learner's
+    action (what moved the world and the expert's state: the transition's input). See docs/teacher_mode.md.
     """
     from lfo_learner.learning.training import train
 
@@ -217,24 +218,29 @@ def run_fold(world: str, expert: str, test_map: str, train_traces: Sequence[Trac
 
 def corrections(model: Model, spec: FeatureSpec, env_cls: Any, map_name: Any, expert: str, steps: int,
                 policy: str, temperature: float, seed: int) -> Trace:
-    """The learner drives ``map_name``; the trace of what it perceived, labelled with the expert's choices."""
+    """The learner drives ``map_name``; the trace of what it perceived and did, labelled by the expert.
+
+    The label of a step is a draw from the expert's distribution there (its state following the executed
+    actions), as the expert node's teach mode draws it; ``executed`` is the learner's action.
+    """
     env = env_cls(map_name, expert, seed=seed)
     names = list(env.action_names)
+    rng = np.random.default_rng([int(seed), 7])
     labels: list[int] = []
-
-    def on_step(_t: int, _msgs: dict, _probs: np.ndarray, _a: int) -> None:
-        labels.append(spec.action_names.index(names[int(np.argmax(env.expert_probs()))]))
-
+    done: list[int] = []
     xs: list[tuple[int, ...]] = []
 
-    def record(t: int, msgs: dict, probs: np.ndarray, a: int) -> None:
+    def record(_t: int, msgs: dict, _probs: np.ndarray, a: int) -> None:
         xs.append(tuple(spec.features_from_msg(msgs[spec.perception_topic])))
-        on_step(t, msgs, probs, a)
+        p = env.expert_probs()
+        labels.append(spec.action_names.index(names[int(rng.choice(len(p), p=p / p.sum()))]))
+        done.append(int(a))
 
     drive(model, spec, env, steps, Controller(policy, temperature, seed), on_step=record)
     return Trace(np.asarray(xs, dtype=np.int64), np.asarray(labels, dtype=np.int64), spec.x_cards, spec.n_actions,
                  feature_names=spec.feature_names, action_names=spec.action_names,
-                 meta={"map": str(map_name), "expert": expert, "id": f"teach-{map_name}-{seed}"})
+                 meta={"map": str(map_name), "expert": expert, "id": f"teach-{map_name}-{seed}"},
+                 executed=np.asarray(done, dtype=np.int64))
 
 
 def _fold_job(args: tuple) -> list[dict[str, Any]]:

@@ -302,11 +302,14 @@ def _flatten(traces: Sequence[Trace], n_fb: int, first_index: int = 0) -> _Data:
     if len(traces):
         x = np.concatenate([tr.x_index() for tr in traces]).astype(np.int64)
         y = np.concatenate([tr.y for tr in traces]).astype(np.int64)
+        done = np.concatenate([tr.executed_actions() for tr in traces]).astype(np.int64)
     else:
-        x = y = np.zeros(0, dtype=np.int64)
+        x = y = done = np.zeros(0, dtype=np.int64)
+    # teacher mode: the emission observes the label y_t, the transition is keyed by the action that was
+    # executed at t-1 (what moved the world and the expert's state); both are y in a demonstration
     yprev = np.empty_like(y)
     if len(y):
-        yprev[1:] = y[:-1]
+        yprev[1:] = done[:-1]
     first = offsets[:-1][lengths > 0]
     yprev[first] = 0
     tkey = x * n_fb + (yprev if n_fb > 1 else 0)
@@ -450,7 +453,9 @@ class DBNFilter(Filter):
         self._prior, self._E, self._belief = prior, E, prior
         return p
 
-    def update(self, y: int) -> None:
+    def update(self, y: int, executed: int | None = None) -> None:
+        """Condition on the step's action ``y``; ``executed`` (teacher mode): the action that was executed
+        when ``y`` is the expert's label, which keys the next transition (the emission still observes ``y``)."""
         if self._E is None or self._prior is None:
             raise RuntimeError("update() called before predict() for this step")
         y = int(y)
@@ -459,7 +464,7 @@ class DBNFilter(Filter):
         post = self._prior * self._E[y]
         s = post.sum()
         self._post = post / s if s > 0 else self._prior  # impossible action: keep the predicted belief
-        self._yprev = y
+        self._yprev = y if executed is None else int(executed)
         self._E = None
         self._belief = self._post
 

@@ -163,7 +163,7 @@ class GRUModel(TraceModelMixin, Model):
         bits = self._x_inputs(trace.x)
         prev = np.zeros((len(trace), self.n_actions_))
         if len(trace) > 1:
-            prev[np.arange(1, len(trace)), trace.y[:-1]] = 1.0
+            prev[np.arange(1, len(trace)), trace.executed_actions()[:-1]] = 1.0  # executed, not the label
         return np.concatenate([bits, prev], axis=1)
 
     # --- fit -----------------------------------------------------------------------------------------------

@@ -133,7 +133,7 @@ class NNkModel(TraceModelMixin, Model):
 
     def inputs(self, trace: Trace) -> np.ndarray:
         """Network inputs of every step of a trace (T, D)."""
-        return window_features(trace.x, trace.y, self.x_cards_, self.n_actions_, int(self.k))
+        return window_features(trace.x, trace.executed_actions(), self.x_cards_, self.n_actions_, int(self.k))
 
     # --- fit -----------------------------------------------------------------------------------------------
     def fit(self, traces: Sequence[Trace], progress: Progress | None = None) -> NNkModel:

@@ -244,7 +244,7 @@ class BNkModel(TraceModelMixin, Model):
         out = []
         max_lag = 0
         for (is_action, lag), stride in zip(self._elements(), self._strides()):
-            vals = trace.y if is_action else xi
+            vals = trace.executed_actions() if is_action else xi  # past actions: what was executed
             shifted = np.zeros(T, dtype=np.int64)
             if lag < T:
                 shifted[lag:] = vals[: T - lag]

@@ -80,7 +80,8 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
                 seconds: float = 120.0) -> RunResult:
     """Simulator (+ expert) (+ recorder) (+ learner) for ``len(maps)`` episodes, one per map.
 
-    ``expert`` None means the learner drives (``learner`` must then be in control mode). ``extra_readers``
+    ``expert`` None means the learner drives (``learner`` must then be in control mode); with a control-mode
+    learner and ``expert_params={"mode": "teach"}`` the learner drives and the expert teaches. ``extra_readers``
     counts other subscribers of scan, cmd_vel and expert state (e.g. a monitor in the caller) to wait for.
     ``world="diffdrive"``: the robot world, ``maps`` are rooms, episodes last ``seconds`` of sim time
     (``steps`` is unused) and the expert is a demonstrator.
@@ -111,7 +112,10 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
             cmd_readers += 1
     if expert is not None:
         readers += 1
-        params = {"world": world, "expert": expert, "seed": seed, "min_subscribers": cmd_readers,
+        # teach mode: the learner drives and the expert's output is its label, read by all but the simulator
+        teach = (expert_params or {}).get("mode") == "teach"
+        params = {"world": world, "expert": expert, "seed": seed,
+                  "min_subscribers": cmd_readers - 1 if teach else cmd_readers,
                   "min_state_subscribers": state_readers, **dict(expert_params or {})}
         procs.append(NodeProcess(node_command("lfo_sim", "expert", params), name="expert", env=env,
                                  log_path=log_dir / f"expert{sfx}.log"))

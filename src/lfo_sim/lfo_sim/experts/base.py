@@ -130,10 +130,18 @@ class Expert(ABC):
     def state(self) -> dict:
         """The true internal state as small JSON-able data."""
 
+    def label(self, obs: Observation) -> tuple[int, np.ndarray]:
+        """The action it would take now, drawn from :meth:`distribution` with ``self.rng``, without updating.
+
+        Teacher mode: another agent drives; the expert labels the step with this draw, then :meth:`update`
+        follows the action actually executed.
+        """
+        probs = self.distribution(obs)
+        return sample(probs, self.rng), probs
+
     def act(self, obs: Observation) -> tuple[int, np.ndarray]:
         """Sample an action from :meth:`distribution` with ``self.rng``, then :meth:`update`; (action, probs)."""
-        probs = self.distribution(obs)
-        action = sample(probs, self.rng)
+        action, probs = self.label(obs)
         self.update(obs, action)
         return action, probs
 

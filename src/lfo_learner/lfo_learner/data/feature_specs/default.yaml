@@ -23,6 +23,9 @@
 # expert_state (optional)    topic with the expert's true state (std_msgs/String JSON with stamp_ns, probs):
 #                            gives Trace.oracle_probs and Trace.expert_state when present in the bag
 # episodes (optional)        topic with the episode descriptions (std_msgs/String JSON) used to split traces
+# label (optional)           teacher mode: topic with the expert's label of each step (the action topic's type and
+#                            stamps) while another node drove; where recorded, y_t is the label (emission target)
+#                            and the action topic gives the executed action (the transition's; docs/teacher_mode.md)
 #
 # version: 2 adds, for robots whose topics share no stamps (see README.md next to this file and turtlebot3.yaml):
 # several perception topics, per-topic time source (`time: log` for headerless types) and `max_age`; pairing by
@@ -67,3 +70,6 @@ expert_state:
 
 episodes:
   topic: /lfo/episode
+
+label:
+  topic: /lfo/expert/label
