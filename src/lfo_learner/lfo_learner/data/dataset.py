@@ -745,7 +745,7 @@ def write_bag(
                     intensities=np.array([1.0 if x[2 * b] else 0.0 for b in range(4)], dtype=np.float32),
                 )
                 w.write(C.TOPIC_SCAN, bytes(ts.serialize_cdr(scan, "sensor_msgs/msg/LaserScan")), s + 200, s)
-                def command(action: int) -> bytes:
+                def command(action: int, hdr: Any = hdr) -> bytes:
                     dx, dy = C.ACTION_DELTAS[int(action)]
                     cmd = T["geometry_msgs/msg/TwistStamped"](
                         header=hdr,
