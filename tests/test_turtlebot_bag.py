@@ -311,3 +311,101 @@ def test_lfo_train_and_eval_lenient_drop_and_count_what_strict_refuses(tmp_path)
     out = json.loads(ev.stdout)
     assert out["dropped"] == {"action_out_of_bins": 1} and out["steps"] == len(rev.scan_stamps) - 1
     assert "change_point_accuracy" in out
+
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _lock_step_sim_bag(out: Path, *, lag: bool, publish_times: bool = True, seconds: float = 8.0) -> list[int]:
+    """A lock-step robot run on sim time as our recorder writes it (``log_time:=sim``): base ticks of 50 ms, a
+    /clock each tick, a /scan every 4th (header stamp = the tick), one unstamped /cmd_vel per 2nd, published
+    after the tick's /clock and scan; publish times are wall-clock source times (1 ms per tick).
+
+    ``lag``: the recorder fell behind and takes its topics round-robin (one message of each per round), so the
+    n-th message of every topic is logged at the n-th /clock, seconds before its sim time (the committed robot
+    bags look like this). Else each message is logged at the /clock of its tick. ``publish_times=False``: the
+    publish times are the log times (a writer without source times). Returns per scan the spec index of the
+    command decided at the scan's tick."""
+    from lfo_learner.bag.msgdefs import jazzy_typestore
+    from lfo_learner.bag.writer import BagWriter
+
+    ts = jazzy_typestore()
+    T = ts.types
+    spec = FeatureSpec.load("turtlebot3")
+    rng = np.random.default_rng(5)
+    commands = {"forward": (0.2, 0.0), "turn_left": (0.0, 0.8), "turn_right": (0.05, -0.6), "stop": (0.0, 0.0)}
+    t0, w0, dt = 50_000_000, T0, 50_000_000
+    ticks = int(seconds / 0.05)
+    streams: dict[str, list[tuple[int, int, bytes]]] = {"/clock": [], "/scan": [], "/cmd_vel": []}  # (sim, wall)
+
+    def stamp(ns: int):
+        return T["builtin_interfaces/msg/Time"](sec=ns // NS, nanosec=ns % NS)
+
+    vec = T["geometry_msgs/msg/Vector3"]
+    decided, at_tick = [], {}
+    for k in range(ticks):
+        sim, wall = t0 + k * dt, w0 + k * 1_000_000
+        clk = T["rosgraph_msgs/msg/Clock"](clock=stamp(sim))
+        streams["/clock"].append((sim, wall, bytes(ts.serialize_cdr(clk, "rosgraph_msgs/msg/Clock"))))
+        if k % 4 == 0:
+            scan = T["sensor_msgs/msg/LaserScan"](
+                header=T["std_msgs/msg/Header"](stamp=stamp(sim), frame_id="base_scan"), angle_min=0.0,
+                angle_max=2 * math.pi, angle_increment=math.pi / 180, time_increment=0.0, scan_time=0.2,
+                range_min=RANGE_MIN, range_max=RANGE_MAX, ranges=np.full(360, np.inf, dtype=np.float32),
+                intensities=np.zeros(360, dtype=np.float32))
+            streams["/scan"].append((sim, wall + 100_000, bytes(ts.serialize_cdr(scan, "sensor_msgs/msg/LaserScan"))))
+        if k % 2 == 0:
+            name = str(rng.choice(list(commands)))
+            v, w = commands[name]
+            at_tick[k] = spec.action_names.index(name)
+            msg = T["geometry_msgs/msg/Twist"](linear=vec(x=v, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=w))
+            streams["/cmd_vel"].append((sim, wall + 300_000, bytes(ts.serialize_cdr(msg, "geometry_msgs/msg/Twist"))))
+        if k % 4 == 0:
+            decided.append(at_tick[k])
+    clock_values = [s for s, _w, _d in streams["/clock"]]
+    with BagWriter(out) as w:
+        w.add_topic("/clock", "rosgraph_msgs/msg/Clock")
+        w.add_topic("/scan", "sensor_msgs/msg/LaserScan")
+        w.add_topic("/cmd_vel", "geometry_msgs/msg/Twist")
+        for n in range(ticks):  # round n: the n-th message of each topic
+            for topic in ("/clock", "/scan", "/cmd_vel"):
+                if n < len(streams[topic]):
+                    sim, wall, data = streams[topic][n]
+                    log = clock_values[n] if lag else sim
+                    w.write(topic, data, log, wall if publish_times else log)
+    return decided
+
+
+def test_sim_log_times_of_a_lagging_recorder_are_re_derived_from_publish_times(tmp_path):
+    """A recorder behind its topics logs a command seconds before its tick (the newest /clock it had taken):
+    the loader places every message on the /clock value in force when it was published, so each scan's step
+    takes the command decided at it; a recording without lag loads as it did, and without source times the
+    log times are all there is."""
+    spec = FeatureSpec.load("turtlebot3")
+    lagging = tmp_path / "lagging.mcap"
+    decided = _lock_step_sim_bag(lagging, lag=True)
+    (tr,) = load_traces(lagging, spec)
+    assert len(tr) == len(decided) == 40
+    assert tr.stamps_ns.tolist() == [50_000_000 + 200_000_000 * i for i in range(40)]
+    assert tr.y.tolist() == decided
+    assert tr.meta["retimed_log_times"] > 0
+    on_time = tmp_path / "on_time.mcap"
+    assert _lock_step_sim_bag(on_time, lag=False) == decided
+    (tr,) = load_traces(on_time, spec)
+    assert tr.y.tolist() == decided and "retimed_log_times" not in tr.meta
+    no_source = tmp_path / "no_source.mcap"
+    _lock_step_sim_bag(no_source, lag=True, publish_times=False)
+    (tr,) = load_traces(no_source, spec, lenient=True)
+    assert "retimed_log_times" not in tr.meta and tr.y.tolist() != decided  # the lag is visible only so
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (REPO / "bags" / "diffdrive").glob("*.mcap")))
+def test_committed_robot_bags_pair_each_scan_with_the_command_decided_at_it(name):
+    """The committed robot bags were recorded by a recorder that fell behind (log times up to 37 s before their
+    sim time): every step's action is the command the demonstrator decided at the scan's tick, whose
+    /lfo/expert/state record (the Oracle's) is the step's."""
+    spec = FeatureSpec.load("turtlebot3")
+    (tr,) = load_traces(REPO / "bags" / "diffdrive" / name, spec)
+    assert len(tr) == 600 and tr.expert_state is not None and tr.oracle_probs is not None
+    assert [r["stamp_ns"] for r in tr.expert_state] == tr.stamps_ns.tolist()
+    assert tr.y.tolist() == [spec.action_names.index(r["actions"][r["action"]]) for r in tr.expert_state]

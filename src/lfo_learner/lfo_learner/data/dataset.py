@@ -9,6 +9,12 @@ deserialisers (from the bag's own message definitions, so other robots' custom t
   per topic (StampOrderError otherwise).
 * ``pairing.by: time`` (version 2, any robot): each topic is decoded and discretised in bulk (reduced
   slices on the stacked arrays), then the messages go through a :class:`StepAligner` in log-time order.
+  Log times on sim time (the recorder's ``log_time:=sim``) are the newest /clock the recorder had *taken*
+  when it took the message: a recorder that fell behind takes its topics round-robin, so /clock (the busiest
+  topic) lags and the other topics' log times lag their sim time by seconds, by different amounts per topic.
+  Where the bag records /clock, its log times are sim time and its publish (source) times are another clock,
+  each message's log time is re-derived as the /clock value in force when it was *published*
+  (:func:`_sim_clock`); ``meta["retimed_log_times"]`` counts the messages whose log time changed.
 
 Strict mode (the default) refuses, with one typed :class:`~lfo_learner.data.errors.DataError` naming how
 many and where: unpaired steps (UnpairedStepsError; by time NoActionStepsError), stale steps under
@@ -45,6 +51,7 @@ import numpy as np
 from lfo_learner.bag.errors import BagError, BagFormatError
 from lfo_learner.bag.msgdefs import compile_field_reader, normalize_type, typestore_for
 from lfo_learner.bag.reader import BagReader, decode_string_cdr, merge_episodes
+from lfo_learner.bag.routing import stamp_from_cdr
 from lfo_learner.data.align import StepAligner
 from lfo_learner.data.errors import (
     CommandOutOfBinsError,
@@ -61,7 +68,7 @@ from lfo_learner.data.errors import (
 from lfo_learner.data.fieldpath import stamp_value_ns
 from lfo_learner.data.spec import FeatureSpec, default_spec
 from lfo_learner.data.traces import Trace
-from lfo_msgs_py.contract import ACTIONS
+from lfo_msgs_py.contract import ACTIONS, TOPIC_CLOCK
 from lfo_msgs_py.episode import Episode, EpisodeError, order_key
 
 PathLike = str | os.PathLike[str]
@@ -191,13 +198,14 @@ def load_bag(
         episodes_msgs: list[dict] = []
         drops = _Drops()
         labels: dict[int, int] = {}
+        retimed = 0
         if spec.pairing.by == "stamp":
             lb_topic = spec.label_topic if spec.label_topic in topics else None
             stamps, xs, ys, unpaired = _read_by_stamp(reader, spec, store, es_topic, ep_topic, expert_texts,
                                                       episodes_msgs, drops, path, lb_topic, labels)
         else:
-            stamps, xs, ys = _read_by_time(reader, spec, store, es_topic, ep_topic, expert_texts, episodes_msgs,
-                                           drops, path)
+            stamps, xs, ys, retimed = _read_by_time(reader, spec, store, es_topic, ep_topic, expert_texts,
+                                                    episodes_msgs, drops, path)
             unpaired = {}
         episodes = merge_episodes(episodes_msgs, reader.lfo_info)
     usable = sorted((e for e in episodes if _decodes(e)), key=order_key) if split_episodes else []
@@ -214,6 +222,8 @@ def load_bag(
     meta_base: dict[str, Any] = {"bag": str(path), "feature_spec": spec.name}
     if unpaired and lenient:
         meta_base["unpaired_dropped"] = unpaired
+    if retimed:
+        meta_base["retimed_log_times"] = retimed
     executed = None
     if labels:  # teacher mode: y is the label where the expert gave one, the command is what was executed
         executed = ys
@@ -316,12 +326,18 @@ def _read_by_time(reader, spec, store, es_topic, ep_topic, expert_texts, episode
     order: list[int] = []
     logs: dict[str, list[int]] = {t: [] for t in topics}
     datas: dict[str, list[bytes]] = {t: [] for t in topics}
-    wanted = set(topics) | {t for t in (es_topic, ep_topic) if t}
+    pubs: dict[str, list[int]] = {t: [] for t in topics}
+    clock_topic = TOPIC_CLOCK if TOPIC_CLOCK in reader.topics else None
+    clock: list[tuple[int, int, int]] = []  # (publish, log, value) of each /clock message
+    wanted = set(topics) | {t for t in (es_topic, ep_topic, clock_topic) if t}
     for m in reader.messages(wanted):
+        if m.topic == clock_topic:
+            clock.append((m.publish_time_ns, m.log_time_ns, stamp_from_cdr(m.data) or 0))
         i = tidx.get(m.topic)
         if i is not None:
             order.append(i)
             logs[m.topic].append(m.log_time_ns)
+            pubs[m.topic].append(m.publish_time_ns)
             datas[m.topic].append(m.data)
         elif m.topic == es_topic:
             expert_texts.append(decode_string_cdr(m.data))
@@ -329,6 +345,11 @@ def _read_by_time(reader, spec, store, es_topic, ep_topic, expert_texts, episode
             episodes_msgs.append(_json(m.data, path, m.topic))
     if not datas[spec.action.topic]:
         raise NoCommandsError(f"{path}: no messages on the command topic {spec.action.topic}: no actions to learn")
+    retimed = 0
+    sim = _sim_clock(clock)
+    if sim is not None:
+        order, retimed = _retime(order, topics, logs, pubs, sim)
+    del pubs
     times: dict[str, list[int]] = {}
     parts: dict[str, list[Any]] = {}
     for t in topics:
@@ -369,7 +390,53 @@ def _read_by_time(reader, spec, store, es_topic, ep_topic, expert_texts, episode
             drops.add(s.time_ns, s.dropped, s.index)
     nf = len(spec.features)
     return (np.asarray(ok_t, dtype=np.int64), np.asarray(ok_x, dtype=np.int64).reshape(len(ok_t), nf),
-            np.asarray(ok_y, dtype=np.int64))
+            np.asarray(ok_y, dtype=np.int64), retimed)
+
+
+def _sim_clock(clock: Sequence[tuple[int, int, int]]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The bag's sim timeline from its /clock messages ``(publish, log, value)`` in log order, as (publish
+    times, clock values) sorted by publish time; None unless the bag's log times are sim time (each /clock is
+    logged at a value between the previous clock's and its own: the recorder's ``log_time:=sim``) and its
+    publish times are another clock (the publishers' source times) along which the /clock values advance."""
+    if len(clock) < 2:
+        return None
+    pub, log, val = (np.asarray(c, dtype=np.int64) for c in zip(*clock))
+    prev = np.concatenate(([np.iinfo(np.int64).min], np.maximum.accumulate(val)[:-1]))
+    if not ((log >= prev) & (log <= np.maximum(val, prev))).all():
+        return None  # log times are not sim time (wall-clock receive times, a synthetic bag)
+    if (pub == log).all():
+        return None  # the publish times are the log times: nothing better to go by
+    o = np.argsort(pub, kind="stable")
+    pub, val = pub[o], val[o]
+    if (np.diff(val) < 0).any():
+        return None  # the clock does not advance along the publish times (another machine, a reset)
+    return pub, val
+
+
+def _retime(order: list[int], topics: Sequence[str], logs: dict[str, list[int]], pubs: dict[str, list[int]],
+            sim: tuple[np.ndarray, np.ndarray]) -> tuple[list[int], int]:
+    """Each message's log time re-derived as the /clock value in force at its publish time (a message
+    published before the first /clock keeps its own), in place in ``logs``; the feeding order re-sorted by
+    the new log times (stable: ties keep the recorded order). Returns (order, messages whose log time changed).
+
+    Why: the recorder's sim log time is the newest /clock it had taken, and a recorder behind its topics takes
+    them round-robin, so /clock lags and a command's log time can be seconds before its tick; a headerless
+    command (``time: log``) would then be paired with the wrong step."""
+    cpub, cval = sim
+    changed = 0
+    for t in topics:
+        old = np.asarray(logs[t], dtype=np.int64)
+        j = np.searchsorted(cpub, np.asarray(pubs[t], dtype=np.int64), side="right") - 1
+        new = np.where(j >= 0, cval[np.maximum(j, 0)], old)
+        changed += int((new != old).sum())
+        logs[t] = new.tolist()
+    if not changed:
+        return order, 0
+    ti = np.asarray(order, dtype=np.int64)
+    key = np.empty(len(ti), dtype=np.int64)
+    for i, t in enumerate(topics):
+        key[ti == i] = logs[t]
+    return ti[np.argsort(key, kind="stable")].tolist(), changed
 
 
 def _topic_values(spec: FeatureSpec, store: Any, topic: str, datas: list[bytes], logs: list[int], path: Path):

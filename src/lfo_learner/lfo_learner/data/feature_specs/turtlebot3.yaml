@@ -10,8 +10,8 @@
 # - actions: linear.x and angular.z of /cmd_vel in bins (|v| < 0.01 m/s still, |w| < 0.1 rad/s straight:
 #   turtlebot3_teleop's smallest steps) and 4 named actions; reversing is in no action's bins (add one if
 #   your robot backs up). /cmd_vel is geometry_msgs/Twist without a header, so its time is the bag's log time;
-#   the step's action is the last command of [scan, next scan), else the command in force (teleop publishes
-#   on key presses only and the base keeps the last command).
+#   the step's action is the first command of [scan, next scan) (the one decided at the scan), else the
+#   command in force (teleop publishes on key presses only and the base keeps the last command).
 name: turtlebot3-lds
 description: "TurtleBot3 with a 360-beam LDS: 8 sector minima in 3 range bins; forward / turn_left / turn_right /
   stop from /cmd_vel (Twist, log time). One step per /scan."
