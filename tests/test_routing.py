@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -302,3 +303,251 @@ def test_tf_messages_are_routed_by_their_first_transform_stamp(tmp_path):
     assert stamp_from_tf_cdr(data) == 12 * NS + 345
     empty = serialize(T["tf2_msgs/msg/TFMessage"](transforms=[]), "tf2_msgs/msg/TFMessage")
     assert stamp_from_tf_cdr(empty) is None
+
+
+# --- sim log times: the /clock in force at each message's source time ------------------------------------------
+_WALL0 = 1_700_000_000 * NS  # source (publish) times are on the publishers' wall clock, not sim time
+
+
+def _clock_msg(ns: int) -> bytes:
+    T = TS.types
+    clock = T["rosgraph_msgs/msg/Clock"](clock=T["builtin_interfaces/msg/Time"](sec=ns // NS, nanosec=ns % NS))
+    return serialize(clock, "rosgraph_msgs/msg/Clock")
+
+
+def _published_robot_run(n_eps: int = 3, n_cmd: int = 60, cmd_every: int = 2, scan_every: int = 4,
+                         dt: float = 0.05, wall_tick: float = 0.01):
+    """A robot-world run in publish order, as (topic, type, data, source_ns): per tick a /clock, then a stamped
+    scan every ``scan_every`` ticks, then an unstamped Twist (counted; linear.x = its session-wide number) every
+    ``cmd_every`` ticks (the last tick of an episode has one); each episode announced (latched) before its first tick. Sim time runs ``dt`` a tick,
+    the publishers' clock ``wall_tick`` (a simulator faster than real time)."""
+    T = TS.types
+    twist_t, vec = T["geometry_msgs/msg/Twist"], T["geometry_msgs/msg/Vector3"]
+    ticks, out, n = n_cmd * cmd_every, [], 0
+    for i in range(n_eps):
+        first = 1 + i * (ticks + 1)
+        start = int(round(first * dt * NS))
+        ep = {"id": f"patrol-box-0-{i}", "index": i, "map": "box", "expert": "patrol", "seed": 0, "steps": ticks,
+              "step_period": dt, "start_stamp_ns": start, "world": "diffdrive", "counts": {"/cmd_vel": n_cmd}}
+        wall = _WALL0 + int(round(first * wall_tick * NS))
+        out.append((C.TOPIC_EPISODE, "std_msgs/msg/String", _episode_msg(ep), wall - 50_000))
+        for k in range(ticks):
+            ns, wall = int(round((first + k) * dt * NS)), _WALL0 + int(round((first + k) * wall_tick * NS))
+            out.append((C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", _clock_msg(ns), wall))
+            if k % scan_every == 0:
+                hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // NS, nanosec=ns % NS),
+                                               frame_id="base_scan")
+                scan = T["sensor_msgs/msg/LaserScan"](
+                    header=hdr, angle_min=0.0, angle_max=6.28, angle_increment=2.09, time_increment=0.0,
+                    scan_time=0.0, range_min=0.1, range_max=3.5, ranges=np.full(3, 1.0, dtype=np.float32),
+                    intensities=np.zeros(3, dtype=np.float32))
+                out.append((C.TOPIC_ROBOT_SCAN, "sensor_msgs/msg/LaserScan",
+                            serialize(scan, "sensor_msgs/msg/LaserScan"), wall + 100_000))
+            if k % cmd_every == cmd_every - 1:
+                tw = twist_t(linear=vec(x=float(n), y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=0.0))
+                out.append((C.TOPIC_ROBOT_CMD_VEL, "geometry_msgs/msg/Twist", serialize(tw, "geometry_msgs/msg/Twist"),
+                            wall + 200_000))
+                n += 1
+    return out
+
+
+def _round_robin(published, cost_ns: int):
+    """Deliver published messages (sorted by source time) as a recorder that falls behind takes them: its
+    executor takes, round after round, the oldest waiting message of each topic that has one (topics in a fixed
+    order), each take costing ``cost_ns``; returns (topic, type, data, receive_ns, source_ns) in the order taken."""
+    topics = list(dict.fromkeys(m[0] for m in published))
+    queues: dict[str, deque] = {t: deque() for t in topics}
+    out, now, i = [], 0, 0
+    while i < len(published) or any(queues.values()):
+        while i < len(published) and published[i][3] <= now:
+            queues[published[i][0]].append(published[i])
+            i += 1
+        if not any(queues.values()):
+            now = published[i][3]
+            continue
+        for t in topics:
+            if queues[t]:
+                topic, typ, data, src = queues[t].popleft()
+                now += cost_ns
+                out.append((topic, typ, data, now, src))
+    return out
+
+
+def _in_order(published, latency_ns: int = 7_000):
+    return [(t, typ, d, src + latency_ns, src) for t, typ, d, src in published]
+
+
+def _feed_timed(session: RecordingSession, delivered) -> None:
+    for topic, typ, data, recv, src in delivered:
+        qos = C.TOPICS[topic].qos.to_rosbag2() if topic in C.TOPICS else None
+        session.on_message(topic, typ, qos, data, recv, src)
+
+
+def _clock_in_force(published) -> dict[int, int]:
+    """source_ns -> the value of the latest /clock whose source time is not after it (0 before the first)."""
+    out, clock = {}, 0
+    for topic, _typ, data, src in sorted(published, key=lambda m: m[3]):
+        if topic == C.TOPIC_CLOCK:
+            clock = max(clock, stamp_from_cdr(data) or 0)
+        out[src] = clock
+    return out
+
+
+def _newest_taken(delivered) -> dict[int, int]:
+    """source_ns -> the newest /clock taken when the message was (the old log time)."""
+    out, clock = {}, 0
+    for topic, _typ, data, _recv, src in delivered:
+        if topic == C.TOPIC_CLOCK:
+            clock = max(clock, stamp_from_cdr(data) or 0)
+        out[src] = clock
+    return out
+
+
+def _file_records(path) -> list[tuple[str, int, int, bytes]]:
+    """(topic, log time, publish time, data) of a file's messages in the order they were written."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.publish_time, m.data)
+                for _s, c, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def test_sim_log_time_is_the_clock_in_force_at_the_source_time_when_the_recorder_lags(tmp_path):
+    """A recorder that fell behind takes /clock (the busiest topic) late: each message is still logged at the
+    /clock in force when it was sent, every command lands in its episode's file, log times never go back in a
+    file, and what is held at the end is written on close."""
+    n_eps, n_cmd = 3, 60
+    published = _published_robot_run(n_eps, n_cmd)
+    delivered = _round_robin(published, cost_ns=8_000_000)  # 8 ms a message: ~70 % of the publish rate
+    want, old = _clock_in_force(published), _newest_taken(delivered)
+    lag = [want[src] - old[src] for t, _ty, _d, _r, src in delivered if t == C.TOPIC_ROBOT_CMD_VEL]
+    assert max(lag) >= 2 * NS and sum(x != 0 for x in lag) > len(lag) // 2  # the old log times lagged by seconds
+    for split in ("episode", "session"):
+        s = RecordingSession(tmp_path / split, split=split, log_time="sim", clock_recorded=True, max_open_files=1)
+        _feed_timed(s, delivered)
+        before = s.stats()
+        assert before["held"] > 0 and before["not_yet_written"]  # sent after the last /clock taken
+        if split == "episode":  # the first episodes' files were finished while messages were held
+            with BagReader(Path(before["files"][0])) as r:
+                assert r.topics[C.TOPIC_ROBOT_CMD_VEL].count == n_cmd
+        stats = s.close()
+        assert stats["not_yet_written"] == {} and stats["held"] == 0 and stats["pending"] == 0
+        assert stats["held_overflow"] == stats["clock_late"] == stats["late"] == 0
+        files = [Path(f) for f in stats["files"]]
+        assert len(files) == (n_eps if split == "episode" else 1)
+        seen = 0
+        for i, f in enumerate(files):
+            recs = _file_records(f)
+            seen += len(recs)
+            logs = [log for _t, log, _p, _d in recs]
+            assert logs == sorted(logs), f.name  # non-decreasing in the order written
+            assert all(log == want[pub] for _t, log, pub, _d in recs), f.name
+            with BagReader(f) as r:
+                cmds = [TS.deserialize_cdr(m.data, m.type).linear.x for m in r.messages([C.TOPIC_ROBOT_CMD_VEL])]
+                assert all(m.log_time_ns == want[m.publish_time_ns] for m in r.messages())
+                if split == "episode":
+                    assert [e["id"] for e in r.episodes] == [f"patrol-box-0-{i}"]
+                    assert r.topics[C.TOPIC_EPISODE].count == 1
+            lo, hi = (i * n_cmd, (i + 1) * n_cmd) if split == "episode" else (0, n_eps * n_cmd)
+            assert cmds == [float(v) for v in range(lo, hi)], f.name
+        assert seen == len(published)
+
+
+def test_sim_log_times_of_a_lagging_recorder_are_what_the_loader_rederives(tmp_path):
+    """The loader re-derives a message's log time as the /clock in force at its publish time (``_retime``): on a
+    bag the session wrote while lagging it changes nothing and each scan's step has the command decided at it;
+    logged at the newest /clock taken (what the session writes without a recorded /clock) it has to."""
+    from test_turtlebot_bag import _lock_step_sim_bag
+
+    from lfo_learner.data.spec import FeatureSpec
+
+    spec = FeatureSpec.load("turtlebot3")
+    src = tmp_path / "src.mcap"
+    decided = _lock_step_sim_bag(src, lag=False)  # /clock every tick, /scan every 4th, headerless /cmd_vel 2nd
+    with BagReader(src) as r:
+        published = sorted(((m.topic, m.type, m.data, m.publish_time_ns) for m in r.messages()), key=lambda m: m[3])
+    delivered = _round_robin(published, cost_ns=1_000_000)  # 1 ms a message: /clock alone comes every 1 ms
+    for recorded in (True, False):
+        s = RecordingSession(tmp_path / str(recorded), split="session", log_time="sim", clock_recorded=recorded)
+        _feed_timed(s, delivered)
+        (f,) = s.close()["files"]
+        (tr,) = load_traces(f, spec, lenient=not recorded)
+        if recorded:
+            assert "retimed_log_times" not in tr.meta and tr.y.tolist() == decided
+        else:
+            assert tr.meta["retimed_log_times"] > 0
+
+
+def test_sim_log_time_in_order_delivery_is_unchanged(tmp_path):
+    """Delivered in publish order, holding changes nothing: the files are record for record those of the
+    session that logs the newest /clock taken (``clock_recorded=False``)."""
+    published = _published_robot_run(3, 20)
+    delivered = _in_order(published)
+    want, old = _clock_in_force(published), _newest_taken(delivered)
+    assert want == old
+    out = {}
+    for recorded in (True, False):
+        s = RecordingSession(tmp_path / str(recorded), split="episode", log_time="sim", clock_recorded=recorded,
+                             max_open_files=1)
+        _feed_timed(s, delivered)
+        stats = s.close()
+        assert stats["not_yet_written"] == {} and stats["clock_late"] == stats["held_overflow"] == 0
+        out[recorded] = [(Path(f).name, _file_records(f)) for f in stats["files"]]
+    assert out[True] == out[False]
+    assert all(log == want[pub] for _n, recs in out[True] for _t, log, pub, _d in recs)
+
+
+def test_held_messages_are_flushed_on_close_and_bounded(tmp_path):
+    data = _episode_msg({"id": "e", "start_stamp_ns": 0, "steps": 1, "step_period": 0.1})
+    s = RecordingSession(tmp_path / "a", split="session", log_time="sim")  # clock_recorded: until on_clock
+    s.on_message("/x", "std_msgs/msg/String", None, data, 1, 5)  # before any /clock: held
+    s.on_message(C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", None, _clock_msg(1 * NS), 2, 10)
+    s.on_message(C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", None, _clock_msg(2 * NS), 3, 100)
+    s.on_message("/x", "std_msgs/msg/String", None, data, 4, 300)  # sent after the newest clock: held
+    s.on_message("/x", "std_msgs/msg/String", None, data, 5, 200)  # held too, goes out before the one sent at 300
+    assert s.stats()["held"] == 2 and s.stats()["not_yet_written"] == {"/x": 2}
+    s.on_message("/x", "std_msgs/msg/String", None, data, 6, 50)  # its clock (1 s) was overtaken: newest, counted
+    s.on_message("/x", "std_msgs/msg/String", None, data, 7, None)  # no source time: not held, newest clock
+    stats = s.close()
+    assert stats["held"] == 0 and stats["not_yet_written"] == {} and stats["clock_late"] == 1
+    (f,) = stats["files"]
+    recs = [(t, log, pub) for t, log, pub, _d in _file_records(f)]
+    assert recs == [("/x", 0, 5), (C.TOPIC_CLOCK, NS, 10), (C.TOPIC_CLOCK, 2 * NS, 100), ("/x", 2 * NS, 50),
+                    ("/x", 2 * NS, 7), ("/x", 2 * NS, 200), ("/x", 2 * NS, 300)]
+
+    s = RecordingSession(tmp_path / "b", split="session", log_time="sim", clock_recorded=True, max_held=3)
+    s.on_message(C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", None, _clock_msg(NS), 1, 10)
+    for k in range(5):
+        s.on_message("/x", "std_msgs/msg/String", None, data, 2 + k, 20 + k)
+    assert s.stats()["held"] == 3 and s.stats()["held_overflow"] == 2
+    s.on_message(C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", None, _clock_msg(3 * NS), 9, 30)
+    stats = s.close()
+    assert stats["held"] == 0 and stats["not_yet_written"] == {} and stats["held_overflow"] == 2
+    (f,) = stats["files"]
+    assert [(t, log, pub) for t, log, pub, _d in _file_records(f)] == [
+        (C.TOPIC_CLOCK, NS, 10), *[("/x", NS, 20 + k) for k in range(5)], (C.TOPIC_CLOCK, 3 * NS, 30)]
+
+    s = RecordingSession(tmp_path / "c", split="session", log_time="sim")  # /clock not recorded: on_clock
+    s.on_message("/x", "std_msgs/msg/String", None, data, 1, 5)
+    s.on_clock(4 * NS)  # what was held goes out with the clock as it was (0), nothing is held any more
+    s.on_message("/x", "std_msgs/msg/String", None, data, 2, 6)
+    assert s.stats()["held"] == 0
+    (f,) = s.close()["files"]
+    assert [(log, pub) for _t, log, pub, _d in _file_records(f)] == [(0, 5), (4 * NS, 6)]
+
+
+def test_receive_log_time_is_unchanged_when_the_recorder_lags(tmp_path):
+    published = _published_robot_run(2, 20)
+    delivered = _round_robin(published, cost_ns=8_000_000)
+    s = RecordingSession(tmp_path, split="episode", max_open_files=1)  # log_time="receive"
+    for m in delivered:
+        _feed_timed(s, [m])
+        assert s.stats()["held"] == 0
+    stats = s.close()
+    assert stats["not_yet_written"] == {} and stats["late"] == 0
+    recv = {src: r for _t, _ty, _d, r, src in delivered}
+    order = {src: i for i, (*_x, src) in enumerate(delivered)}
+    for f in stats["files"]:
+        recs = _file_records(f)
+        assert all(log == recv[pub] for _t, log, pub, _d in recs)
+        assert [order[pub] for _t, _l, pub, _d in recs] == sorted(order[pub] for _t, _l, pub, _d in recs)

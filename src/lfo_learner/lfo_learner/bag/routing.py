@@ -30,11 +30,27 @@ file so each file stands alone; every episode file starts with its own /lfo/epis
 ``tf2_msgs/TFMessage`` (/tf, /tf_static) has no header of its own: it is routed by the stamp of its first
 transform (a sequence length, then that transform's header), so a step's TF lands in its step's file.
 
-Log times (``log_time``): ``receive`` writes each message's receive time (wall clock). ``sim`` writes the newest
-``/clock`` received so far, as ``ros2 bag record --use-sim-time`` does, so a bag's duration is its sim duration
-(a 1000-step episode at 0.1 s per step lasts 100 s) and ``ros2 bag play`` replays it at sim speed. Before the
-first ``/clock`` the log time is 0 (rosbag2 does the same: its clock has no time yet). The clock comes from
-the recorded ``/clock`` messages or, when /clock is not recorded, from :meth:`RecordingSession.on_clock`.
+Log times (``log_time``): ``receive`` writes each message's receive time (wall clock). ``sim`` writes sim time,
+as ``ros2 bag record --use-sim-time`` does, so a bag's duration is its sim duration (a 1000-step episode at
+0.1 s per step lasts 100 s) and ``ros2 bag play`` replays it at sim speed. Before the first ``/clock`` the log
+time is 0 (rosbag2 does the same: its clock has no time yet).
+
+Which sim time: with ``/clock`` recorded (it comes through :meth:`RecordingSession.on_message`), a message's log
+time is the value of the latest /clock *published* at or before it: the /clock whose source time is the
+latest not after the message's source time (``source_ns``), i.e. the clock in force when it was sent. Why not
+the newest /clock taken so far: the recorder's executor takes its subscriptions round-robin, so when it falls
+behind, /clock (the busiest topic) is taken late and every other topic's log times would lag their sim time,
+each by its own amount, and a headerless command would sit next to the wrong scan (the loader's
+:func:`lfo_learner.data.dataset._retime` re-derives the same log times for older bags). A message sent after
+the newest /clock taken so far cannot be timed yet: it is *held* (before any routing) until a /clock with a
+later source time has been taken, then processed as if it had just arrived; held messages go out in
+source-time order, so log times stay non-decreasing in the order messages are written. :meth:`close` first
+processes what is still held, with the newest clock. At most ``max_held`` messages are held: beyond, the
+oldest goes out with the newest clock (counted as ``held_overflow``). A message that comes after a /clock
+sent later than itself gets the newest clock (log times never go back; counted as ``clock_late``). Messages
+without a source time are not held and get the newest clock, and so are all when /clock is not recorded
+(``clock_recorded=False``, or :meth:`RecordingSession.on_clock` is called: the node then follows /clock
+itself and the log time is the newest clock it has seen).
 """
 
 from __future__ import annotations
@@ -50,6 +66,7 @@ from bisect import bisect_right, insort
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from heapq import heappop, heappush
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +81,8 @@ from lfo_msgs_py.episode import NS, Episode, EpisodeError
 PATTERN_FIELDS = frozenset({f.name for f in dataclasses.fields(Episode)} - {"extra", "map_text"}) | {
     "world", "room", "demonstrator", "session", "start", "n"}
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
+#: Messages waiting for the /clock in force at their source time, at most (see the module docstring).
+DEFAULT_MAX_HELD = 10000
 
 
 def sanitize(text: str) -> str:
@@ -168,6 +187,8 @@ class _Stats:
     overflow: int = 0
     unassigned: int = 0
     bad_episodes: int = 0
+    held_overflow: int = 0  # held beyond max_held: written with the newest clock before theirs was known
+    clock_late: int = 0  # came after a /clock sent later than themselves: written with that newer clock
 
 
 class RecordingSession:
@@ -195,6 +216,8 @@ class RecordingSession:
         fsync: bool = False,
         log_time: str = "receive",
         clock_topic: str = TOPIC_CLOCK,
+        clock_recorded: bool | None = None,
+        max_held: int = DEFAULT_MAX_HELD,
     ) -> None:
         if split not in ("episode", "session"):
             raise ValueError(f"split must be 'episode' or 'session', not {split!r}")
@@ -210,8 +233,8 @@ class RecordingSession:
             if unknown:
                 raise ValueError(f"file name pattern {pat!r} names {', '.join(unknown)}, not an episode field "
                                  f"(fields: {', '.join(sorted(PATTERN_FIELDS))})")
-        if max_open_files < 1 or max_pending < 1:
-            raise ValueError("max_open_files and max_pending must be >= 1")
+        if max_open_files < 1 or max_pending < 1 or max_held < 1:
+            raise ValueError("max_open_files, max_pending and max_held must be >= 1")
         self.output_dir = Path(output_dir)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         self.split = split
@@ -225,6 +248,13 @@ class RecordingSession:
         self.log_time = log_time
         self.clock_topic = clock_topic
         self._sim_ns = 0  # newest /clock seen (log time under log_time="sim")
+        # Holding for the clock in force (log_time="sim", /clock through on_message; None: until on_clock is called).
+        self._hold = log_time == "sim" and clock_recorded is not False
+        self.max_held = max_held
+        self._held: list[tuple[int, int, tuple]] = []  # heap of (source_ns, arrival, on_message arguments)
+        self._held_n = 0  # arrivals held so far (tie-break: arrival order)
+        self._clock_src: int | None = None  # source time of the newest-sent /clock taken so far
+        self._sim_src: int | None = None  # source time of the /clock that set _sim_ns
         self._writer_kw: dict[str, Any] = {"chunk_size": chunk_size, "compression": compression, "fsync": fsync}
         if log_time == "sim":  # sim time may run 100x wall time: the node's wall-clock flush bounds the loss
             self._writer_kw["flush_interval_ns"] = None
@@ -264,28 +294,76 @@ class RecordingSession:
                 raise RuntimeError("recording session is closed")
             s = self._stats
             s.received[topic] = s.received.get(topic, 0) + 1
-            if topic == self.clock_topic:
-                self._advance_clock(stamp_from_cdr(data))
-            log_ns = self._sim_ns if self.log_time == "sim" else int(receive_ns)
-            msg = _Msg(topic, type, qos, bytes(data), log_ns, int(source_ns or receive_ns), None)
-            if self._is_latched(topic, qos):
-                self._last_latched[topic] = msg
-            if topic == self.episode_topic:
-                ep = self._parse_episode(msg)
-                if ep is not None:
-                    self._on_episode(msg, ep)
-                    return
-                s.bad_episodes += 1
-            msg.stamp = self._stamp(msg)
-            if msg.stamp is None:
-                msg.ordinal = self._unstamped_seen.get(topic, 0)
-                self._unstamped_seen[topic] = msg.ordinal + 1
-            self._route(msg)
+            if self._hold and source_ns:
+                self._hold_for_clock(topic, type, qos, bytes(data), int(receive_ns), int(source_ns))
+            else:
+                self._take(topic, type, qos, data, receive_ns, source_ns)
+
+    def _take(self, topic: str, type: str, qos: Any, data: bytes, receive_ns: int,  # noqa: A002
+              source_ns: int | None) -> None:
+        """Process one message now: log time, latched, episode, stamp, route."""
+        s = self._stats
+        if topic == self.clock_topic:
+            self._advance_clock(stamp_from_cdr(data))
+        log_ns = self._sim_ns if self.log_time == "sim" else int(receive_ns)
+        msg = _Msg(topic, type, qos, bytes(data), log_ns, int(source_ns or receive_ns), None)
+        if self._is_latched(topic, qos):
+            self._last_latched[topic] = msg
+        if topic == self.episode_topic:
+            ep = self._parse_episode(msg)
+            if ep is not None:
+                self._on_episode(msg, ep)
+                return
+            s.bad_episodes += 1
+        msg.stamp = self._stamp(msg)
+        if msg.stamp is None:
+            msg.ordinal = self._unstamped_seen.get(topic, 0)
+            self._unstamped_seen[topic] = msg.ordinal + 1
+        self._route(msg)
 
     def on_clock(self, stamp_ns: int) -> None:
-        """The sim time now, for ``log_time="sim"`` when /clock is not recorded (the node subscribes for it)."""
+        """The sim time now, for ``log_time="sim"`` when /clock is not recorded (the node subscribes for it).
+
+        From the first call on, messages are no longer held for a recorded /clock (none is recorded); what was
+        held until then is processed first, with the clock as it was."""
         with self._lock:
+            if self._hold:
+                self._hold = False
+                self._release_held()
             self._advance_clock(stamp_ns)
+
+    # --- sim log time: holding messages until the clock in force at their source time is known ------------
+    def _hold_for_clock(self, topic: str, type: str, qos: Any, data: bytes, receive_ns: int,  # noqa: A002
+                        source_ns: int) -> None:
+        args = (topic, type, qos, data, receive_ns, source_ns)
+        if topic == self.clock_topic:
+            if self._clock_src is None or source_ns > self._clock_src:
+                # What was sent before this clock had the previous clock in force: now it is known.
+                self._release_held(before=source_ns)
+                self._clock_src = source_ns
+            value = stamp_from_cdr(data)
+            if value is not None and value > self._sim_ns:
+                self._sim_src = source_ns
+            self._take(*args)  # advances the clock, then logs the /clock at it
+            self._release_held(upto=self._clock_src)
+            return
+        if self._clock_src is not None and source_ns <= self._clock_src:  # its clock was already taken
+            if self._sim_src is not None and source_ns < self._sim_src:
+                self._stats.clock_late += 1  # ... and a later one after it: log times never go back
+            self._take(*args)
+            return
+        heappush(self._held, (source_ns, self._held_n, args))
+        self._held_n += 1
+        if len(self._held) > self.max_held:
+            self._stats.held_overflow += 1
+            self._take(*heappop(self._held)[2])
+
+    def _release_held(self, *, before: int | None = None, upto: int | None = None) -> None:
+        """Process held messages in source-time order: those sent before ``before`` / up to ``upto`` (all if
+        neither), with the clock as it is now."""
+        held = self._held
+        while held and (before is None or held[0][0] < before) and (upto is None or held[0][0] <= upto):
+            self._take(*heappop(held)[2])
 
     def _advance_clock(self, stamp_ns: int | None) -> None:
         # Never backwards: log times of one file stay ordered even if an old /clock arrives late.
@@ -302,6 +380,7 @@ class RecordingSession:
         """Write what is still buffered, finish every file, return :meth:`stats`."""
         with self._lock:
             if not self._closed:
+                self._release_held()  # first: held messages may still be routed to their files, or pend
                 while self._pending:
                     m = self._pending.popleft()
                     w = self._current or self._fallback_writer()
@@ -321,8 +400,9 @@ class RecordingSession:
     # --- bookkeeping -----------------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
         """Counts: ``topics`` = {topic: {received, written, rewritten}}, the same per kind (``received``...),
-        ``late``/``overflow``/``unassigned``/``bad_episodes``, ``pending``, ``files``, and ``not_yet_written``
-        (received minus written per topic; empty after :meth:`close`: nothing lost)."""
+        ``late``/``overflow``/``unassigned``/``bad_episodes``, ``pending``, ``held`` (waiting for their clock),
+        ``held_overflow``/``clock_late`` (sim log times, see the module docstring), ``files``, and
+        ``not_yet_written`` (received minus written per topic; empty after :meth:`close`: nothing lost)."""
         with self._lock:
             return self._stats_dict()
 
@@ -343,6 +423,9 @@ class RecordingSession:
             "unassigned": s.unassigned,
             "bad_episodes": s.bad_episodes,
             "pending": len(self._pending),
+            "held": len(self._held),
+            "held_overflow": s.held_overflow,
+            "clock_late": s.clock_late,
             "episodes": len(self._episodes),
             "files": [str(p) for p in self.files],
             "not_yet_written": lost,

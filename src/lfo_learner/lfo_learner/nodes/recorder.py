@@ -16,8 +16,11 @@ Names: the default (contract) topics are subscribed by their relative names, so 
 Types are the graph's: a topic whose publishers offer another type than the contract's (the learner's outputs,
 say, while their message types change) is re-subscribed with the discovered type, as ``ros2 bag record`` does.
 
-Log time (``log_time``): ``sim`` (the default when /clock is recorded: ``auto``) writes the newest /clock as each
-message's log time, as ``ros2 bag record --use-sim-time`` does, so the bag lasts its sim time; ``receive`` writes
+Log time (``log_time``): ``sim`` (the default when /clock is recorded: ``auto``) writes sim time as each
+message's log time, as ``ros2 bag record --use-sim-time`` does, so the bag lasts its sim time: with /clock
+recorded, the /clock in force when the message was sent (by source times: the executor takes its subscriptions
+round-robin, so a recorder that falls behind takes /clock late; the session holds a message until its clock is
+known, see :mod:`lfo_learner.bag.routing`), else the newest /clock the node has seen. ``receive`` writes
 wall-clock receive times. Housekeeping timers (graph polls, flushes) run on wall time in every case.
 """
 
@@ -61,9 +64,9 @@ PARAMS: tuple[Param, ...] = (
           "(DDS drops beyond it; drops are detected by sequence gaps and logged)", int_range=(10, 10_000_000)),
     Param("drain_time", 0.5, "on stop, keep recording until the topics were quiet this long (s)",
           float_range=(0.0, 60.0)),
-    Param("log_time", "auto", "log time of each message: sim (the newest /clock, as ros2 bag record "
-          "--use-sim-time: the bag lasts its sim time), receive (wall-clock receive time), auto (sim when /clock "
-          "is recorded, else receive)", choices=("auto", "sim", "receive")),
+    Param("log_time", "auto", "log time of each message: sim (the /clock in force when it was sent, as ros2 bag "
+          "record --use-sim-time: the bag lasts its sim time), receive (wall-clock receive time), auto (sim when "
+          "/clock is recorded, else receive)", choices=("auto", "sim", "receive")),
 )
 
 SUMMARY = "Records /lfo topics (raw CDR) into rosbag2-compatible MCAP files, one per episode by default."
@@ -88,7 +91,8 @@ class RecorderNode(Node):
         self.log_time = self.p["log_time"] if self.p["log_time"] != "auto" else "sim" if records_clock else "receive"
         try:
             self.session = RecordingSession(self.p["output_dir"], split=self.p["split"],
-                                            name_pattern=self.p["name_pattern"], log_time=self.log_time)
+                                            name_pattern=self.p["name_pattern"], log_time=self.log_time,
+                                            clock_recorded=records_clock)
         except (OSError, ValueError) as exc:
             raise ParameterError(f"parameter 'output_dir'/'name_pattern': {exc}") from None
         self.subs: dict[str, object] = {}
@@ -206,6 +210,10 @@ def _stats_lines(stats: dict) -> list[str]:
     for topic_name, s in sorted(stats.get("topics", stats).items()):
         if isinstance(s, dict):
             lines.append(f"{topic_name}: received {s.get('received')}, written {s.get('written')}")
+    if isinstance(stats, dict) and (stats.get("held_overflow") or stats.get("clock_late")):
+        lines.append(f"sim log times: {stats.get('held_overflow', 0)} message(s) written before their /clock was "
+                     f"taken (more than the session holds), {stats.get('clock_late', 0)} taken after a later /clock: "
+                     "logged at the newest clock")
     files = stats.get("files") if isinstance(stats, dict) else None
     if files:
         lines.append(f"files: {', '.join(str(f) for f in files)}")

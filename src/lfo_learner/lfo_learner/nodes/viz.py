@@ -27,6 +27,7 @@ the shipped layout works in every namespace.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import queue
 import sys
@@ -55,6 +56,9 @@ PARAMS: tuple[Param, ...] = (
     Param("topics", [""], "topics to forward; empty = the /lfo contract topics, /clock, /tf and /tf_static"),
     Param("discovery_period", 0.5, "seconds between graph polls (new topics, changed types)",
           float_range=(0.05, 60.0)),
+    Param("reliability", "best_effort", "QoS of the stream subscriptions (latched topics stay reliable): "
+          "best_effort, so the simulator's and expert's writers never wait for the view's acknowledgements "
+          "(lfo bench viz), or reliable, every message", choices=("best_effort", "reliable")),
     Param("queue_depth", 1000, "reader queue per forwarded stream topic", int_range=(1, 1_000_000)),
 )
 
@@ -259,9 +263,15 @@ class VizNode(Node):
     def _profile(self, name: str) -> Any:
         if name in C.TOPICS:
             spec = C.TOPICS[name].qos
-            return qos_profile(spec if spec.durability == "transient_local" else spec.with_depth(self.p["queue_depth"]))
-        offered = [QosSpec.from_rclpy(i.qos_profile) for i in self.get_publishers_info_by_topic(self._resolved(name))]
-        return qos_profile(compatible_subscription(offered, self.p["queue_depth"]))
+            if spec.durability != "transient_local":
+                spec = spec.with_depth(self.p["queue_depth"])
+        else:
+            offered = [QosSpec.from_rclpy(i.qos_profile)
+                       for i in self.get_publishers_info_by_topic(self._resolved(name))]
+            spec = compatible_subscription(offered, self.p["queue_depth"])
+        if spec.durability != "transient_local" and self.p["reliability"] == "best_effort":
+            spec = dataclasses.replace(spec, reliability="best_effort")  # matches reliable writers too
+        return qos_profile(spec)
 
     def _forward(self, name: str, type_name: str) -> None:
         """Advertise ``name`` as a channel of ``type_name`` (replacing an older type); subscribe if wanted."""
