@@ -250,8 +250,10 @@ def test_unstamped_topics_without_counts_still_go_to_the_newest_file(tmp_path):
 
 
 def test_sim_log_time_is_the_newest_clock_and_a_bag_lasts_its_sim_time(tmp_path):
-    """``log_time="sim"``: every message's log time is the newest /clock received before it (0 before the
-    first), as ``ros2 bag record --use-sim-time`` writes; the file's duration is the episode's sim time."""
+    """``log_time="sim"``, messages delivered in publish order (source times rise with receive times): every
+    message's log time is the newest /clock received before it (0 before the first), which is then the /clock
+    in force at its source time, as ``ros2 bag record --use-sim-time`` writes; the file's duration is the
+    episode's sim time."""
     from lfo_learner.bag.info import bag_info
 
     traces, stream = _session_stream(1, 20)
@@ -319,8 +321,9 @@ def _published_robot_run(n_eps: int = 3, n_cmd: int = 60, cmd_every: int = 2, sc
                          dt: float = 0.05, wall_tick: float = 0.01):
     """A robot-world run in publish order, as (topic, type, data, source_ns): per tick a /clock, then a stamped
     scan every ``scan_every`` ticks, then an unstamped Twist (counted; linear.x = its session-wide number) every
-    ``cmd_every`` ticks (the last tick of an episode has one); each episode announced (latched) before its first tick. Sim time runs ``dt`` a tick,
-    the publishers' clock ``wall_tick`` (a simulator faster than real time)."""
+    ``cmd_every`` ticks (the last tick of an episode has one); each episode announced (latched) before its
+    first tick. Sim time runs ``dt`` a tick, the publishers' clock ``wall_tick`` (a simulator faster than
+    real time)."""
     T = TS.types
     twist_t, vec = T["geometry_msgs/msg/Twist"], T["geometry_msgs/msg/Vector3"]
     ticks, out, n = n_cmd * cmd_every, [], 0
@@ -455,8 +458,9 @@ def test_sim_log_time_is_the_clock_in_force_at_the_source_time_when_the_recorder
 
 def test_sim_log_times_of_a_lagging_recorder_are_what_the_loader_rederives(tmp_path):
     """The loader re-derives a message's log time as the /clock in force at its publish time (``_retime``): on a
-    bag the session wrote while lagging it changes nothing and each scan's step has the command decided at it;
-    logged at the newest /clock taken (what the session writes without a recorded /clock) it has to."""
+    bag the session wrote while lagging it changes only the messages the session counted as ``clock_late``
+    (taken after a later /clock: here the first round, the executor takes /clock first), and each scan's step
+    has the command decided at it; logged at the newest /clock taken, as before, it changes most."""
     from test_turtlebot_bag import _lock_step_sim_bag
 
     from lfo_learner.data.spec import FeatureSpec
@@ -467,15 +471,16 @@ def test_sim_log_times_of_a_lagging_recorder_are_what_the_loader_rederives(tmp_p
     with BagReader(src) as r:
         published = sorted(((m.topic, m.type, m.data, m.publish_time_ns) for m in r.messages()), key=lambda m: m[3])
     delivered = _round_robin(published, cost_ns=1_000_000)  # 1 ms a message: /clock alone comes every 1 ms
+    retimed = {}
     for recorded in (True, False):
         s = RecordingSession(tmp_path / str(recorded), split="session", log_time="sim", clock_recorded=recorded)
         _feed_timed(s, delivered)
-        (f,) = s.close()["files"]
-        (tr,) = load_traces(f, spec, lenient=not recorded)
-        if recorded:
-            assert "retimed_log_times" not in tr.meta and tr.y.tolist() == decided
-        else:
-            assert tr.meta["retimed_log_times"] > 0
+        stats = s.close()
+        (tr,) = load_traces(stats["files"][0], spec)
+        assert tr.y.tolist() == decided  # the loader's correction, either way
+        retimed[recorded] = (tr.meta.get("retimed_log_times", 0), stats["clock_late"])
+    assert retimed[True] == (2, 2)  # the first scan and command, taken after the second /clock
+    assert retimed[False][0] > 100 and retimed[False][1] == 0  # of 40 scans and 80 commands: nearly all
 
 
 def test_sim_log_time_in_order_delivery_is_unchanged(tmp_path):
