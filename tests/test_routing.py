@@ -415,7 +415,8 @@ def _file_records(path) -> list[tuple[str, int, int, bytes]]:
                 for _s, c, m in make_reader(f).iter_messages(log_time_order=False)]
 
 
-def test_sim_log_time_is_the_clock_in_force_at_the_source_time_when_the_recorder_lags(tmp_path):
+@pytest.mark.parametrize("grace", [0, 2])
+def test_sim_log_time_is_the_clock_in_force_at_the_source_time_when_the_recorder_lags(tmp_path, grace):
     """A recorder that fell behind takes /clock (the busiest topic) late: each message is still logged at the
     /clock in force when it was sent, every command lands in its episode's file, log times never go back in a
     file, and what is held at the end is written on close."""
@@ -426,7 +427,8 @@ def test_sim_log_time_is_the_clock_in_force_at_the_source_time_when_the_recorder
     lag = [want[src] - old[src] for t, _ty, _d, _r, src in delivered if t == C.TOPIC_ROBOT_CMD_VEL]
     assert max(lag) >= 2 * NS and sum(x != 0 for x in lag) > len(lag) // 2  # the old log times lagged by seconds
     for split in ("episode", "session"):
-        s = RecordingSession(tmp_path / split, split=split, log_time="sim", clock_recorded=True, max_open_files=1)
+        s = RecordingSession(tmp_path / split, split=split, log_time="sim", clock_recorded=True, max_open_files=1,
+                             clock_grace=grace)
         _feed_timed(s, delivered)
         before = s.stats()
         assert before["held"] > 0 and before["not_yet_written"]  # sent after the last /clock taken
@@ -458,9 +460,10 @@ def test_sim_log_time_is_the_clock_in_force_at_the_source_time_when_the_recorder
 
 def test_sim_log_times_of_a_lagging_recorder_are_what_the_loader_rederives(tmp_path):
     """The loader re-derives a message's log time as the /clock in force at its publish time (``_retime``): on a
-    bag the session wrote while lagging it changes only the messages the session counted as ``clock_late``
-    (taken after a later /clock: here the first round, the executor takes /clock first), and each scan's step
-    has the command decided at it; logged at the newest /clock taken, as before, it changes most."""
+    bag the session wrote while lagging it changes nothing, and each scan's step has the command decided at it.
+    Without the grace it changes what the session counted as ``clock_late`` (in the first round the executor
+    takes the second /clock before the first scan and command); logged at the newest /clock taken, as before,
+    nearly everything."""
     from test_turtlebot_bag import _lock_step_sim_bag
 
     from lfo_learner.data.spec import FeatureSpec
@@ -472,15 +475,16 @@ def test_sim_log_times_of_a_lagging_recorder_are_what_the_loader_rederives(tmp_p
         published = sorted(((m.topic, m.type, m.data, m.publish_time_ns) for m in r.messages()), key=lambda m: m[3])
     delivered = _round_robin(published, cost_ns=1_000_000)  # 1 ms a message: /clock alone comes every 1 ms
     retimed = {}
-    for recorded in (True, False):
-        s = RecordingSession(tmp_path / str(recorded), split="session", log_time="sim", clock_recorded=recorded)
+    for name, kw in {"held": {}, "no grace": {"clock_grace": 0}, "old": {"clock_recorded": False}}.items():
+        s = RecordingSession(tmp_path / name.replace(" ", "-"), split="session", log_time="sim", **kw)
         _feed_timed(s, delivered)
         stats = s.close()
         (tr,) = load_traces(stats["files"][0], spec)
-        assert tr.y.tolist() == decided  # the loader's correction, either way
-        retimed[recorded] = (tr.meta.get("retimed_log_times", 0), stats["clock_late"])
-    assert retimed[True] == (2, 2)  # the first scan and command, taken after the second /clock
-    assert retimed[False][0] > 100 and retimed[False][1] == 0  # of 40 scans and 80 commands: nearly all
+        assert tr.y.tolist() == decided  # the loader's correction, whatever it has to correct
+        retimed[name] = (tr.meta.get("retimed_log_times", 0), stats["clock_late"])
+    assert retimed["held"] == (0, 0)
+    assert retimed["no grace"] == (2, 2)  # the first scan and command, taken after the second /clock
+    assert retimed["old"][0] > 100 and retimed["old"][1] == 0  # of 40 scans and 80 commands: nearly all
 
 
 def test_sim_log_time_in_order_delivery_is_unchanged(tmp_path):
@@ -504,23 +508,48 @@ def test_sim_log_time_in_order_delivery_is_unchanged(tmp_path):
 
 def test_held_messages_are_flushed_on_close_and_bounded(tmp_path):
     data = _episode_msg({"id": "e", "start_stamp_ns": 0, "steps": 1, "step_period": 0.1})
-    s = RecordingSession(tmp_path / "a", split="session", log_time="sim")  # clock_recorded: until on_clock
-    s.on_message("/x", "std_msgs/msg/String", None, data, 1, 5)  # before any /clock: held
-    s.on_message(C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", None, _clock_msg(1 * NS), 2, 10)
-    s.on_message(C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", None, _clock_msg(2 * NS), 3, 100)
-    s.on_message("/x", "std_msgs/msg/String", None, data, 4, 300)  # sent after the newest clock: held
-    s.on_message("/x", "std_msgs/msg/String", None, data, 5, 200)  # held too, goes out before the one sent at 300
-    assert s.stats()["held"] == 2 and s.stats()["not_yet_written"] == {"/x": 2}
-    s.on_message("/x", "std_msgs/msg/String", None, data, 6, 50)  # its clock (1 s) was overtaken: newest, counted
-    s.on_message("/x", "std_msgs/msg/String", None, data, 7, None)  # no source time: not held, newest clock
+
+    def feed(s):
+        s.on_message("/x", "std_msgs/msg/String", None, data, 1, 5)  # before any /clock: held
+        s.on_message(C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", None, _clock_msg(1 * NS), 2, 10)
+        s.on_message(C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", None, _clock_msg(2 * NS), 3, 100)
+        s.on_message("/x", "std_msgs/msg/String", None, data, 4, 300)  # sent after the newest clock: held
+        s.on_message("/x", "std_msgs/msg/String", None, data, 5, 200)  # held, goes out before the one sent at 300
+        held = s.stats()["held"]
+        s.on_message("/x", "std_msgs/msg/String", None, data, 6, 50)  # sent before the clock sent at 100
+        s.on_message("/x", "std_msgs/msg/String", None, data, 7, None)  # no source time: the newest clock
+        return held
+
+    # No grace: out as soon as their clock is certain; the one sent at 50 came after the clock sent at 100 went.
+    s = RecordingSession(tmp_path / "a", split="session", log_time="sim", clock_grace=0)
+    assert feed(s) == 2 and s.stats()["not_yet_written"] == {"/x": 2}
     stats = s.close()
     assert stats["held"] == 0 and stats["not_yet_written"] == {} and stats["clock_late"] == 1
     (f,) = stats["files"]
-    recs = [(t, log, pub) for t, log, pub, _d in _file_records(f)]
-    assert recs == [("/x", 0, 5), (C.TOPIC_CLOCK, NS, 10), (C.TOPIC_CLOCK, 2 * NS, 100), ("/x", 2 * NS, 50),
-                    ("/x", 2 * NS, 7), ("/x", 2 * NS, 200), ("/x", 2 * NS, 300)]
+    assert [(t, log, pub) for t, log, pub, _d in _file_records(f)] == [
+        ("/x", 0, 5), (C.TOPIC_CLOCK, NS, 10), (C.TOPIC_CLOCK, 2 * NS, 100), ("/x", 2 * NS, 50),
+        ("/x", 2 * NS, 7), ("/x", 2 * NS, 200), ("/x", 2 * NS, 300)]
 
-    s = RecordingSession(tmp_path / "b", split="session", log_time="sim", clock_recorded=True, max_held=3)
+    # The default grace: everything waits for more /clocks (here: until close), the one sent at 50 is in time.
+    s = RecordingSession(tmp_path / "b", split="session", log_time="sim")  # clock_recorded: until on_clock
+    assert feed(s) == 5 and s.stats()["not_yet_written"] == {"/x": 5, C.TOPIC_CLOCK: 2}
+    stats = s.close()
+    assert stats["held"] == 0 and stats["not_yet_written"] == {} and stats["clock_late"] == 0
+    (f,) = stats["files"]
+    assert [(t, log, pub) for t, log, pub, _d in _file_records(f)] == [
+        ("/x", 0, 5), (C.TOPIC_CLOCK, NS, 10), ("/x", NS, 50), (C.TOPIC_CLOCK, 2 * NS, 100),
+        ("/x", 2 * NS, 7), ("/x", 2 * NS, 200), ("/x", 2 * NS, 300)]
+    s = RecordingSession(tmp_path / "b2", split="session", log_time="sim", clock_grace=1)
+    for k in range(4):  # a held message goes out once a later /clock and clock_grace more were taken
+        s.on_message("/x", "std_msgs/msg/String", None, data, 1, 10 * k + 5)
+        s.on_message(C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", None, _clock_msg((k + 1) * NS), 2, 10 * k + 10)
+    assert s.stats()["written"] == {"/x": 3, C.TOPIC_CLOCK: 3} and s.stats()["held"] == 2
+    (f,) = s.close()["files"]
+    assert [(log, pub) for _t, log, pub, _d in _file_records(f)] == [
+        (0, 5), (NS, 10), (NS, 15), (2 * NS, 20), (2 * NS, 25), (3 * NS, 30), (3 * NS, 35), (4 * NS, 40)]
+
+    s = RecordingSession(tmp_path / "c", split="session", log_time="sim", clock_recorded=True, max_held=3,
+                         clock_grace=0)
     s.on_message(C.TOPIC_CLOCK, "rosgraph_msgs/msg/Clock", None, _clock_msg(NS), 1, 10)
     for k in range(5):
         s.on_message("/x", "std_msgs/msg/String", None, data, 2 + k, 20 + k)
@@ -532,13 +561,15 @@ def test_held_messages_are_flushed_on_close_and_bounded(tmp_path):
     assert [(t, log, pub) for t, log, pub, _d in _file_records(f)] == [
         (C.TOPIC_CLOCK, NS, 10), *[("/x", NS, 20 + k) for k in range(5)], (C.TOPIC_CLOCK, 3 * NS, 30)]
 
-    s = RecordingSession(tmp_path / "c", split="session", log_time="sim")  # /clock not recorded: on_clock
+    s = RecordingSession(tmp_path / "d", split="session", log_time="sim")  # /clock not recorded: on_clock
     s.on_message("/x", "std_msgs/msg/String", None, data, 1, 5)
     s.on_clock(4 * NS)  # what was held goes out with the clock as it was (0), nothing is held any more
     s.on_message("/x", "std_msgs/msg/String", None, data, 2, 6)
     assert s.stats()["held"] == 0
     (f,) = s.close()["files"]
     assert [(log, pub) for _t, log, pub, _d in _file_records(f)] == [(0, 5), (4 * NS, 6)]
+    with pytest.raises(ValueError, match="clock_grace"):
+        RecordingSession(tmp_path, log_time="sim", clock_grace=-1)
 
 
 def test_receive_log_time_is_unchanged_when_the_recorder_lags(tmp_path):

@@ -41,16 +41,22 @@ latest not after the message's source time (``source_ns``), i.e. the clock in fo
 the newest /clock taken so far: the recorder's executor takes its subscriptions round-robin, so when it falls
 behind, /clock (the busiest topic) is taken late and every other topic's log times would lag their sim time,
 each by its own amount, and a headerless command would sit next to the wrong scan (the loader's
-:func:`lfo_learner.data.dataset._retime` re-derives the same log times for older bags). A message sent after
-the newest /clock taken so far cannot be timed yet: it is *held* (before any routing) until a /clock with a
-later source time has been taken, then processed as if it had just arrived; held messages go out in
-source-time order, so log times stay non-decreasing in the order messages are written. :meth:`close` first
-processes what is still held, with the newest clock. At most ``max_held`` messages are held: beyond, the
-oldest goes out with the newest clock (counted as ``held_overflow``). A message that comes after a /clock
-sent later than itself gets the newest clock (log times never go back; counted as ``clock_late``). Messages
-without a source time are not held and get the newest clock, and so are all when /clock is not recorded
-(``clock_recorded=False``, or :meth:`RecordingSession.on_clock` is called: the node then follows /clock
-itself and the log time is the newest clock it has seen).
+:func:`lfo_learner.data.dataset._retime` re-derives the same log times for older bags).
+
+How: a message sent after the newest /clock taken so far cannot be timed yet, so every message (a /clock
+too) is *held*, before any routing, until a /clock with a later source time has been taken, and then
+``clock_grace`` more; then it is processed as if it had just arrived (log time, latched, episode, stamp,
+route), in source-time order with the /clocks among them, so log times stay non-decreasing in the order
+messages are written. The grace (2 by default, 0 = as soon as it is certain) is for the other direction:
+the executor may take the next /clock before a message sent just before it (same round, /clock first); such
+a message is still timed right if it comes within the grace. One that comes later still, after messages sent
+after it went out, gets the clock as it is then (log times never go back; counted as ``clock_late``).
+:meth:`close` first processes everything still held, in order (after the last /clock: the newest clock). At
+most ``max_held`` messages are held: beyond, the oldest goes out with the clock as it is (at worst the newest;
+counted as ``held_overflow``). A message without a source time gets the newest clock taken when it came, as
+without holding. Nothing is held when /clock is not recorded (``clock_recorded=False``, or once
+:meth:`RecordingSession.on_clock` is called: the node follows /clock itself, and the log time is the newest
+clock it has seen) nor under ``log_time="receive"``.
 """
 
 from __future__ import annotations
@@ -83,6 +89,8 @@ PATTERN_FIELDS = frozenset({f.name for f in dataclasses.fields(Episode)} - {"ext
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 #: Messages waiting for the /clock in force at their source time, at most (see the module docstring).
 DEFAULT_MAX_HELD = 10000
+#: Later /clocks to take, beyond the first, before a held message goes out (see the module docstring).
+DEFAULT_CLOCK_GRACE = 2
 
 
 def sanitize(text: str) -> str:
@@ -187,8 +195,8 @@ class _Stats:
     overflow: int = 0
     unassigned: int = 0
     bad_episodes: int = 0
-    held_overflow: int = 0  # held beyond max_held: written with the newest clock before theirs was known
-    clock_late: int = 0  # came after a /clock sent later than themselves: written with that newer clock
+    held_overflow: int = 0  # held beyond max_held: went out before their clock was certain
+    clock_late: int = 0  # came after messages sent after them went out: logged at a later clock than theirs
 
 
 class RecordingSession:
@@ -197,6 +205,10 @@ class RecordingSession:
     ``split="episode"``: one file per /lfo/episode, named by ``name_pattern`` (fields of the episode JSON,
     sanitised; ``-1``, ``-2``... added if the name exists). ``split="session"``: one file for everything,
     named by ``session_pattern`` (``{start}`` or ``{date}`` = UTC start time). Thread-safe (one lock).
+
+    ``log_time="sim"``: ``clock_recorded`` says whether /clock comes through :meth:`on_message` (then messages
+    are held for the clock in force at their source time, ``max_held`` at most, until ``clock_grace`` /clocks
+    after the first later one; see the module docstring); None = yes, until :meth:`on_clock` is called.
     """
 
     def __init__(
@@ -218,6 +230,7 @@ class RecordingSession:
         clock_topic: str = TOPIC_CLOCK,
         clock_recorded: bool | None = None,
         max_held: int = DEFAULT_MAX_HELD,
+        clock_grace: int = DEFAULT_CLOCK_GRACE,
     ) -> None:
         if split not in ("episode", "session"):
             raise ValueError(f"split must be 'episode' or 'session', not {split!r}")
@@ -235,6 +248,8 @@ class RecordingSession:
                                  f"(fields: {', '.join(sorted(PATTERN_FIELDS))})")
         if max_open_files < 1 or max_pending < 1 or max_held < 1:
             raise ValueError("max_open_files, max_pending and max_held must be >= 1")
+        if clock_grace < 0:
+            raise ValueError("clock_grace must be >= 0")
         self.output_dir = Path(output_dir)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         self.split = split
@@ -247,13 +262,15 @@ class RecordingSession:
         self._latched_override = set(latched_topics) if latched_topics is not None else None
         self.log_time = log_time
         self.clock_topic = clock_topic
-        self._sim_ns = 0  # newest /clock seen (log time under log_time="sim")
+        self._sim_ns = 0  # newest /clock processed (log time under log_time="sim")
         # Holding for the clock in force (log_time="sim", /clock through on_message; None: until on_clock is called).
         self._hold = log_time == "sim" and clock_recorded is not False
         self.max_held = max_held
-        self._held: list[tuple[int, int, tuple]] = []  # heap of (source_ns, arrival, on_message arguments)
+        self.clock_grace = clock_grace
+        self._held: list[tuple[int, int, tuple]] = []  # heap of (source time, arrival, _take arguments)
         self._held_n = 0  # arrivals held so far (tie-break: arrival order)
-        self._clock_src: int | None = None  # source time of the newest-sent /clock taken so far
+        self._clock_srcs: deque[int] = deque(maxlen=clock_grace + 1)  # source times of the newest /clocks taken
+        self._released_src: int | None = None  # everything held up to this source time has gone out
         self._sim_src: int | None = None  # source time of the /clock that set _sim_ns
         self._writer_kw: dict[str, Any] = {"chunk_size": chunk_size, "compression": compression, "fsync": fsync}
         if log_time == "sim":  # sim time may run 100x wall time: the node's wall-clock flush bounds the loss
@@ -294,8 +311,9 @@ class RecordingSession:
                 raise RuntimeError("recording session is closed")
             s = self._stats
             s.received[topic] = s.received.get(topic, 0) + 1
-            if self._hold and source_ns:
-                self._hold_for_clock(topic, type, qos, bytes(data), int(receive_ns), int(source_ns))
+            if self._hold:
+                self._hold_for_clock(topic, type, qos, bytes(data), int(receive_ns),
+                                     int(source_ns) if source_ns else None)
             else:
                 self._take(topic, type, qos, data, receive_ns, source_ns)
 
@@ -304,7 +322,10 @@ class RecordingSession:
         """Process one message now: log time, latched, episode, stamp, route."""
         s = self._stats
         if topic == self.clock_topic:
-            self._advance_clock(stamp_from_cdr(data))
+            value = stamp_from_cdr(data)
+            if value is not None and value > self._sim_ns and source_ns:
+                self._sim_src = int(source_ns)
+            self._advance_clock(value)
         log_ns = self._sim_ns if self.log_time == "sim" else int(receive_ns)
         msg = _Msg(topic, type, qos, bytes(data), log_ns, int(source_ns or receive_ns), None)
         if self._is_latched(topic, qos):
@@ -334,36 +355,40 @@ class RecordingSession:
 
     # --- sim log time: holding messages until the clock in force at their source time is known ------------
     def _hold_for_clock(self, topic: str, type: str, qos: Any, data: bytes, receive_ns: int,  # noqa: A002
-                        source_ns: int) -> None:
+                        source_ns: int | None) -> None:
+        """Hold a message (a /clock too) until the clock in force at its source time is certain, or take it now
+        if messages sent after it went out already; release what the /clocks taken so far resolve."""
         args = (topic, type, qos, data, receive_ns, source_ns)
-        if topic == self.clock_topic:
-            if self._clock_src is None or source_ns > self._clock_src:
-                # What was sent before this clock had the previous clock in force: now it is known.
-                self._release_held(before=source_ns)
-                self._clock_src = source_ns
-            value = stamp_from_cdr(data)
-            if value is not None and value > self._sim_ns:
-                self._sim_src = source_ns
-            self._take(*args)  # advances the clock, then logs the /clock at it
-            self._release_held(upto=self._clock_src)
-            return
-        if self._clock_src is not None and source_ns <= self._clock_src:  # its clock was already taken
-            if self._sim_src is not None and source_ns < self._sim_src:
-                self._stats.clock_late += 1  # ... and a later one after it: log times never go back
+        clocks = self._clock_srcs
+        # Without a source time: logged at the newest clock taken, as without holding, in order after it.
+        key = source_ns if source_ns is not None else clocks[-1] if clocks else -1
+        if self._released_src is not None and key <= self._released_src:  # its place in the order is gone
+            if source_ns is not None and self._sim_src is not None and source_ns < self._sim_src:
+                self._stats.clock_late += 1  # ... and a later /clock with it: log times never go back
             self._take(*args)
             return
-        heappush(self._held, (source_ns, self._held_n, args))
+        heappush(self._held, (key, self._held_n, args))
         self._held_n += 1
+        if topic == self.clock_topic and source_ns is not None and (not clocks or source_ns > clocks[-1]):
+            clocks.append(source_ns)
+            if len(clocks) > self.clock_grace:
+                self._release_held(upto=clocks[0])
         if len(self._held) > self.max_held:
             self._stats.held_overflow += 1
-            self._take(*heappop(self._held)[2])
+            key, _n, args = heappop(self._held)
+            self._released_src = max(key, self._released_src if self._released_src is not None else key)
+            self._take(*args)
 
-    def _release_held(self, *, before: int | None = None, upto: int | None = None) -> None:
-        """Process held messages in source-time order: those sent before ``before`` / up to ``upto`` (all if
-        neither), with the clock as it is now."""
+    def _release_held(self, upto: int | None = None) -> None:
+        """Process the held messages sent up to ``upto`` (all if None) in source-time order: each /clock among
+        them advances the clock before the messages sent after it."""
         held = self._held
-        while held and (before is None or held[0][0] < before) and (upto is None or held[0][0] <= upto):
-            self._take(*heappop(held)[2])
+        while held and (upto is None or held[0][0] <= upto):
+            key, _n, args = heappop(held)
+            self._released_src = key if self._released_src is None else max(key, self._released_src)
+            self._take(*args)
+        if upto is not None:
+            self._released_src = upto if self._released_src is None else max(upto, self._released_src)
 
     def _advance_clock(self, stamp_ns: int | None) -> None:
         # Never backwards: log times of one file stay ordered even if an old /clock arrives late.
