@@ -1,0 +1,86 @@
+"""``lfo experiment closed-loop``: its metrics, its JSON contract, and that the core loop it runs is the
+learner node's control mode (a DDS control run through real nodes commands the same steps)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosutil import Probe
+
+from lfo_learner.learning.closed_loop import Controller, drive, path_match_steps
+from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
+from lfo_msgs_py import codecs
+from lfo_msgs_py import contract as C
+
+REPO = Path(__file__).resolve().parent.parent
+BAGS = REPO / "bags"
+LFO = str(Path(sys.prefix) / "bin" / "lfo")
+FAST = {"n_states": 8, "n_iter": 10, "n_restarts": 1}
+
+
+def test_path_match_steps_counts_the_steps_before_the_paths_part():
+    expert = [(0, 0), (1, 0), (2, 0), (2, 1), (2, 2)]
+    assert path_match_steps(expert, expert) == 4
+    assert path_match_steps([(0, 0), (1, 0), (1, 1), (2, 1), (2, 2)], expert) == 1  # left it at step 1
+    assert path_match_steps([(0, 0), (0, 1)], expert) == 0
+    assert path_match_steps([(0, 0), (1, 0), (2, 0)], expert) == 2  # a shorter run that never left
+
+
+def test_closed_loop_json_contract_and_a_teach_round(tmp_path):
+    res = subprocess.run([LFO, "experiment", "closed-loop", "--bags", str(BAGS / "zz-*.mcap"), "--experts", "zz",
+                          "--policies", "argmax,sample", "--steps", "150", "--teach-rounds", "1", "--out",
+                          str(tmp_path), "--json"], capture_output=True, text=True, timeout=600, env=ros_env())
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert set(out) >= {"rows", "seconds"}
+    rows = out["rows"]
+    assert len(rows) == 7 * 2 * 2  # 7 held-out maps x 2 policies x (passive + 1 teach round)
+    for r in rows:
+        assert {"world", "expert", "map", "policy", "expert_run", "learned_run", "teach_round"} <= set(r)
+        assert r["world"] == "grid" and r["expert"] == "zz" and r["teach_round"] in (0, 1)
+        assert {"dirt_cleaned", "dirt_total", "steps_to_clean", "cells_covered"} <= set(r["expert_run"])
+        lr = r["learned_run"]
+        assert {"dirt_cleaned", "dirt_total", "steps_to_clean", "cells_covered", "agreement",
+                "path_match_steps"} <= set(lr)
+        for run in (r["expert_run"], lr):
+            # steps_to_clean is null exactly when some dirt is left
+            assert (run["steps_to_clean"] is None) == (run["dirt_cleaned"] < run["dirt_total"])
+        assert 0.0 <= lr["agreement"] <= 1.0 and 0 <= lr["path_match_steps"] <= 150  # ZZ is deterministic
+    assert {r["map"] for r in rows} == {p.name.split("zz-")[1].rsplit("-0.mcap")[0] for p in BAGS.glob("zz-*.mcap")}
+
+
+@pytest.mark.ros
+def test_a_dds_control_run_commands_the_core_loops_steps(ros_tmp, procs):
+    """The learner node in control mode (sample, seeded) driving the simulator over DDS chooses, step for
+    step, the actions the experiment's core loop chooses with the same model, map and seed."""
+    from lfo_learner.learning.training import load_with_spec, train_from_bags
+    from lfo_sim.closed_loop import GridEnv
+
+    model_path = ros_tmp / "zz.npz"
+    train_from_bags([BAGS / "zz-8x8-0.mcap", BAGS / "zz-32x32-0.mcap"], model_path, kind="lfodbn", config=FAST)
+    model, spec, _ = load_with_spec(model_path)
+    steps, seed = 120, 11
+    core = drive(model, spec, GridEnv("8x8-2", "zz", seed=0), steps, Controller("sample", 0.5, seed))
+
+    def start(name, pkg, exe, params):
+        return procs(NodeProcess(node_command(pkg, exe, params), name=name, env=ros_env(),
+                                 log_path=ros_tmp / f"{name}.log"))
+
+    with Probe([C.TOPIC_CMD_VEL]) as probe:
+        learner = start("learner", "lfo_learner", "learner", {"model_path": str(model_path), "mode": "control",
+                                                              "control_policy": "sample", "seed": seed})
+        probe.wait_matched([C.TOPIC_CMD_VEL])
+        sim = start("simulator", "lfo_sim", "simulator", {"map": "8x8-2", "steps": steps, "expert": "lfodbn",
+                                                          "min_subscribers": 1, "step_timeout": 10.0})
+        assert sim.wait(120) == 0, sim.output() + learner.output()
+        probe.wait_for(lambda: probe.count(C.TOPIC_CMD_VEL) >= steps, 30, "every command")
+        dds = [a for _, a in sorted(codecs.decode_action(m) for m in probe.msgs[C.TOPIC_CMD_VEL])]
+    assert learner.stop() == 0
+    to_contract = [C.ACTIONS.index(n) for n in spec.action_names]
+    assert dds == [to_contract[a] for a in core.actions]
+    assert len(set(dds)) > 1 and np.mean(np.array(dds) == dds[0]) < 1.0
