@@ -110,11 +110,16 @@ def connect(address: str, *, timeout: float = CONNECT_TIMEOUT, memory_limit: str
     except ImportError as exc:  # pragma: no cover - dask is in requirements.txt
         raise ClusterError(f"--cluster needs Dask distributed ({exc}); pip install 'dask[distributed]'") from None
     if kind == "local":
-        cluster = LocalCluster(n_workers=int(where), threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, worker_dashboard_address=None, memory_limit=memory_limit,
-                               silence_logs=logging.ERROR,
-                               # no dashboard; the scheduler's HTTP endpoint (/health) on a free loopback port
-                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+        import dask
+
+        # no dashboards, so no use for the workers' statistical profiler (a thread sampling every task's
+        # stack every 10 ms); the nannies hand this config to the worker processes they start
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=int(where), threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None, worker_dashboard_address=None,
+                                   memory_limit=memory_limit, silence_logs=logging.ERROR,
+                                   # the scheduler's HTTP endpoint (/health) on a free loopback port
+                                   scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
         try:
             client = Client(cluster, timeout=timeout)
         except BaseException:
