@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from rosutil import Probe
 
-from lfo_learner.learning.closed_loop import Controller, drive, path_match_steps
+from lfo_learner.learning.closed_loop import Controller, drive, path_match_steps, policy_scores
 from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
@@ -84,3 +84,32 @@ def test_a_dds_control_run_commands_the_core_loops_steps(ros_tmp, procs):
     to_contract = [C.ACTIONS.index(n) for n in spec.action_names]
     assert dds == [to_contract[a] for a in core.actions]
     assert len(set(dds)) > 1 and np.mean(np.array(dds) == dds[0]) < 1.0
+
+
+def test_policy_scores_measure_each_experts_goal():
+    def row(expert, policy, temp, pm=None, dirt=(3, 3), steps_to_clean=(10, 12)):
+        return {"expert": expert, "policy": policy, "temperature": temp,
+                "expert_run": {"dirt_cleaned": dirt[0], "steps_to_clean": steps_to_clean[0]},
+                "learned_run": {"dirt_cleaned": dirt[1], "steps_to_clean": steps_to_clean[1], "path_match_steps": pm}}
+
+    rows = [row("zz", "argmax", 0.5, pm=1000), row("zz", "argmax", 0.5, pm=940),
+            row("str", "argmax", 0.5), row("str", "argmax", 0.5, dirt=(3, 2), steps_to_clean=(10, None)),
+            row("zz", "sharpen", 0.25, pm=999), row("zz", "sharpen", 0.25, pm=950),
+            row("str", "sharpen", 0.25, dirt=(3, 1), steps_to_clean=(10, None)), row("str", "sharpen", 0.25)]
+    s = policy_scores(rows, 1000)
+    assert s["argmax"]["experts"]["zz"] == {"goal": "path_match", "share": 0.5}
+    assert s["argmax"]["experts"]["str"]["share"] == 0.5
+    assert s["argmax"]["experts"]["str"]["steps_ratio"] == pytest.approx((12 / 10 + 1001 / 10) / 2)
+    assert s["sharpen@0.25"]["score"] == pytest.approx((1.0 + 0.5) / 2) and s["argmax"]["score"] == 0.5
+
+
+def test_controller_choice_json_on_development_maps():
+    res = subprocess.run([LFO, "experiment", "controller", "--experts", "zz,str", "--train-maps", "2",
+                          "--test-maps", "1", "--steps", "80", "--json"], capture_output=True, text=True,
+                         timeout=300, env=ros_env())
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert set(out) == {"rows", "scores", "best", "seconds"}
+    assert set(out["scores"]) == {"argmax", "sample", "sharpen@0.5", "sharpen@0.25"} and out["best"] in out["scores"]
+    assert {r["map"] for r in out["rows"]} == {"dev-8-2"}  # development maps only, after the training ones
+    assert len(out["rows"]) == 2 * 4

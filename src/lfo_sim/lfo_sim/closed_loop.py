@@ -66,6 +66,14 @@ class GridEnv:
         """The built-in maps (the paper's seven)."""
         return builtin_map_names()
 
+    @staticmethod
+    def development_maps(count: int, seed: int = 0) -> list[MapSpec]:
+        """``count`` seeded development maps (:mod:`lfo_sim.devmaps`, never a test map): 8x8 and 32x32 mixed
+        as in the paper's seven (5 : 2), for choosing configurations without the test maps."""
+        from lfo_sim.devmaps import development_map
+
+        return [development_map(int(seed) * 1000 + k, size=32 if k % 7 in (5, 6) else 8) for k in range(int(count))]
+
     # --- one step --------------------------------------------------------------------------------------------
     def observe(self) -> dict[str, Any]:
         """The messages of the current step, by contract topic (what the learner node would receive)."""

@@ -49,6 +49,17 @@ def register(esub: argparse._SubParsersAction) -> None:
     c.add_argument("--out", default="runs/closed-loop", help="output directory (table, plot, rows.json)")
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.set_defaults(func=closed_loop)
+    k = esub.add_parser("controller", help="choose the control policy on development maps (never the test maps)",
+                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    k.add_argument("--experts", default="str,zz,seq,exp", help="comma-separated grid experts (default: the four "
+                   "with structure)")
+    k.add_argument("--train-maps", type=int, default=6, help="development maps the model learns from (default 6)")
+    k.add_argument("--test-maps", type=int, default=6, help="development maps it then drives (default 6)")
+    k.add_argument("--steps", type=int, default=1000, help="steps of each demonstration and closed-loop run")
+    k.add_argument("--seed", type=int, default=0, help="seed of the development maps and the controllers")
+    k.add_argument("--workers", type=int, default=0, help="parallel processes (default: up to 2)")
+    k.add_argument("--json", action="store_true", help="print one JSON object")
+    k.set_defaults(func=controller)
 
 
 def robot(args: argparse.Namespace) -> int:
@@ -159,6 +170,42 @@ def closed_loop(args: argparse.Namespace) -> int:
     except Exception as exc:  # a plot is a convenience: never lose the results for it
         print(f"lfo experiment closed-loop: no plot ({exc})", file=sys.stderr)
     print(json.dumps(result) if args.json else text + f"\n{len(rows)} runs in {seconds:.0f} s; written: {out}/")
+    return 0
+
+
+def controller(args: argparse.Namespace) -> int:
+    """``lfo experiment controller``: every candidate controller on development maps, and the best."""
+    from lfo_learner.data.spec import default_spec
+    from lfo_learner.learning.closed_loop import WorldNotFoundError, choose_policy, world_class
+
+    experts = [e.strip().lower() for e in args.experts.split(",") if e.strip()]
+    if not experts or min(args.train_maps, args.test_maps, args.steps) < 1:
+        print("lfo experiment controller: give experts, and --train-maps, --test-maps and --steps >= 1",
+              file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    try:
+        world_class("grid")
+        res = choose_policy(experts, default_spec(), n_train=args.train_maps, n_test=args.test_maps,
+                            steps=args.steps, seed=args.seed, workers=args.workers or None)
+    except (WorldNotFoundError, ValueError) as exc:
+        print(f"lfo experiment controller: {exc}", file=sys.stderr)
+        return 2
+    res["seconds"] = round(time.monotonic() - t0, 2)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    names = sorted({e for v in res["scores"].values() for e in v["experts"]})
+    print("| controller | " + " | ".join(names) + " | score |\n|---|" + "---:|" * (len(names) + 1))
+    for key, v in res["scores"].items():
+        cells = []
+        for e in names:
+            x = v["experts"].get(e, {})
+            ratio = f", steps x{x['steps_ratio']:.2f}" if x.get("steps_ratio") is not None else ""
+            cells.append(f"{100 * x.get('share', 0):.0f} % {x.get('goal', '')}{ratio}")
+        print(f"| {key} | " + " | ".join(cells) + f" | {v['score']:.3f} |")
+    print(f"best on development maps: {res['best']} ({res['seconds']:.0f} s; share of held-out development maps "
+          "where the goal is met: path followed >= 95 % of the steps, or all the expert's dirt cleaned)")
     return 0
 
 

@@ -159,8 +159,92 @@ def demonstration_traces(env_cls: Any, maps: Sequence[Any], expert: str, spec: F
     return traces
 
 
-__all__ = ["POLICIES", "Controller", "Run", "WorldNotFoundError", "demonstration_traces", "drive",
-           "expert_reference", "path_match_steps", "world_class"]
+# --- choosing the controller on development maps -------------------------------------------------------------
+#: The controllers compared by :func:`choose_policy`: (policy, temperature; only sharpen reads it).
+CANDIDATES: tuple[tuple[str, float], ...] = (("argmax", 0.5), ("sample", 0.5), ("sharpen", 0.5), ("sharpen", 0.25))
+
+
+def _policy_job(args: tuple) -> list[dict[str, Any]]:
+    """One expert: demonstrations on ``n_train`` development maps, one model, every candidate on the others."""
+    from lfo_learner.learning.training import train
+
+    world, expert, spec_dict, n_train, n_test, steps, seed, kind, config, candidates = args
+    spec = FeatureSpec.from_dict(spec_dict)
+    env_cls = world_class(world)
+    maps = env_cls.development_maps(n_train + n_test, seed)
+    model = train(demonstration_traces(env_cls, maps[:n_train], expert, spec, steps, seed), kind, config)
+    rows = []
+    for m in maps[n_train:]:
+        ref = expert_reference(env_cls, m, expert, steps, seed=seed)
+        for policy, temperature in candidates:
+            run = drive(model, spec, env_cls(m, expert, seed=seed), steps, Controller(policy, temperature, seed))
+            learned = dict(run.task)
+            learned["agreement"] = run.agreement
+            learned["path_match_steps"] = (path_match_steps(run.positions, ref["positions"])
+                                           if ref["deterministic"] else None)
+            rows.append({"world": world, "expert": expert, "map": getattr(m, "name", str(m)), "policy": policy,
+                         "temperature": temperature, "expert_run": dict(ref["task"]), "learned_run": learned})
+    return rows
+
+
+def policy_scores(rows: Sequence[dict[str, Any]], steps: int) -> dict[str, dict[str, Any]]:
+    """Per candidate (``"sharpen@0.25"``...): per expert the closed-loop goal's measure, and their mean.
+
+    The goals of the closed-loop issue: a deterministic expert's path followed for at least 95 % of the steps
+    (the share of maps where it is); otherwise all the expert's dirt cleaned (the share of maps where it is,
+    with the mean ratio of steps to clean, learned against expert, beside it: a run that leaves dirt counts
+    ``steps + 1`` steps). ``score`` is the mean share over the experts (higher is better).
+    """
+    groups: dict[str, dict[str, list[dict]]] = {}
+    for r in rows:
+        key = r["policy"] if r["policy"] != "sharpen" else f"sharpen@{r['temperature']:g}"
+        groups.setdefault(key, {}).setdefault(r["expert"], []).append(r)
+    out: dict[str, dict[str, Any]] = {}
+    for key, by_expert in groups.items():
+        per: dict[str, dict[str, float]] = {}
+        for expert, rs in by_expert.items():
+            if all(r["learned_run"]["path_match_steps"] is not None for r in rs):
+                share = float(np.mean([r["learned_run"]["path_match_steps"] >= 0.95 * steps for r in rs]))
+                per[expert] = {"goal": "path_match", "share": share}
+                continue
+            ok = [r["learned_run"]["dirt_cleaned"] >= r["expert_run"]["dirt_cleaned"] for r in rs]
+            ratios = [(r["learned_run"]["steps_to_clean"] or steps + 1) / r["expert_run"]["steps_to_clean"]
+                      for r in rs if r["expert_run"]["steps_to_clean"]]
+            per[expert] = {"goal": "dirt", "share": float(np.mean(ok)),
+                           "steps_ratio": float(np.mean(ratios)) if ratios else None}
+        out[key] = {"experts": per, "score": float(np.mean([v["share"] for v in per.values()]))}
+    return out
+
+
+def choose_policy(experts: Sequence[str], spec: FeatureSpec, *, world: str = "grid", n_train: int = 6,
+                  n_test: int = 6, steps: int = 1000, seed: int = 0, kind: str = "lfodbn",
+                  config: dict[str, Any] | None = None, candidates: Sequence[tuple[str, float]] = CANDIDATES,
+                  workers: int | None = None) -> dict[str, Any]:
+    """Every candidate controller on development maps (the world's ``development_maps``, never its test maps):
+    per expert one model trained on ``n_train`` maps drives the other ``n_test``; the candidates' scores
+    (:func:`policy_scores`) and the best one. The learner node's default ``control_policy`` comes from here."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = [(world, e, spec.to_dict(), n_train, n_test, steps, seed, kind, config, tuple(candidates))
+            for e in experts]
+    n = workers or min(len(jobs), os.cpu_count() or 1) or 1
+    rows: list[dict[str, Any]] = []
+    if n <= 1:
+        for job in jobs:
+            rows += _policy_job(job)
+    else:
+        with ProcessPoolExecutor(n) as pool:
+            for part in pool.map(_policy_job, jobs):
+                rows += part
+    scores = policy_scores(rows, steps)
+    best = max(scores, key=lambda k: (scores[k]["score"], -list(scores).index(k)))
+    return {"rows": rows, "scores": scores, "best": best}
+
+
+__all__ = ["CANDIDATES", "POLICIES", "Controller", "Run", "WorldNotFoundError", "choose_policy",
+           "demonstration_traces", "drive", "expert_reference", "path_match_steps", "policy_scores",
+           "world_class"]
 
 
 # --- the experiment -----------------------------------------------------------------------------------------
