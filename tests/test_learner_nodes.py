@@ -51,7 +51,9 @@ def test_replayed_bag_gives_the_same_predictions_as_offline_eval(start, zz_model
     offline = model.predict_proba_trace(trace)
     n = len(trace)
     with Probe(PRED_TOPICS) as probe:
-        learner = start("learner", "lfo_learner", "learner", {"model_path": str(zz_model)})
+        # a long action_timeout: a replay at full speed on a loaded machine may stall for seconds, and this test
+        # is about equality (the timeout has a test of its own)
+        learner = start("learner", "lfo_learner", "learner", {"model_path": str(zz_model), "action_timeout": 60.0})
         probe.wait_matched(PRED_TOPICS)
         player = start("player", "lfo_learner", "player",
                        {"rate": 0.0, "wait_topics": [C.TOPIC_SCAN, C.TOPIC_CMD_VEL, C.TOPIC_EPISODE]}, extra=[str(bag)])

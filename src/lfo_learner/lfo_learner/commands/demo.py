@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     # 4. control -----------------------------------------------------------------------------------------------
     t0 = time.monotonic()
     ctl = run_session(env=env, log_dir=out / "logs", maps=[args.test_map], steps=args.control_steps, seed=args.seed,
-                      expert=None, label="lfodbn", tag="control",
+                      expert=None, label="lfodbn", tag="control", record_dir=out / "bags" / "control",
                       learner={"model_path": str(model_path), "mode": "control", "seed": args.seed})
     if not ctl.ok or not ctl.episodes:
         return _fail("closed-loop run", ctl, out)
@@ -142,6 +142,14 @@ def run(args: argparse.Namespace) -> int:
         if key == "dirt_cleaned":
             a, b = f"{a}/{exp_run['dirt_total']}", f"{b}/{ctl_run['dirt_total']}"
         print(f"{label:<22}{str(a if a is not None else '-'):>14}{str(b if b is not None else '-'):>16}")
+    behaviour = _control_behaviour(ctl.files, args.test_map, expert, args.seed)
+    if behaviour is not None:
+        # the expert, shadowing the learner's recorded commands: how likely it finds them, how long it is followed
+        pm = behaviour["path_match_steps"]
+        print(f"{'agreement':<22}{'1.00':>14}{behaviour['agreement']:>16.2f}")
+        print(f"{'path match steps':<22}{ctl_run['steps'] if pm is not None else '-':>14}"
+              f"{pm if pm is not None else '-':>16}")
+        ctl_run = {**ctl_run, **behaviour}
     summary = {"expert": expert, "test_map": args.test_map, "live_accuracy": live["accuracy"],
                "live_steps": live["steps"], "offline_accuracy": offline.accuracy, "offline_steps": offline.steps,
                "oracle_accuracy": oracle.accuracy,
@@ -154,6 +162,20 @@ def run(args: argparse.Namespace) -> int:
          f"{'plot ' + str(plot) + ', ' if plot else ''}summary {out / 'summary.json'}; "
          f"{'no' if not left else len(left)} shared-memory segment(s) left")
     return 0
+
+
+def _control_behaviour(files: list[Path], test_map: str, expert: str, seed: int) -> dict | None:
+    """Behaviour metrics of the recorded control run (its executed commands replayed beside the expert)."""
+    from lfo_learner.data.dataset import load_traces
+    from lfo_learner.learning.closed_loop import behaviour_of_actions, world_class
+
+    try:
+        (trace,) = load_traces(files)
+        names = [trace.action_names[int(a)] for a in trace.executed_actions()]
+        return behaviour_of_actions(world_class("grid"), test_map, expert, names, seed=seed)
+    except Exception as exc:  # the table is a convenience: never fail the demo for it
+        print(f"lfo demo: no behaviour metrics for the control run ({type(exc).__name__}: {exc})", file=sys.stderr)
+        return None
 
 
 def _run_robot(args: argparse.Namespace) -> int:

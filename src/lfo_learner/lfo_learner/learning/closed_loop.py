@@ -136,6 +136,23 @@ def expert_reference(env_cls: Any, map_name: Any, expert: str, steps: int, seed:
     return {"task": env.task_metrics(rec.summary), "positions": positions, "deterministic": deterministic}
 
 
+def behaviour_of_actions(env_cls: Any, map_name: Any, expert: str, actions: Sequence[str],
+                         seed: int = 0) -> dict[str, Any]:
+    """The behaviour metrics of a run given by its executed actions (by name), e.g. a recorded DDS control run:
+    the world and the shadowing expert replayed along them give ``agreement`` and ``path_match_steps``
+    exactly as :func:`drive` computes them (for a deterministic expert; else None)."""
+    env = env_cls(map_name, expert, seed=seed)
+    names = list(env.action_names)
+    ref = expert_reference(env_cls, map_name, expert, len(actions), seed=seed)
+    agree = []
+    for name in actions:
+        a = names.index(str(name))
+        agree.append(float(env.expert_probs()[a]))
+        env.step_action(a)
+    pm = path_match_steps(list(env.positions), ref["positions"]) if ref["deterministic"] else None
+    return {"agreement": float(np.mean(agree)) if agree else None, "path_match_steps": pm}
+
+
 def demonstration_traces(env_cls: Any, maps: Sequence[Any], expert: str, spec: FeatureSpec, steps: int,
                          seed: int = 0) -> list[Trace]:
     """Traces of the expert's own runs on ``maps``, read through the feature spec (development data)."""
@@ -242,7 +259,7 @@ def choose_policy(experts: Sequence[str], spec: FeatureSpec, *, world: str = "gr
     return {"rows": rows, "scores": scores, "best": best}
 
 
-__all__ = ["CANDIDATES", "POLICIES", "Controller", "Run", "WorldNotFoundError", "choose_policy",
+__all__ = ["CANDIDATES", "POLICIES", "Controller", "Run", "WorldNotFoundError", "behaviour_of_actions", "choose_policy",
            "demonstration_traces", "drive", "expert_reference", "path_match_steps", "policy_scores",
            "world_class"]
 

@@ -83,6 +83,8 @@ PARAMS: tuple[Param, ...] = (
     Param("status_period", 1.0, "seconds between /lfo/learner/status messages", float_range=(0.05, 3600.0)),
 )
 
+_MISSING_PERIOD = 0.05  # seconds between checks for a missing action
+
 SUMMARY = "Online LfODBN: filters the hidden state C_t, predicts the expert's action, or drives (control)."
 
 
@@ -147,11 +149,12 @@ class LearnerNode(Node):
             self._subscribe_inputs()
         # housekeeping on the steady clock: it goes on while sim time stands still (use_sim_time)
         wall_timer(self, self.p["status_period"], self._publish_status)
-        wall_timer(self, 0.05, self._check_missing)
+        wall_timer(self, _MISSING_PERIOD, self._check_missing)
         self.latency_us: deque[float] = deque(maxlen=2000)
         self.bad_messages = 0
         self._waiting_since: tuple[int, float] | None = None
         self._last_input = time.monotonic()  # when a command-topic message was last taken in
+        self._last_check = time.monotonic()  # when _check_missing last ran (a longer gap: this process stalled)
         self.get_logger().info(
             f"{self.p['mode']} mode, model {self.info.get('kind')} ({self._describe_model()}), "
             f"perception {self.spec.perception_topic}"
@@ -291,10 +294,15 @@ class LearnerNode(Node):
 
     def _check_missing(self) -> None:
         waiting = self.stepper.waiting_for
+        now = time.monotonic()
+        stalled, self._last_check = now - self._last_check > 10 * _MISSING_PERIOD, now
+        if stalled:  # this process did not run for a while: what it has not taken in yet is queued, not missing
+            self._last_input = now
+            self._waiting_since = None
+            return
         if waiting is None or self.control:
             self._waiting_since = None
             return
-        now = time.monotonic()
         if self._waiting_since is None or self._waiting_since[0] != waiting:
             self._waiting_since = (waiting, now)
         elif (now - self._waiting_since[1] > self.p["action_timeout"]
