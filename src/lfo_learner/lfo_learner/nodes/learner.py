@@ -75,6 +75,9 @@ PARAMS: tuple[Param, ...] = (
           "best-effort drivers", choices=("reliable", "sensor_data")),
     Param("min_subscribers", 0, "readers of /lfo/predicted/cmd_vel (a monitor, a recorder...) to wait for before "
           "subscribing to the inputs, so that none of them misses the first predictions", int_range=(0, 100)),
+    Param("min_command_subscribers", 0, "control mode: readers of the command topic (the simulator, a recorder...) "
+          "to wait for before subscribing to the inputs, so that none of them misses the first commands",
+          int_range=(0, 100)),
     Param("late_join", "adopt", "started mid-episode: adopt it (start at the next step) or wait for the next one",
           choices=("adopt", "wait")),
     Param("seed", 0, "seed of the control-mode sampling", int_range=(0, 2**31 - 1)),
@@ -143,7 +146,7 @@ class LearnerNode(Node):
         # Inputs are subscribed once min_subscribers readers of the predictions matched: whoever starts the
         # world waits for this node's input subscriptions, so no reader misses the first predictions.
         self._inputs_timer = None
-        if self.p["min_subscribers"] > 0:
+        if self.p["min_subscribers"] > 0 or (self.control and self.p["min_command_subscribers"] > 0):
             self._inputs_timer = wall_timer(self, 0.02, self._subscribe_when_ready)
         else:
             self._subscribe_inputs()
@@ -203,7 +206,9 @@ class LearnerNode(Node):
         return f"|C|={n}" if n else "no hidden state"
 
     def _subscribe_when_ready(self) -> None:
-        if self.pub_pred.get_subscription_count() >= self.p["min_subscribers"]:
+        commands_ready = (not self.control
+                          or self.pub_cmd.get_subscription_count() >= self.p["min_command_subscribers"])
+        if self.pub_pred.get_subscription_count() >= self.p["min_subscribers"] and commands_ready:
             self.destroy_timer(self._inputs_timer)
             self._inputs_timer = None
             self._subscribe_inputs()

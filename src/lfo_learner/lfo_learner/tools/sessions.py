@@ -105,7 +105,12 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
         cmd_readers += 1
         state_readers += 1
     if learner is not None:
-        procs.append(NodeProcess(node_command("lfo_learner", "learner", dict(learner)), name="learner", env=env,
+        lparams = dict(learner)
+        if lparams.get("mode") == "control" and record_dir is not None:
+            # the recorder must hear the first command and prediction too: wait for it (and the simulator)
+            lparams.setdefault("min_command_subscribers", 2)
+            lparams.setdefault("min_subscribers", 1)
+        procs.append(NodeProcess(node_command("lfo_learner", "learner", lparams), name="learner", env=env,
                                  log_path=log_dir / f"learner{sfx}.log"))
         readers += 1
         if learner.get("mode", "predict") == "predict":
