@@ -65,8 +65,9 @@ PARAMS: tuple[Param, ...] = (
           int_range=(0, 2**31 - 1)),
     Param("sequence_length", 15, "SEQ: length of the fixed action sequence", int_range=(1, 10_000)),
     Param("start_direction", "right", "ZZ: first horizontal direction", choices=("right", "left")),
-    Param("min_subscribers", 1, "matched cmd_vel subscribers (simulator, recorder, learner...) to wait for "
-          "before the first action, so that none of them misses a step", int_range=(0, 100)),
+    Param("min_subscribers", 1, "matched cmd_vel subscribers (simulator, recorder, learner...; mode teach: "
+          "/lfo/expert/label subscribers) to wait for before the first action, so that none of them misses a step",
+          int_range=(0, 100)),
     Param("min_state_subscribers", 0, "matched /lfo/expert/state subscribers to wait for before the first action",
           int_range=(0, 100)),
     Param("mode", "drive", "drive: answer each scan on /lfo/cmd_vel; teach (grid world): another node drives, the "
