@@ -401,9 +401,11 @@ def test_sim_log_times_of_a_lagging_recorder_are_re_derived_from_publish_times(t
 
 @pytest.mark.parametrize("name", sorted(p.name for p in (REPO / "bags" / "diffdrive").glob("*.mcap")))
 def test_committed_robot_bags_pair_each_scan_with_the_command_decided_at_it(name):
-    """The committed robot bags were recorded by a recorder that fell behind (log times up to 37 s before their
-    sim time): every step's action is the command the demonstrator decided at the scan's tick, whose
-    /lfo/expert/state record (the Oracle's) is the step's."""
+    """Every step of the committed robot bags has as its action the command the demonstrator decided at the
+    scan's tick, and the step's /lfo/expert/state record (the Oracle's) is that tick's. The bags were recorded
+    again by the recorder that logs each message at the /clock of its sending. The first recording had log
+    times up to 37 s early and needed the loader's re-timing. The lagging case is covered by the synthetic
+    bags above."""
     spec = FeatureSpec.load("turtlebot3")
     (tr,) = load_traces(REPO / "bags" / "diffdrive" / name, spec)
     assert len(tr) == 600 and tr.expert_state is not None and tr.oracle_probs is not None
