@@ -233,4 +233,5 @@ def _closed_loop_plot(rows: list[dict], path: Path) -> None:
     for r in rows:
         if r["teach_round"] == 0:
             table.setdefault(f"{r['expert']} ({r['policy']})", {})[r["map"]] = 100.0 * r["learned_run"]["agreement"]
-    accuracy_bars(table, path, title="closed loop: agreement with the expert (%), per held-out map")
+    accuracy_bars(table, path, title="closed loop: agreement with the expert (%), per held-out map",
+                  ylabel="expert's probability of the learner's action (%)")

@@ -54,8 +54,9 @@ def belief_heatmap(belief: np.ndarray, actual: Sequence[int] | None, predicted: 
     return _save(plt, fig, path)
 
 
-def accuracy_bars(table: Mapping[str, Mapping[str, float]], path: str | Path, title: str = "") -> Path:
-    """Grouped bars: rows of ``table`` (experts) x columns (models), accuracy in percent."""
+def accuracy_bars(table: Mapping[str, Mapping[str, float]], path: str | Path, title: str = "",
+                  ylabel: str = "actions predicted correctly (%)") -> Path:
+    """Grouped bars: rows of ``table`` (experts) x columns (models), accuracy (or ``ylabel``) in percent."""
     plt = _plt()
     rows = [r for r in table if r != "Avg"] + (["Avg"] if "Avg" in table else [])
     cols = list(next(iter(table.values())).keys()) if table else []
@@ -66,7 +67,7 @@ def accuracy_bars(table: Mapping[str, Mapping[str, float]], path: str | Path, ti
         ax.bar(np.arange(len(rows)) + j * width, vals, width, label=c)
     ax.set_xticks(np.arange(len(rows)) + 0.4 - width / 2)
     ax.set_xticklabels(rows)
-    ax.set_ylabel("actions predicted correctly (%)")
+    ax.set_ylabel(ylabel)
     ax.set_ylim(0, 100)
     ax.legend(ncol=len(cols), fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.08))
     ax.set_title(title)
