@@ -96,21 +96,28 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_round(with_viz: bool, expert: str, map_name: str, steps: int, workdir: Path, env: dict, index: int) -> dict:
-    """One episode; steps/s as the simulator measured it, and what the client received."""
+def run_round(with_viz: bool, expert: str, map_name: str, steps: int, workdir: Path, env: dict, index: int,
+              reliability: str = "reliable") -> dict:
+    """One episode; steps/s as the simulator measured it, and what the client received.
+
+    With the viz, the simulator and the expert wait for its readers too (scan; cmd_vel and expert state), so
+    the client is sent every step's messages, not only those after discovery caught up."""
     procs: list[NodeProcess] = []
     client = None
     viz_cpu = 0.0
     try:
         if with_viz:
             port = _free_port()
-            viz = NodeProcess([sys.executable, "-m", "lfo_learner.nodes.viz", "--ros-args", "-p", f"port:={port}"],
+            viz = NodeProcess([sys.executable, "-m", "lfo_learner.nodes.viz", "--ros-args", "-p", f"port:={port}",
+                               "-p", f"reliability:={reliability}"],
                               name="viz", env=env, log_path=workdir / f"viz-{index}.log").start()
             procs.append(viz)
             client = _Client(port)
             if not client.advertised.wait(30):
                 raise RuntimeError(f"lfo viz advertised no channels:\n{viz.output()[-2000:]}")
-        procs.append(NodeProcess(node_command("lfo_sim", "expert", {"expert": expert}), name="expert", env=env,
+        readers = {"min_subscribers": 2, "min_state_subscribers": 1} if with_viz else {}
+        procs.append(NodeProcess(node_command("lfo_sim", "expert", {"expert": expert, **readers}), name="expert",
+                                 env=env,
                                  log_path=workdir / f"expert-{index}.log").start())
         sim = NodeProcess(node_command("lfo_sim", "simulator", {
             "map": map_name, "steps": steps, "expert": expert, "min_subscribers": 2 if with_viz else 1,
@@ -131,7 +138,7 @@ def run_round(with_viz: bool, expert: str, map_name: str, steps: int, workdir: P
 
 
 def run(steps: int = 2000, rounds: int = 6, expert: str = "rnd", map_name: str = "8x8",
-        domain: int | None = None) -> dict[str, Any]:
+        domain: int | None = None, reliability: str = "reliable") -> dict[str, Any]:
     """``rounds`` pairs of rounds in ABBA order; medians and the per-pair ratios with/without."""
     domain = domain if domain is not None else random.SystemRandom().randint(100, 232)
     rows: list[dict] = []
@@ -141,14 +148,15 @@ def run(steps: int = 2000, rounds: int = 6, expert: str = "rnd", map_name: str =
         for r in range(rounds):
             order = (False, True) if r % 2 == 0 else (True, False)
             for k, with_viz in enumerate(order):
-                rows.append(run_round(with_viz, expert, map_name, steps, workdir, env, 2 * r + k) | {"pair": r})
+                rows.append(run_round(with_viz, expert, map_name, steps, workdir, env, 2 * r + k, reliability)
+                            | {"pair": r})
     ratios = []
     for r in range(rounds):
         pair = {row["viz"]: row["steps_per_s"] for row in rows if row["pair"] == r}
         ratios.append(pair[True] / pair[False])
     with_viz = [row["steps_per_s"] for row in rows if row["viz"]]
     without = [row["steps_per_s"] for row in rows if not row["viz"]]
-    return {"steps": steps, "expert": expert, "map": map_name, "rounds": rows,
+    return {"steps": steps, "expert": expert, "map": map_name, "reliability": reliability, "rounds": rows,
             "without_viz_steps_per_s": statistics.median(without), "with_viz_steps_per_s": statistics.median(with_viz),
             "ratio_median": statistics.median(ratios), "ratio_min": min(ratios), "ratio_max": max(ratios),
             "slowdown_percent": 100.0 * (1.0 - statistics.median(ratios))}
@@ -161,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=6, help="pairs of rounds, without and with viz (default 6)")
     ap.add_argument("--expert", default="rnd")
     ap.add_argument("--map", default="8x8")
+    ap.add_argument("--reliability", default="reliable", choices=("reliable", "best_effort"),
+                    help="the viz's stream subscriptions (its reliability parameter; default reliable)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.steps < 1 or args.rounds < 1:
@@ -171,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         print("lfo bench viz needs the websockets package: .venv/bin/pip install websockets==17.4", file=sys.stderr)
         return 2
-    out = run(args.steps, args.rounds, args.expert, args.map)
+    out = run(args.steps, args.rounds, args.expert, args.map, reliability=args.reliability)
     if args.json:
         print(json.dumps(out))
     else:

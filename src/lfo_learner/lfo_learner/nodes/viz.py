@@ -56,9 +56,9 @@ PARAMS: tuple[Param, ...] = (
     Param("topics", [""], "topics to forward; empty = the /lfo contract topics, /clock, /tf and /tf_static"),
     Param("discovery_period", 0.5, "seconds between graph polls (new topics, changed types)",
           float_range=(0.05, 60.0)),
-    Param("reliability", "best_effort", "QoS of the stream subscriptions (latched topics stay reliable): "
-          "best_effort, so the simulator's and expert's writers never wait for the view's acknowledgements "
-          "(lfo bench viz), or reliable, every message", choices=("best_effort", "reliable")),
+    Param("reliability", "reliable", "QoS of the stream subscriptions (latched topics stay reliable): reliable, "
+          "every message; or best_effort, which may lose messages and measured slower here (lfo bench viz "
+          "--reliability): for best-effort-only publishers", choices=("reliable", "best_effort")),
     Param("queue_depth", 1000, "reader queue per forwarded stream topic", int_range=(1, 1_000_000)),
 )
 
@@ -208,8 +208,7 @@ class VizNode(Node):
 
         self.fg_context = foxglove.Context()
         self.listener = _Listener()
-        self.server = start_foxglove(self.p["host"], int(self.p["port"]), self.listener, self.fg_context)
-        self.port = self.server.port
+        self._announce: list[str] | None = []
         wanted = [t for t in self.p["topics"] if t]
         self.wanted: list[str] = wanted or list(dict.fromkeys([*C.TOPICS, TOPIC_TF, TOPIC_TF_STATIC]))
         self.forwards: dict[str, _Forward] = {}
@@ -237,6 +236,13 @@ class VizNode(Node):
         for name in self.wanted:  # contract topics at once (the run may start right away), the rest on discovery
             if name in C.TOPICS:
                 self._forward(name, C.TOPICS[name].type)
+        # the server only now: a client that connects at once is told of every channel in one go (subscribing
+        # while the channels were still being made, it sometimes got "unknown channel" and missed topics)
+        self.server = start_foxglove(self.p["host"], int(self.p["port"]), self.listener, self.fg_context)
+        self.port = self.server.port
+        for line in self._announce:
+            self.get_logger().info(line)
+        self._announce = None
         wall_timer(self, self.p["discovery_period"], self._discover)
         wall_timer(self, 0.05, self._on_client_events)
         self.get_logger().info(f"Foxglove WebSocket server on ws://{self.p['host']}:{self.port} "
@@ -302,7 +308,11 @@ class VizNode(Node):
         fwd = _Forward(type_name, msg_type, profile, channel, profile.durability.name.lower() == "transient_local")
         self.forwards[name] = fwd
         self._reconcile(name)
-        self.get_logger().info(f"forwarding {name} [{type_name}]" + (" (latched)" if fwd.latched else ""))
+        line = f"forwarding {name} [{type_name}]" + (" (latched)" if fwd.latched else "")
+        if self._announce is not None:
+            self._announce.append(line)  # said once the server is up (a port in use stays a one-line error)
+        else:
+            self.get_logger().info(line)
 
     def _needed(self, name: str, fwd: _Forward) -> bool:
         """Whether ``name`` needs a DDS subscription now: latched (kept for late clients) or watched."""
