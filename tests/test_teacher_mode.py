@@ -124,7 +124,8 @@ def test_the_expert_teaches_while_the_learner_drives(ros_tmp):
     logs = {k: Path(v).read_text() for k, v in res.logs.items()}
     assert res.ok, (res.code, res.codes, logs)
     (trace,) = load_traces(res.files)
-    assert len(trace) == steps and trace.executed is not None and trace.meta["labelled_steps"] == steps
+    assert len(trace) == steps and trace.executed is not None, trace.meta
+    assert trace.meta["labelled_steps"] == steps, (trace.meta, logs["recorder"][-3000:], logs["expert"][-2000:])
     env = GridEnv("8x8-2", "zz", seed=0)
     want = []
     for a in trace.executed.tolist():

@@ -104,12 +104,16 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
         readers += 1
         cmd_readers += 1
         state_readers += 1
+    # teach mode: the learner drives and the expert's output is its label, read by all but the simulator
+    teach = expert is not None and (expert_params or {}).get("mode") == "teach"
     if learner is not None:
         lparams = dict(learner)
-        if lparams.get("mode") == "control" and record_dir is not None:
-            # the recorder must hear the first command and prediction too: wait for it (and the simulator)
-            lparams.setdefault("min_command_subscribers", 2)
-            lparams.setdefault("min_subscribers", 1)
+        if lparams.get("mode") == "control" and (record_dir is not None or teach):
+            # every reader of the commands must hear the first one: the simulator, a recorder, a teaching
+            # expert (it follows the executed actions; one it missed would stall it)
+            lparams.setdefault("min_command_subscribers", 1 + int(record_dir is not None) + int(teach))
+            if record_dir is not None:
+                lparams.setdefault("min_subscribers", 1)
         procs.append(NodeProcess(node_command("lfo_learner", "learner", lparams), name="learner", env=env,
                                  log_path=log_dir / f"learner{sfx}.log"))
         readers += 1
@@ -117,8 +121,6 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
             cmd_readers += 1
     if expert is not None:
         readers += 1
-        # teach mode: the learner drives and the expert's output is its label, read by all but the simulator
-        teach = (expert_params or {}).get("mode") == "teach"
         params = {"world": world, "expert": expert, "seed": seed,
                   "min_subscribers": cmd_readers - 1 if teach else cmd_readers,
                   "min_state_subscribers": state_readers, **dict(expert_params or {})}

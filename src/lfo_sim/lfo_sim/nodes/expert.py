@@ -183,6 +183,11 @@ class ExpertNode(Node):
                 self.counts["late"] += 1
             else:
                 self.pending.append(msg)  # taken again once the step is followed
+                if len(self.pending) == 20:  # the world went on: the driver's command of that step never came
+                    self.get_logger().error(
+                        f"teach: no executed cmd_vel for step {self._awaiting[0]} while the world went on "
+                        f"({len(self.pending)} scans wait); start the driver after this expert, or let it wait "
+                        "for its command readers (learner: min_command_subscribers)")
             return
         desc = self._episode_of(stamp)
         if desc is None or not self._subscribers_ready():
