@@ -149,17 +149,8 @@ class Feature:
         edges = np.quantile(v, np.arange(1, self.quantiles) / self.quantiles)
         return replace(self, bins=tuple(float(e) for e in edges))
 
-    def discretize(self, v: Any) -> int:
-        """The feature value (0..card-1) of one raw field value."""
-        if self.rule == "threshold":
-            return 1 if _OPS[self.op](float(v), self.value) else 0
-        if self.rule == "bins":
-            self._check_fitted()
-            return int(np.searchsorted(np.asarray(self.bins), float(v), side="right"))
-        return self._value_index(v)
-
     def scalar_discretizer(self) -> Callable[[Any], int]:
-        """:meth:`discretize` compiled for one value at a time (the online per-message path).
+        """The rule for one value at a time (the online per-message path), compiled once.
 
         Why: the learner decodes one message per callback, where numpy's per-call overhead costs more than
         the rule itself. Gives exactly :meth:`discretize_column`'s value (NaN included: a threshold is
@@ -509,8 +500,16 @@ class FeatureSpec:
         return self.action_from_msg
 
     def features_from_msg(self, msg: Any) -> tuple[int, ...]:
-        """x_t of one perception message of a single-perception-topic spec."""
-        return tuple(f.discretize(v) for f, v in zip(self.features, self.raw_features(msg)))
+        """x_t of one perception message of a single-perception-topic spec (the closed loop's per-step call):
+        :meth:`message_reader` of the perception topic, compiled on the first call and kept."""
+        read = self.__dict__.get("_x_reader")
+        if read is None:
+            if len(self.sources) > 1:
+                raise FeatureSpecError("features_from_msg reads one message: this spec has several perception "
+                                       "topics")
+            read = self.message_reader(self.perception_topic)
+            object.__setattr__(self, "_x_reader", read)
+        return read(msg)
 
     def features_from_raw(self, rows: Sequence[Sequence[Any]]) -> np.ndarray:
         """Vectorised discretisation of many raw rows, shape (T, F)."""
