@@ -124,3 +124,21 @@ def procs():
     yield start
     for p in reversed(started):
         p.stop()
+
+
+@pytest.fixture
+def start(ros_tmp, procs):
+    """start(name, pkg, exe, params, extra=(), ns=None): a node process (log in ``ros_tmp``), stopped at teardown.
+
+    ``extra``: arguments before ``--ros-args`` (a player's bag); ``ns``: the node's namespace (``-r __ns:=``).
+    """
+    from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
+
+    def _start(name, pkg, exe, params, extra=(), ns=None):
+        argv = node_command(pkg, exe, params, extra_args=extra)
+        if ns:
+            argv += ["-r", f"__ns:={ns}"] if "--ros-args" in argv else ["--ros-args", "-r", f"__ns:={ns}"]
+        return procs(NodeProcess(argv, name=name, env=ros_env(), log_path=ros_tmp / f"{name}.log"))
+
+    return _start
+

@@ -13,7 +13,7 @@ import pytest
 from rosutil import Probe
 
 from lfo_learner.learning.closed_loop import Controller, drive, path_match_steps, policy_scores
-from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
+from lfo_learner.tools.processes import ros_env
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 
@@ -55,7 +55,7 @@ def test_closed_loop_json_contract_and_a_teach_round(tmp_path):
 
 
 @pytest.mark.ros
-def test_a_dds_control_run_commands_the_core_loops_steps(ros_tmp, procs):
+def test_a_dds_control_run_commands_the_core_loops_steps(ros_tmp, start):
     """The learner node in control mode (sample, seeded) driving the simulator over DDS chooses, step for
     step, the actions the experiment's core loop chooses with the same model, map and seed."""
     from lfo_learner.learning.training import load_with_spec, train_from_bags
@@ -66,10 +66,6 @@ def test_a_dds_control_run_commands_the_core_loops_steps(ros_tmp, procs):
     model, spec, _ = load_with_spec(model_path)
     steps, seed = 120, 11
     core = drive(model, spec, GridEnv("8x8-2", "zz", seed=0), steps, Controller("sample", 0.5, seed))
-
-    def start(name, pkg, exe, params):
-        return procs(NodeProcess(node_command(pkg, exe, params), name=name, env=ros_env(),
-                                 log_path=ros_tmp / f"{name}.log"))
 
     with Probe([C.TOPIC_CMD_VEL]) as probe:
         learner = start("learner", "lfo_learner", "learner", {"model_path": str(model_path), "mode": "control",

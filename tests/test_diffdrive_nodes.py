@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from rosutil import Probe
 
-from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
+from lfo_learner.tools.processes import ros_env
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 
@@ -19,12 +19,9 @@ ROBOT = [C.TOPIC_ROBOT_SCAN, C.TOPIC_ROBOT_ODOM, C.TOPIC_ROBOT_CMD_VEL, C.TOPIC_
 
 
 @pytest.fixture
-def start(ros_tmp, procs):
-    def _start(name, exe, params, pkg="lfo_sim"):
-        return procs(NodeProcess(node_command(pkg, exe, params), name=name, env=ros_env(),
-                                 log_path=ros_tmp / f"{name}.log"))
-
-    return _start
+def start(start):
+    """start(name, exe, params, pkg="lfo_sim"): conftest's ``start`` with lfo_sim as the default package."""
+    return lambda name, exe, params, pkg="lfo_sim": start(name, pkg, exe, params)
 
 
 def _summaries(log: str) -> list[dict]:

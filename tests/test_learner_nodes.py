@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from rosutil import Probe
 
-from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 
@@ -27,15 +26,6 @@ def zz_model(tmp_path_factory):
     train_from_bags([BAGS / "zz-8x8-0.mcap", BAGS / "zz-8x8-2-0.mcap", BAGS / "zz-32x32-0.mcap"], out,
                     kind="lfodbn", config=FAST)
     return out
-
-
-@pytest.fixture
-def start(ros_tmp, procs):
-    def _start(name, pkg, exe, params, extra=()):
-        return procs(NodeProcess(node_command(pkg, exe, params, extra_args=extra), name=name, env=ros_env(),
-                                 log_path=ros_tmp / f"{name}.log"))
-
-    return _start
 
 
 PRED_TOPICS = [C.TOPIC_PREDICTED_CMD_VEL, C.TOPIC_PREDICTED_ACTION_PROBS, C.TOPIC_PREDICTED_BELIEF]

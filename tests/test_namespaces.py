@@ -14,7 +14,6 @@ from pathlib import Path
 import pytest
 from rosutil import Probe
 
-from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.qos import qos_profile
@@ -22,19 +21,6 @@ from lfo_msgs_py.qos import qos_profile
 pytestmark = pytest.mark.ros
 
 REPO = Path(__file__).resolve().parent.parent
-
-
-@pytest.fixture
-def start(ros_tmp, procs):
-    """start(name, pkg, exe, params, ns=None): a node process, in namespace ``ns`` if given."""
-
-    def _start(name, pkg, exe, params, ns=None):
-        argv = node_command(pkg, exe, params)
-        if ns:
-            argv += ["-r", f"__ns:={ns}"] if "--ros-args" in argv else ["--ros-args", "-r", f"__ns:={ns}"]
-        return procs(NodeProcess(argv, name=name, env=ros_env(), log_path=ros_tmp / f"{name}.log"))
-
-    return _start
 
 
 def _expert_counts(log: str) -> dict:

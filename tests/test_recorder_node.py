@@ -12,22 +12,13 @@ import numpy as np
 import pytest
 from rosutil import Probe
 
-from lfo_learner.tools.processes import NodeProcess, node_command, ros_env, shm_clean
+from lfo_learner.tools.processes import ros_env, shm_clean
 from lfo_msgs_py import contract as C
 
 pytestmark = pytest.mark.ros
 
 REPO = Path(__file__).resolve().parent.parent
 LFO = str(Path(sys.prefix) / "bin" / "lfo")
-
-
-@pytest.fixture
-def start(ros_tmp, procs):
-    def _start(name, pkg, exe, params):
-        return procs(NodeProcess(node_command(pkg, exe, params), name=name, env=ros_env(),
-                                 log_path=ros_tmp / f"{name}.log"))
-
-    return _start
 
 
 def _mcap_summary(path: Path):

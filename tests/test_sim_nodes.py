@@ -9,7 +9,6 @@ import signal
 import pytest
 from rosutil import Probe
 
-from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 
@@ -17,14 +16,9 @@ pytestmark = pytest.mark.ros
 
 
 @pytest.fixture
-def start(ros_tmp, procs):
-    """start(name, exe, params): a node process of lfo_sim, stopped at teardown."""
-
-    def _start(name, exe, params, pkg="lfo_sim"):
-        return procs(NodeProcess(node_command(pkg, exe, params), name=name, env=ros_env(),
-                                 log_path=ros_tmp / f"{name}.log"))
-
-    return _start
+def start(start):
+    """start(name, exe, params, pkg="lfo_sim"): conftest's ``start`` with lfo_sim as the default package."""
+    return lambda name, exe, params, pkg="lfo_sim": start(name, pkg, exe, params)
 
 
 def _episode_summaries(log: str) -> list[dict]:

@@ -8,20 +8,10 @@ import math
 import pytest
 from rosutil import Probe
 
-from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture
-def start(ros_tmp, procs):
-    def _start(name, pkg, exe, params):
-        return procs(NodeProcess(node_command(pkg, exe, params), name=name, env=ros_env(),
-                                 log_path=ros_tmp / f"{name}.log"))
-
-    return _start
 
 
 def test_grid_world_publishes_map_to_base_link_on_tf_every_step(start):
