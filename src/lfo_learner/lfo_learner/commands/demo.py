@@ -49,7 +49,7 @@ def _say(msg: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lfo_learner.tools.processes import ros_env, shm_orphans, shm_segments
+    from lfo_learner.tools.processes import shm_orphans
     from lfo_learner.tools.sessions import builtin_maps, run_session
 
     if args.world == "diffdrive":
@@ -60,13 +60,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"lfo demo: --test-map must be one of {', '.join(maps)}", file=sys.stderr)
         return 2
     expert = (args.expert or "zz").lower()
-    out = Path(args.out)
-    for sub in ("bags", "logs"):
-        shutil.rmtree(out / sub, ignore_errors=True)
-    out.mkdir(parents=True, exist_ok=True)
-    domain = args.domain_id if args.domain_id is not None else random.SystemRandom().randint(100, 232)
-    env = ros_env(domain_id=domain, log_dir=out / "logs" / "roslog")
-    shm_before = shm_segments()
+    out, domain, env, shm_before = _prepare(args)
     train_maps = [m for m in maps if m != args.test_map]
     t_start = time.monotonic()
     _say(f"ROS_DOMAIN_ID={domain}; expert {expert}; training maps {', '.join(train_maps)}; "
@@ -164,6 +158,19 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _prepare(args: argparse.Namespace) -> tuple[Path, int, dict, set]:
+    """Both worlds' start: a clean output directory (its bags and logs), the run's ROS domain (``--domain-id``
+    or a random one) and environment, and the shared-memory segments before the run (to check none is left)."""
+    from lfo_learner.tools.processes import ros_env, shm_segments
+
+    out = Path(args.out)
+    for sub in ("bags", "logs"):
+        shutil.rmtree(out / sub, ignore_errors=True)
+    out.mkdir(parents=True, exist_ok=True)
+    domain = args.domain_id if args.domain_id is not None else random.SystemRandom().randint(100, 232)
+    return out, domain, ros_env(domain_id=domain, log_dir=out / "logs" / "roslog"), shm_segments()
+
+
 def _control_behaviour(files: list[Path], test_map: str, expert: str, seed: int) -> dict | None:
     """Behaviour metrics of the recorded control run (its executed commands replayed beside the expert)."""
     from lfo_learner.data.dataset import load_traces
@@ -188,7 +195,7 @@ def _run_robot(args: argparse.Namespace) -> int:
     from lfo_learner.learning.training import train_from_bags
     from lfo_learner.models.base import evaluate
     from lfo_learner.models.registry import make_model
-    from lfo_learner.tools.processes import ros_env, shm_orphans, shm_segments
+    from lfo_learner.tools.processes import shm_orphans
     from lfo_learner.tools.progress import progress_bar
     from lfo_learner.tools.sessions import builtin_maps, run_session
 
@@ -199,13 +206,7 @@ def _run_robot(args: argparse.Namespace) -> int:
         return 2
     expert = (args.expert or "alternating").lower()
     train_rooms = [r for r in rooms if r != test][:4]
-    out = Path(args.out)
-    for sub in ("bags", "logs"):
-        shutil.rmtree(out / sub, ignore_errors=True)
-    out.mkdir(parents=True, exist_ok=True)
-    domain = args.domain_id if args.domain_id is not None else random.SystemRandom().randint(100, 232)
-    env = ros_env(domain_id=domain, log_dir=out / "logs" / "roslog")
-    shm_before = shm_segments()
+    out, domain, env, shm_before = _prepare(args)
     t_start = time.monotonic()
     spec = FeatureSpec.load("turtlebot3")
     session = {"env": env, "log_dir": out / "logs", "steps": 0, "seed": args.seed, "world": "diffdrive",
