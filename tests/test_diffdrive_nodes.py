@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import re
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +17,7 @@ from lfo_msgs_py import contract as C
 
 pytestmark = pytest.mark.ros
 
+BAGS = Path(__file__).resolve().parent.parent / "bags"
 ROBOT = [C.TOPIC_ROBOT_SCAN, C.TOPIC_ROBOT_ODOM, C.TOPIC_ROBOT_CMD_VEL, C.TOPIC_EXPERT_STATE, C.TOPIC_EPISODE]
 
 
@@ -159,3 +162,40 @@ def test_robot_dataset_regenerates_the_committed_bags_step_for_step(tmp_path):
         assert len(new["cmd"]) == len(ref["cmd"]) == 1200, name  # 120 s at 10 Hz
         for key in ("scan", "odom", "cmd", "state", "episodes"):
             assert new[key] == ref[key], (name, key)
+
+
+def test_ticked_control_answers_a_tick_that_came_before_its_episode(start, tmp_path):
+    """Topics are not ordered among each other: a control tick's /clock may reach the learner before the episode
+    that holds it. The learner keeps such ticks and answers them once the episode is known (else the simulator
+    waits for the first tick's command in vain and aborts)."""
+    from lfo_learner.data.spec import FeatureSpec
+    from lfo_learner.learning.training import train_from_bags
+    from lfo_sim.diffdrive.session import plan_robot_session
+    from lfo_sim.diffdrive.world import DiffDriveWorld
+
+    bags = sorted((BAGS / "diffdrive").glob("alternating-*.mcap"))
+    model = tmp_path / "robot.npz"
+    train_from_bags(bags, model, kind="lfodbn", spec=FeatureSpec.load("turtlebot3"),
+                    config={"n_states": 4, "n_iter": 3, "n_restarts": 1})
+    (plan,) = plan_robot_session(["box-3x3"], episodes=1, seconds=2.0, seed=0)
+    world = DiffDriveWorld(plan.room, seed=0, episode_index=0)
+    lidar, stamp = world.lidar.config, plan.stamp_ns(0)
+    with Probe([C.TOPIC_ROBOT_CMD_VEL]) as probe:
+        start("learner", "learner", {"model_path": str(model), "mode": "control", "use_sim_time": True},
+              pkg="lfo_learner")
+        clock, episode, scan = (probe.publisher(t) for t in (C.TOPIC_CLOCK, C.TOPIC_EPISODE, C.TOPIC_ROBOT_SCAN))
+        probe.wait_for(lambda: all(p.get_subscription_count() >= 1 for p in (clock, episode, scan)), 60,
+                       "the learner's clock, episode and scan subscriptions")
+        probe.wait_matched([C.TOPIC_ROBOT_CMD_VEL])
+        from rclpy.duration import Duration
+        from rosgraph_msgs.msg import Clock
+
+        clock.publish(Clock(clock=codecs.ns_to_stamp(stamp)))
+        assert clock.wait_for_all_acked(Duration(seconds=10))
+        time.sleep(0.5)  # the learner, idle, takes the acknowledged /clock long before the episode is sent
+        episode.publish(codecs.encode_episode(plan.description))
+        ranges = world.scan(0.0).ranges.tolist()
+        scan.publish(codecs.encode_laser_scan(ranges, stamp, angle_min=lidar.angle_min,
+                                              angle_increment=lidar.angle_increment, range_min=lidar.range_min,
+                                              range_max=lidar.range_max, scan_time=0.2))
+        probe.wait_for(lambda: probe.count(C.TOPIC_ROBOT_CMD_VEL) >= 1, 30, "the first tick's command")

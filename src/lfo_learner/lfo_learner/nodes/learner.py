@@ -87,6 +87,7 @@ PARAMS: tuple[Param, ...] = (
 )
 
 _MISSING_PERIOD = 0.05  # seconds between checks for a missing action
+_EARLY_TICKS = 1000  # control ticks kept while their episode is not announced yet
 
 SUMMARY = "Online LfODBN: filters the hidden state C_t, predicts the expert's action, or drives (control)."
 
@@ -139,6 +140,9 @@ class LearnerNode(Node):
         self._held: int | None = None  # the action decided last (ticked control)
         self._decided_upto: int | None = None  # stamp of the last step decided
         self._waiting_tick: int | None = None  # a control tick that waits for its step's decision
+        # control ticks that came before their episode's description (topics are not ordered among each other):
+        # answered when it arrives, or the simulator would wait for a reply to its first tick in vain
+        self._early_ticks: deque[int] = deque(maxlen=_EARLY_TICKS)
         if self.ticked:
             from rosgraph_msgs.msg import Clock
 
@@ -245,6 +249,10 @@ class LearnerNode(Node):
             return
         self._episode = desc
         self._emit(*self.stepper.episode(desc), time.perf_counter())
+        early = [t for t in self._early_ticks if t >= desc.start_stamp_ns]
+        self._early_ticks.clear()
+        for t in early:
+            self._on_tick(t)
 
     def _on_clock(self, msg) -> None:
         """Ticked control: answer each control tick with one command (see the robot world's protocol).
@@ -252,9 +260,14 @@ class LearnerNode(Node):
         A tick that is also a perception tick of the episode waits until that step is decided, so the command
         answers the perception of its own tick, as the demonstrator's does; other ticks repeat the held one.
         """
-        t = codecs.stamp_to_ns(msg.clock)
+        self._on_tick(codecs.stamp_to_ns(msg.clock))
+
+    def _on_tick(self, t: int) -> None:
         ep = self._episode
-        rates = (ep.extra.get("rates") or {}) if ep is not None and ep.holds(t) else {}
+        if ep is None or t >= ep.end_stamp_ns:  # its episode is not announced yet (or this is a closing tick)
+            self._early_ticks.append(t)
+            return
+        rates = (ep.extra.get("rates") or {}) if ep.holds(t) else {}
         tick_hz, cmd_hz = float(rates.get("tick_hz", 0) or 0), float(rates.get("cmd_hz", 0) or 0)
         if not (tick_hz > 0 and cmd_hz > 0):
             return
