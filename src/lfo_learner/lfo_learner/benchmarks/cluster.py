@@ -5,14 +5,20 @@ The data: a synthetic vacuum-world bag set (``--bags`` files, ``--steps`` steps 
 sampled from a random |C| = 8 LfODBN) written once by :func:`lfo_learner.data.dataset.write_bag` into
 ``--data`` and reused by later runs. Every fit is the same: ``--states`` states, ``--iterations`` EM
 iterations (tol 0), one random start, tabular CPTs; the fits' tables agree (checked). Timed: the fit
-itself (contexts, init, the iterations, the final log-likelihood), not the bag loading, which each side does
-once (the workers from the bag paths); step·iterations/s = steps x iterations / fit seconds, the best of
+itself (contexts, init, the iterations, the final log-likelihood), not the bag loading or the flattening of the
+traces into EM's arrays, which each side does once (the workers from the bag paths, the single process into one
+``LocalSource``); step·iterations/s = steps x iterations / fit seconds, the best of
 ``--repeats`` fits, each cluster fit followed by a single-process fit (so both see the same machine load).
 
 Also reported: per-iteration bytes each way per shard task (the CPT tables down, the expected counts up),
 the median E-step round, the load average (the machine may be shared), bytes per step on the workers.
 
-    lfo bench cluster [--steps 1000000] [--iterations 8] [--json]
+The default size, 4 x 10^6 steps, makes one iteration take about a second in one process (~3.5 M
+step·iterations/s), as the issue asks ("one iteration takes seconds"). At 10^6 steps an E-step round is
+~0.3 s and the engine's fixed cost per round (~50-80 ms: the tables' upload, two or three task round trips, the
+counts' download) shows as a ~20 % loss; it is O(tables), not O(steps).
+
+    lfo bench cluster [--steps 4000000] [--iterations 8] [--json]
 """
 
 from __future__ import annotations
@@ -65,13 +71,16 @@ def _config(states: int, iterations: int) -> dict[str, Any]:
             "cpt": "tabular"}
 
 
-def run(steps: int = 1_000_000, n_bags: int = 8, states: int = 16, iterations: int = 8,
+DEFAULT_STEPS = 4_000_000
+
+
+def run(steps: int = DEFAULT_STEPS, n_bags: int = 8, states: int = 16, iterations: int = 8,
         data: Path = DEFAULT_DATA, worker_counts: tuple[int, ...] = (1, 2), repeats: int = 2) -> dict[str, Any]:
     from lfo_learner.data.dataset import load_traces
     from lfo_learner.data.spec import default_spec
     from lfo_learner.learning.cluster import ClusterSource, connect
     from lfo_learner.models import inference
-    from lfo_learner.models.dbn import DBNModel
+    from lfo_learner.models.dbn import DBNModel, LocalSource, _flatten
 
     load0 = os.getloadavg()[0]
     paths = make_bag_set(Path(data), steps, n_bags)
@@ -79,10 +88,14 @@ def run(steps: int = 1_000_000, n_bags: int = 8, states: int = 16, iterations: i
     traces = load_traces(sorted(paths))
     n = int(sum(len(t) for t in traces))
     cfg = _config(states, iterations)
+    first = traces[0]
+    local = LocalSource(_flatten(traces, first.n_actions), x_cards=first.x_cards, n_actions=first.n_actions,
+                        feature_names=first.feature_names, action_names=first.action_names)
+    del traces  # the single process keeps EM's flat arrays, as the workers do
 
     def single_fit() -> tuple[float, DBNModel]:
         t0 = time.perf_counter()
-        model = DBNModel(**cfg).fit(traces)
+        model = DBNModel(**cfg).fit_source(local)
         return n * iterations / (time.perf_counter() - t0), model
 
     single, ref = single_fit()
@@ -128,7 +141,8 @@ def run(steps: int = 1_000_000, n_bags: int = 8, states: int = 16, iterations: i
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="lfo bench cluster", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--steps", type=int, default=1_000_000, help="steps in the bag set (default 10^6)")
+    p.add_argument("--steps", type=int, default=DEFAULT_STEPS,
+                   help="steps in the bag set (default 4 x 10^6: one EM iteration takes about a second)")
     p.add_argument("--bags", type=int, default=8, help="bag files = shards (default 8)")
     p.add_argument("--states", type=int, default=16, help="|C| (default 16)")
     p.add_argument("--iterations", type=int, default=8, help="EM iterations per fit (default 8)")
