@@ -186,3 +186,14 @@ def test_lfo_train_on_a_local_cluster_equals_lfo_train(bags, tmp_path: Path, cap
     assert meta["cluster"]["workers"] == 2 and meta["cluster"]["shards"] == len(bags)
     assert 30 <= meta["cluster"]["bytes_per_step_on_workers"] <= 100
     _assert_same_fit(out["cluster"], out["single"])
+
+
+def test_bench_cluster_prints_its_contract_on_a_small_set(tmp_path: Path) -> None:
+    """``lfo bench cluster --json``'s keys, on a set small enough for a test (the figures mean nothing here)."""
+    from lfo_learner.benchmarks.cluster import run
+
+    res = run(steps=8_000, n_bags=2, states=3, iterations=2, data=tmp_path, worker_counts=(1, 2), repeats=1)
+    assert res["steps"] == 8_000 and res["single_step_iters_per_s"] > 0
+    assert [w["n"] for w in res["workers"]] == [1, 2] and all(w["step_iters_per_s"] > 0 for w in res["workers"])
+    assert res["ratio_1_worker_vs_single"] > 0 and res["ratio_2_vs_1_workers"] > 0
+    json.dumps(res)
