@@ -88,10 +88,13 @@ def _per_step(args, k):
     return start, A, B
 
 
-def test_batch_estep_equals_per_trace_counts() -> None:
+@pytest.mark.parametrize("K", [3, fb.SPECIALISE_MAX_STATES, fb.SPECIALISE_MAX_STATES + 1])
+def test_batch_estep_equals_per_trace_counts(K: int) -> None:
+    """Both E-step kernels (compiled for the exact K up to SPECIALISE_MAX_STATES, generic above) against the
+    per-trace reference."""
     rng = np.random.default_rng(7)
     lengths = [5, 1, 0, 9, 3]
-    args = _batch_problem(rng, K=3, A_act=4, lengths=lengths)
+    args = _batch_problem(rng, K=K, A_act=4, lengths=lengths)
     start, trans, emit, tctx, ectx, y, offsets = args
     ll, cs, ct, ce, per_trace = fb.batch_estep(*args)
     want_cs, want_ct, want_ce = np.zeros_like(cs), np.zeros_like(ct), np.zeros_like(ce)
