@@ -150,6 +150,12 @@ class StepAligner:
     def topics(self) -> tuple[str, ...]:
         return self.spec.topics
 
+    @property
+    def uses_log_time(self) -> bool:
+        """False when every topic is stamped and steps pair by stamp: then no message's log (receive) time is
+        read, and a live caller need not read its clock per message."""
+        return not self.by_stamp or any(t not in self._stamp_get for t in self.spec.topics)
+
     def decode(self, topic: str, log_time_ns: int, msg: Any) -> tuple[int, Any]:
         """(step-clock time, part) of one message: part is x's values of that topic, or the action index."""
         if isinstance(msg, bytes | bytearray | memoryview):

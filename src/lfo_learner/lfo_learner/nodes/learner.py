@@ -104,6 +104,8 @@ class LearnerNode(Node):
         # no count-based guessing: under load a flowing command topic can lag its scans by many steps; an action
         # is missing only when the command topic has been silent for action_timeout (_check_missing)
         self.stepper = OnlineStepper(self.filter, self.spec, max_queue=None, late_join=self.p["late_join"])
+        # the receive time is read per message only where the pairing uses it (a clock read is ~2-9 us)
+        self._receive_time = self.stepper.aligner.uses_log_time
         self.control = self.p["mode"] == "control"
         self.controller = Controller(self.p["control_policy"], self.p["temperature"], self.p["seed"])
         self.action_names = list(self.spec.action_names)
@@ -301,7 +303,7 @@ class LearnerNode(Node):
             if topic == self.spec.action.topic:
                 self._last_input = time.monotonic()
             try:
-                preds, outs = self.stepper.message(topic, now_ns(self), msg)
+                preds, outs = self.stepper.message(topic, now_ns(self) if self._receive_time else 0, msg)
             except Exception as exc:  # a message the spec cannot read must not kill the node
                 self.bad_messages += 1
                 self.get_logger().warning(f"ignoring a {topic} message: {exc}", throttle_duration_sec=5.0)
@@ -337,10 +339,13 @@ class LearnerNode(Node):
         for pred in preds:
             action = self.controller.choose(pred.probs) if self.control else pred.action
             self.pub_pred.publish(self._command(action, pred.stamp_ns, stamped=True))
-            self._probs_msg = codecs.encode_action_distribution(self.action_names, pred.probs, action,
-                                                                pred.stamp_ns, reuse=self._probs_msg)
-            self.pub_probs.publish(self._probs_msg)
-            if pred.belief is not None:
+            # the distribution and the belief are built only for someone: a volatile topic without a matched
+            # reader delivers nothing, and building + serialising the two costs ~25 us per step
+            if self.pub_probs.get_subscription_count():
+                self._probs_msg = codecs.encode_action_distribution(self.action_names, pred.probs, action,
+                                                                    pred.stamp_ns, reuse=self._probs_msg)
+                self.pub_probs.publish(self._probs_msg)
+            if pred.belief is not None and self.pub_belief.get_subscription_count():
                 self._belief_msg = codecs.encode_belief(pred.belief, pred.stamp_ns, reuse=self._belief_msg)
                 self.pub_belief.publish(self._belief_msg)
             self.latency_us.append((time.perf_counter() - t0) * 1e6)
