@@ -78,6 +78,10 @@ PARAMS: tuple[Param, ...] = (
     Param("min_command_subscribers", 0, "control mode: readers of the command topic (the simulator, a recorder...) "
           "to wait for before subscribing to the inputs, so that none of them misses the first commands",
           int_range=(0, 100)),
+    Param("min_command_publishers", 0, "predict mode: writers of the command topic (the expert, a player...) "
+          "this node's command reader must have matched before it subscribes to the perception (and, on sim "
+          "time with unstamped commands, a /clock writer too): a world that starts once its scans are read "
+          "then cannot send commands this node misses", int_range=(0, 100)),
     Param("late_join", "adopt", "started mid-episode: adopt it (start at the next step) or wait for the next one",
           choices=("adopt", "wait")),
     Param("seed", 0, "seed of the control-mode sampling", int_range=(0, 2**31 - 1)),
@@ -145,10 +149,20 @@ class LearnerNode(Node):
         # control ticks that came before their episode's description (topics are not ordered among each other):
         # answered when it arrives, or the simulator would wait for a reply to its first tick in vain
         self._early_ticks: deque[int] = deque(maxlen=_EARLY_TICKS)
-        if self.ticked:
+        # Receive times on sim time (use_sim_time and a pairing that reads receive times, e.g. the robot world's
+        # unstamped /cmd_vel): a message is timed by the newest /clock this node's own reliable /clock
+        # subscription has taken, in the order the executor takes the messages. Why not the node clock: rclpy's
+        # time source keeps only the newest /clock (best effort, depth 1), so under load it runs ahead of the
+        # messages still queued here, and commands were timed steps after their scans (a live run lost its first
+        # steps as before_first_action). (The recorder goes further and times by the publish time; rclpy's
+        # EventsExecutor cannot hand a callback the message info that needs.)
+        self._sim_receive = self._receive_time and bool(self.get_parameter("use_sim_time").value)
+        self._sim_now: int | None = None  # the newest /clock taken (sim receive times)
+        if self.ticked or self._sim_receive:
             from rosgraph_msgs.msg import Clock
 
-            self.create_subscription(Clock, C.TOPIC_CLOCK, self._on_clock, qos_profile(C.TOPIC_CLOCK))
+            self._clock_sub = self.create_subscription(Clock, C.TOPIC_CLOCK, self._on_clock,
+                                                       qos_profile(C.TOPIC_CLOCK))
         # Inputs are subscribed once min_subscribers readers of the predictions matched: whoever starts the
         # world waits for this node's input subscriptions, so no reader misses the first predictions.
         self._inputs_timer = None
@@ -223,16 +237,34 @@ class LearnerNode(Node):
         """The spec's perception topics, the episodes and (predict mode) the command topic."""
         from std_msgs.msg import String
 
-        perception_qos = self._perception_qos()
         action = self.spec.action.topic
+        self.create_subscription(String, C.node_topic(C.TOPIC_EPISODE), self._on_episode, qos_profile(C.TOPIC_EPISODE))
+        if self.control:
+            self._subscribe_perception()
+            return
+        self._cmd_sub = self.create_subscription(self.cmd_type, C.node_topic(action), self._on_message(action),
+                                                 qos_profile(C.QOS_STREAM))
+        # A reader takes a writer's messages only once it has matched that writer itself: the writer may see
+        # this reader (and start) first. Waiting here keeps a world started by our scan reader from sending
+        # commands before our command reader can take them (under load, a live run lost its first 27 steps).
+        if self.p["min_command_publishers"] > 0:
+            self._perception_timer = wall_timer(self, 0.02, self._subscribe_perception_when_ready)
+        else:
+            self._subscribe_perception()
+
+    def _subscribe_perception_when_ready(self) -> None:
+        # timing commands by our own /clock (_sim_receive) needs every clock from the first one too
+        clock_ready = not self._sim_receive or self._clock_sub.get_publisher_count() >= 1
+        if clock_ready and self._cmd_sub.get_publisher_count() >= self.p["min_command_publishers"]:
+            self.destroy_timer(self._perception_timer)
+            self._subscribe_perception()
+
+    def _subscribe_perception(self) -> None:
+        perception_qos = self._perception_qos()
         for topic in self.spec.topics:
-            if topic != action:
+            if topic != self.spec.action.topic:
                 self.create_subscription(self._types[topic], C.node_topic(topic), self._on_message(topic),
                                          perception_qos)
-        self.create_subscription(String, C.node_topic(C.TOPIC_EPISODE), self._on_episode, qos_profile(C.TOPIC_EPISODE))
-        if not self.control:
-            self.create_subscription(self.cmd_type, C.node_topic(action), self._on_message(action),
-                                     qos_profile(C.QOS_STREAM))
 
     def _perception_qos(self):
         from rclpy.qos import qos_profile_sensor_data
@@ -257,12 +289,16 @@ class LearnerNode(Node):
             self._on_tick(t)
 
     def _on_clock(self, msg) -> None:
-        """Ticked control: answer each control tick with one command (see the robot world's protocol).
+        """The sim receive time (see ``_sim_receive``) and, in ticked control, the control ticks.
 
-        A tick that is also a perception tick of the episode waits until that step is decided, so the command
-        answers the perception of its own tick, as the demonstrator's does; other ticks repeat the held one.
+        Ticked control answers each control tick with one command (see the robot world's protocol). A tick that
+        is also a perception tick of the episode waits until that step is decided, so the command answers the
+        perception of its own tick, as the demonstrator's does; other ticks repeat the held one.
         """
-        self._on_tick(codecs.stamp_to_ns(msg.clock))
+        t = codecs.stamp_to_ns(msg.clock)
+        self._sim_now = t
+        if self.ticked:
+            self._on_tick(t)
 
     def _on_tick(self, t: int) -> None:
         ep = self._episode
@@ -298,17 +334,27 @@ class LearnerNode(Node):
     def _on_message(self, topic: str):
         """The callback of one spec topic: the message goes to the stepper with its receive time."""
 
-        def callback(msg) -> None:
-            t0 = time.perf_counter()
+        def take(msg, receive_ns: int, t0: float) -> None:
             if topic == self.spec.action.topic:
                 self._last_input = time.monotonic()
             try:
-                preds, outs = self.stepper.message(topic, now_ns(self) if self._receive_time else 0, msg)
+                preds, outs = self.stepper.message(topic, receive_ns, msg)
             except Exception as exc:  # a message the spec cannot read must not kill the node
                 self.bad_messages += 1
                 self.get_logger().warning(f"ignoring a {topic} message: {exc}", throttle_duration_sec=5.0)
                 return
             self._emit(preds, outs, t0)
+
+        if self._sim_receive:
+            def callback_sim(msg) -> None:
+                t0 = time.perf_counter()
+                take(msg, self._sim_now if self._sim_now is not None else now_ns(self), t0)
+
+            return callback_sim
+
+        def callback(msg) -> None:
+            t0 = time.perf_counter()
+            take(msg, now_ns(self) if self._receive_time else 0, t0)
 
         return callback
 

@@ -114,6 +114,9 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
             lparams.setdefault("min_command_subscribers", 1 + int(record_dir is not None) + int(teach))
             if record_dir is not None:
                 lparams.setdefault("min_subscribers", 1)
+        if lparams.get("mode", "predict") == "predict" and expert is not None:
+            # the expert's commands start as soon as the simulator (waiting for our scan reader) starts
+            lparams.setdefault("min_command_publishers", 1)
         procs.append(NodeProcess(node_command("lfo_learner", "learner", lparams), name="learner", env=env,
                                  log_path=log_dir / f"learner{sfx}.log"))
         readers += 1
