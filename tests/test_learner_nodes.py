@@ -133,3 +133,15 @@ def test_a_missing_action_is_closed_after_action_timeout_and_counted(start, zz_m
 
         probe.wait_for(lambda: status().get("missing_actions") == "1", 30, "the timed-out step")
         assert status()["steps"] == "1" and status()["accuracy_percent"] == "no steps yet"
+
+
+def test_min_command_publishers_holds_the_perception_until_the_command_reader_matched(start, zz_model):
+    """A world starts once the learner reads its scans; with min_command_publishers the learner reads them only
+    after its command reader has matched a writer, so the first commands cannot pass it by."""
+    with Probe([]) as probe:
+        start("learner", "lfo_learner", "learner", {"model_path": str(zz_model), "min_command_publishers": 1})
+        episode, scan = probe.publisher(C.TOPIC_EPISODE), probe.publisher(C.TOPIC_SCAN)
+        probe.wait_for(lambda: episode.get_subscription_count() >= 1, 60, "the learner's episode reader")
+        assert scan.get_subscription_count() == 0  # the episode and command readers exist; the scan one not yet
+        probe.publisher(C.TOPIC_CMD_VEL)
+        probe.wait_for(lambda: scan.get_subscription_count() >= 1, 60, "the scan reader after a command writer")
