@@ -348,7 +348,7 @@ class LearnerNode(Node):
         if self._sim_receive:
             def callback_sim(msg) -> None:
                 t0 = time.perf_counter()
-                take(msg, self._sim_now if self._sim_now is not None else now_ns(self), t0)
+                take(msg, self._sim_now or 0, t0)  # before the first /clock: 0, as rosbag2 and our recorder do
 
             return callback_sim
 
