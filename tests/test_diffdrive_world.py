@@ -285,3 +285,23 @@ def test_same_seed_same_records_different_seed_different_noise():
     np.testing.assert_array_equal(n1.odom_pose, n2.odom_pose)
     assert not np.array_equal(n1.odom_pose, n1.pose)
     np.testing.assert_array_equal(n1.ranges[0], n0.ranges[0])
+
+
+def test_development_rooms_are_valid_seeded_never_builtin_and_drivable(tmp_path):
+    """Development rooms (for choosing the robot world's configuration) load back from their files, repeat
+    with their seed, differ from every built-in room and from each other, and a demonstrator runs in them."""
+    from lfo_sim.diffdrive.devrooms import development_rooms, write_room
+    from lfo_sim.diffdrive.rooms import read_room_file
+
+    rooms = development_rooms(6, seed=0)
+    assert [r.name for r in rooms] == [f"dev-{k}" for k in range(6)]
+    assert development_rooms(6, seed=0) == rooms and development_rooms(6, seed=1) != rooms
+    builtins = [load_room(n) for n in builtin_room_names()]
+    assert not any(r.occupied.shape == b.occupied.shape and (r.occupied == b.occupied).all()
+                   for r in rooms for b in builtins)
+    assert len({r.occupied.tobytes() for r in rooms}) == 6
+    assert any(r.occupied[1:-1, 1:-1].any() for r in rooms)  # some are furnished
+    for r in rooms:
+        assert len(r.waypoint_cells) == 4 and read_room_file(write_room(r, tmp_path)) == r
+    ep = run_diffdrive_episode(rooms[0], "patrol", seconds=10.0, seed=0)
+    assert len(ep.commands) == 100
