@@ -334,29 +334,26 @@ class LearnerNode(Node):
     def _on_message(self, topic: str):
         """The callback of one spec topic: the message goes to the stepper with its receive time."""
 
-        def take(msg, receive_ns: int, t0: float) -> None:
+        def callback(msg) -> None:
+            t0 = time.perf_counter()
             if topic == self.spec.action.topic:
                 self._last_input = time.monotonic()
             try:
-                preds, outs = self.stepper.message(topic, receive_ns, msg)
+                preds, outs = self.stepper.message(topic, self._receive_ns(), msg)
             except Exception as exc:  # a message the spec cannot read must not kill the node
                 self.bad_messages += 1
                 self.get_logger().warning(f"ignoring a {topic} message: {exc}", throttle_duration_sec=5.0)
                 return
             self._emit(preds, outs, t0)
 
-        if self._sim_receive:
-            def callback_sim(msg) -> None:
-                t0 = time.perf_counter()
-                take(msg, self._sim_now or 0, t0)  # before the first /clock: 0, as rosbag2 and our recorder do
-
-            return callback_sim
-
-        def callback(msg) -> None:
-            t0 = time.perf_counter()
-            take(msg, now_ns(self) if self._receive_time else 0, t0)
-
         return callback
+
+    def _receive_ns(self) -> int:
+        """A message's receive time, as the pairing reads it: the newest /clock taken (``_sim_receive``; 0
+        before the first, as rosbag2 and our recorder do), the node clock, or 0 where the pairing reads none."""
+        if self._sim_receive:
+            return self._sim_now or 0
+        return now_ns(self) if self._receive_time else 0
 
     def _check_missing(self) -> None:
         waiting = self.stepper.waiting_for

@@ -108,19 +108,20 @@ def run_session(*, env: Mapping[str, str], log_dir: Path, maps: list[str], steps
     teach = expert is not None and (expert_params or {}).get("mode") == "teach"
     if learner is not None:
         lparams = dict(learner)
-        if lparams.get("mode") == "control" and (record_dir is not None or teach):
+        predict = lparams.get("mode", "predict") == "predict"
+        if not predict and (record_dir is not None or teach):
             # every reader of the commands must hear the first one: the simulator, a recorder, a teaching
             # expert (it follows the executed actions; one it missed would stall it)
             lparams.setdefault("min_command_subscribers", 1 + int(record_dir is not None) + int(teach))
             if record_dir is not None:
                 lparams.setdefault("min_subscribers", 1)
-        if lparams.get("mode", "predict") == "predict" and expert is not None:
+        if predict and expert is not None:
             # the expert's commands start as soon as the simulator (waiting for our scan reader) starts
             lparams.setdefault("min_command_publishers", 1)
         procs.append(NodeProcess(node_command("lfo_learner", "learner", lparams), name="learner", env=env,
                                  log_path=log_dir / f"learner{sfx}.log"))
         readers += 1
-        if learner.get("mode", "predict") == "predict":
+        if predict:
             cmd_readers += 1
     if expert is not None:
         readers += 1
