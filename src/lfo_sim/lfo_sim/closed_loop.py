@@ -70,9 +70,9 @@ class GridEnv:
     def development_maps(count: int, seed: int = 0) -> list[MapSpec]:
         """``count`` seeded development maps (:mod:`lfo_sim.devmaps`, never a test map): 8x8 and 32x32 mixed
         as in the paper's seven (5 : 2), for choosing configurations without the test maps."""
-        from lfo_sim.devmaps import development_map
+        from lfo_sim.devmaps import development_maps
 
-        return [development_map(int(seed) * 1000 + k, size=32 if k % 7 in (5, 6) else 8) for k in range(int(count))]
+        return development_maps(count, seed, sizes=(8,) * 5 + (32, 32))
 
     # --- one step --------------------------------------------------------------------------------------------
     def observe(self) -> dict[str, Any]:

@@ -176,7 +176,7 @@ def closed_loop(args: argparse.Namespace) -> int:
 def controller(args: argparse.Namespace) -> int:
     """``lfo experiment controller``: every candidate controller on development maps, and the best."""
     from lfo_learner.data.spec import default_spec
-    from lfo_learner.learning.closed_loop import WorldNotFoundError, choose_policy, world_class
+    from lfo_learner.learning.closed_loop import choose_policy
 
     experts = [e.strip().lower() for e in args.experts.split(",") if e.strip()]
     if not experts or min(args.train_maps, args.test_maps, args.steps) < 1:
@@ -185,10 +185,9 @@ def controller(args: argparse.Namespace) -> int:
         return 2
     t0 = time.monotonic()
     try:
-        world_class("grid")
         res = choose_policy(experts, default_spec(), n_train=args.train_maps, n_test=args.test_maps,
                             steps=args.steps, seed=args.seed, workers=args.workers or None)
-    except (WorldNotFoundError, ValueError) as exc:
+    except ValueError as exc:
         print(f"lfo experiment controller: {exc}", file=sys.stderr)
         return 2
     res["seconds"] = round(time.monotonic() - t0, 2)

@@ -136,6 +136,15 @@ def expert_reference(env_cls: Any, map_name: Any, expert: str, steps: int, seed:
     return {"task": env.task_metrics(rec.summary), "positions": positions, "deterministic": deterministic}
 
 
+def learned_metrics(run: Run, ref: dict[str, Any]) -> dict[str, Any]:
+    """A learned run's task metrics with its behaviour metrics beside them: ``agreement`` and, against the
+    expert's own run ``ref`` (:func:`expert_reference`) of a deterministic expert, ``path_match_steps``."""
+    out = dict(run.task)
+    out["agreement"] = run.agreement
+    out["path_match_steps"] = path_match_steps(run.positions, ref["positions"]) if ref["deterministic"] else None
+    return out
+
+
 def behaviour_of_actions(env_cls: Any, map_name: Any, expert: str, actions: Sequence[str],
                          seed: int = 0) -> dict[str, Any]:
     """The behaviour metrics of a run given by its executed actions (by name), e.g. a recorded DDS control run:
@@ -195,12 +204,9 @@ def _policy_job(args: tuple) -> list[dict[str, Any]]:
         ref = expert_reference(env_cls, m, expert, steps, seed=seed)
         for policy, temperature in candidates:
             run = drive(model, spec, env_cls(m, expert, seed=seed), steps, Controller(policy, temperature, seed))
-            learned = dict(run.task)
-            learned["agreement"] = run.agreement
-            learned["path_match_steps"] = (path_match_steps(run.positions, ref["positions"])
-                                           if ref["deterministic"] else None)
             rows.append({"world": world, "expert": expert, "map": getattr(m, "name", str(m)), "policy": policy,
-                         "temperature": temperature, "expert_run": dict(ref["task"]), "learned_run": learned})
+                         "temperature": temperature, "expert_run": dict(ref["task"]),
+                         "learned_run": learned_metrics(run, ref)})
     return rows
 
 
@@ -260,7 +266,7 @@ def choose_policy(experts: Sequence[str], spec: FeatureSpec, *, world: str = "gr
 
 
 __all__ = ["CANDIDATES", "POLICIES", "Controller", "Run", "WorldNotFoundError", "behaviour_of_actions", "choose_policy",
-           "demonstration_traces", "drive", "expert_reference", "path_match_steps", "policy_scores",
+           "demonstration_traces", "drive", "expert_reference", "learned_metrics", "path_match_steps", "policy_scores",
            "world_class"]
 
 
@@ -306,11 +312,8 @@ def run_fold(world: str, expert: str, test_map: str, train_traces: Sequence[Trac
         for policy in policies:
             env = env_cls(test_map, expert, seed=seed)
             run = drive(model, spec, env, steps, Controller(policy, temperature, seed))
-            learned = dict(run.task)
-            learned["agreement"] = run.agreement
-            learned["path_match_steps"] = (path_match_steps(run.positions, ref["positions"])
-                                           if ref["deterministic"] else None)
-            rows.append(ClosedLoopRow(world, expert, str(test_map), policy, dict(ref["task"]), learned, rnd))
+            rows.append(ClosedLoopRow(world, expert, str(test_map), policy, dict(ref["task"]),
+                                      learned_metrics(run, ref), rnd))
         if rnd < teach_rounds:
             data += [corrections(model, spec, env_cls, m, expert, steps, policies[0], temperature, seed + rnd + 1)
                      for m in train_maps]
