@@ -376,7 +376,7 @@ class RecordingSession:
         if len(self._held) > self.max_held:
             self._stats.held_overflow += 1
             key, _n, args = heappop(self._held)
-            self._released_src = max(key, self._released_src if self._released_src is not None else key)
+            self._mark_released(key)
             self._take(*args)
 
     def _release_held(self, upto: int | None = None) -> None:
@@ -385,10 +385,15 @@ class RecordingSession:
         held = self._held
         while held and (upto is None or held[0][0] <= upto):
             key, _n, args = heappop(held)
-            self._released_src = key if self._released_src is None else max(key, self._released_src)
+            self._mark_released(key)
             self._take(*args)
         if upto is not None:
-            self._released_src = upto if self._released_src is None else max(upto, self._released_src)
+            self._mark_released(upto)
+
+    def _mark_released(self, source_ns: int) -> None:
+        """Everything held up to ``source_ns`` has gone out (the mark only moves forward)."""
+        if self._released_src is None or source_ns > self._released_src:
+            self._released_src = source_ns
 
     def _advance_clock(self, stamp_ns: int | None) -> None:
         # Never backwards: log times of one file stay ordered even if an old /clock arrives late.
