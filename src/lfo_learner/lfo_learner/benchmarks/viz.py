@@ -1,13 +1,20 @@
 """Benchmark: lock-step steps/s of simulator + expert with and without ``lfo viz`` subscribed (same run).
 
-Rounds alternate without, with, with, without, ... (ABBA, so a drift of the machine's load favours neither).
-A "with" round runs the viz node and a Foxglove client (WebSocket, ``foxglove.sdk.v1``) subscribed to every
-channel it advertises, so the node forwards everything, derived views included; a "without" round has no viz
-process at all. Each round is one fresh simulator + expert episode (steps/s as the simulator measures it,
-first scan to last action, like ``lfo bench lockstep``). Reported: median steps/s of each kind, the median of
-the per-pair ratios with/without and their range. Aim: the viz slows the run by at most 10 % (ratio >= 0.9).
+Three kinds of round, in the order without, bare, with, then with, bare, without, ... (so a drift of the
+machine's load favours none):
 
-    lfo bench viz [--steps 2000] [--rounds 6] [--json]
+* **with**: the viz node and a Foxglove client (WebSocket, ``foxglove.sdk.v1``) subscribed to every channel it
+  advertises, so the node forwards everything, derived views included;
+* **bare**: a process with DDS readers of the same topics and QoS that never takes a message
+  (:mod:`lfo_learner.benchmarks.bare_reader`): the floor any reader of those topics costs the run;
+* **without**: no extra process.
+
+Each round is one fresh simulator + expert episode (steps/s as the simulator measures it, first scan to last
+action, like ``lfo bench lockstep``). Reported: median steps/s of each kind, and the medians (with ranges) of
+the per-triple ratios with/without (the aim: >= 0.9, at most 10 % slower), bare/without (the DDS floor) and
+with/bare (what the viz costs beyond the floor).
+
+    lfo bench viz [--steps 2000] [--rounds 6] [--reliability reliable|best_effort] [--json]
 
 Needs the ``websockets`` package for its client (a test dependency of lfo).
 """
@@ -96,16 +103,30 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_round(with_viz: bool, expert: str, map_name: str, steps: int, workdir: Path, env: dict, index: int,
+#: The kinds of round (see the module docstring).
+KINDS = ("without", "bare", "with")
+
+
+def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, env: dict, index: int,
               reliability: str = "reliable") -> dict:
     """One episode; steps/s as the simulator measured it, and what the client received.
 
-    With the viz, the simulator and the expert wait for its readers too (scan; cmd_vel and expert state), so
-    the client is sent every step's messages, not only those after discovery caught up."""
+    With the viz (or the bare reader), the simulator and the expert wait for its readers too (scan; cmd_vel and
+    expert state), so the client is sent every step's messages, not only those after discovery caught up."""
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, not {kind!r}")
+    with_viz = kind == "with"
     procs: list[NodeProcess] = []
     client = None
     viz_cpu = 0.0
     try:
+        if kind == "bare":
+            bare = NodeProcess([sys.executable, "-m", "lfo_learner.benchmarks.bare_reader", "--reliability",
+                                reliability], name="bare_reader", env=env,
+                               log_path=workdir / f"bare-{index}.log").start()
+            procs.append(bare)
+            if not bare.wait_for_output("bare reader:", 30):
+                raise RuntimeError(f"the bare reader did not start:\n{bare.output()[-2000:]}")
         if with_viz:
             port = _free_port()
             viz = NodeProcess([sys.executable, "-m", "lfo_learner.nodes.viz", "--ros-args", "-p", f"port:={port}",
@@ -115,16 +136,17 @@ def run_round(with_viz: bool, expert: str, map_name: str, steps: int, workdir: P
             client = _Client(port)
             if not client.advertised.wait(30):
                 raise RuntimeError(f"lfo viz advertised no channels:\n{viz.output()[-2000:]}")
-        readers = {"min_subscribers": 2, "min_state_subscribers": 1} if with_viz else {}
+        extra = kind != "without"
+        readers = {"min_subscribers": 2, "min_state_subscribers": 1} if extra else {}
         procs.append(NodeProcess(node_command("lfo_sim", "expert", {"expert": expert, **readers}), name="expert",
                                  env=env,
                                  log_path=workdir / f"expert-{index}.log").start())
         sim = NodeProcess(node_command("lfo_sim", "simulator", {
-            "map": map_name, "steps": steps, "expert": expert, "min_subscribers": 2 if with_viz else 1,
+            "map": map_name, "steps": steps, "expert": expert, "min_subscribers": 2 if extra else 1,
         }), name="simulator", env=env, log_path=workdir / f"sim-{index}.log").start()
         procs.append(sim)
         code = sim.wait(600)
-        viz_cpu = _cpu_seconds(procs[0].pid) if with_viz else 0.0
+        viz_cpu = _cpu_seconds(procs[0].pid) if extra else 0.0
     finally:
         for p in reversed(procs):
             p.stop()
@@ -133,44 +155,55 @@ def run_round(with_viz: bool, expert: str, map_name: str, steps: int, workdir: P
     m = re.search(r"episode 0 done: (\{.*?\})", sim.output())
     if code != 0 or not m:
         raise RuntimeError(f"simulator failed ({code}):\n{sim.output()[-2000:]}")
-    return {"viz": with_viz, "steps_per_s": json.loads(m.group(1))["steps_per_s"],
+    return {"kind": kind, "viz": with_viz, "steps_per_s": json.loads(m.group(1))["steps_per_s"],
             "client_messages": client.messages if client is not None else 0, "viz_cpu_s": viz_cpu}
 
 
 def run(steps: int = 2000, rounds: int = 6, expert: str = "rnd", map_name: str = "8x8",
         domain: int | None = None, reliability: str = "reliable") -> dict[str, Any]:
-    """``rounds`` pairs of rounds in ABBA order; medians and the per-pair ratios with/without."""
+    """``rounds`` triples of rounds (order reversed every other triple); medians and per-triple ratios."""
     domain = domain if domain is not None else random.SystemRandom().randint(100, 232)
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp)
         env = ros_env(domain_id=domain, log_dir=workdir / "roslog")
         for r in range(rounds):
-            order = (False, True) if r % 2 == 0 else (True, False)
-            for k, with_viz in enumerate(order):
-                rows.append(run_round(with_viz, expert, map_name, steps, workdir, env, 2 * r + k, reliability)
+            order = KINDS if r % 2 == 0 else KINDS[::-1]
+            for k, kind in enumerate(order):
+                rows.append(run_round(kind, expert, map_name, steps, workdir, env, len(KINDS) * r + k, reliability)
                             | {"pair": r})
-    ratios = []
+    ratios: dict[str, list[float]] = {"with_without": [], "bare_without": [], "with_bare": []}
     for r in range(rounds):
-        pair = {row["viz"]: row["steps_per_s"] for row in rows if row["pair"] == r}
-        ratios.append(pair[True] / pair[False])
-    with_viz = [row["steps_per_s"] for row in rows if row["viz"]]
-    without = [row["steps_per_s"] for row in rows if not row["viz"]]
-    return {"steps": steps, "expert": expert, "map": map_name, "reliability": reliability, "rounds": rows,
-            "without_viz_steps_per_s": statistics.median(without), "with_viz_steps_per_s": statistics.median(with_viz),
-            "ratio_median": statistics.median(ratios), "ratio_min": min(ratios), "ratio_max": max(ratios),
-            "slowdown_percent": 100.0 * (1.0 - statistics.median(ratios))}
+        sps = {row["kind"]: row["steps_per_s"] for row in rows if row["pair"] == r}
+        ratios["with_without"].append(sps["with"] / sps["without"])
+        ratios["bare_without"].append(sps["bare"] / sps["without"])
+        ratios["with_bare"].append(sps["with"] / sps["bare"])
+    med = {kind: statistics.median(row["steps_per_s"] for row in rows if row["kind"] == kind) for kind in KINDS}
+    out: dict[str, Any] = {
+        "steps": steps, "expert": expert, "map": map_name, "reliability": reliability, "rounds": rows,
+        "without_viz_steps_per_s": med["without"], "bare_reader_steps_per_s": med["bare"],
+        "with_viz_steps_per_s": med["with"],
+    }
+    for name, values in ratios.items():
+        prefix = "ratio" if name == "with_without" else f"ratio_{name}"
+        out |= {f"{prefix}_median": statistics.median(values), f"{prefix}_min": min(values),
+                f"{prefix}_max": max(values)}
+    out["slowdown_percent"] = 100.0 * (1.0 - out["ratio_median"])
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="lfo bench viz", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=2000, help="steps per episode (default 2000)")
-    ap.add_argument("--rounds", type=int, default=6, help="pairs of rounds, without and with viz (default 6)")
+    ap.add_argument("--rounds", type=int, default=6,
+                    help="triples of rounds: without viz, bare reader, with viz (default 6)")
     ap.add_argument("--expert", default="rnd")
     ap.add_argument("--map", default="8x8")
     ap.add_argument("--reliability", default="reliable", choices=("reliable", "best_effort"),
                     help="the viz's stream subscriptions (its reliability parameter; default reliable)")
+    ap.add_argument("--domain", type=int, default=None,
+                    help="ROS domain of the benchmark's processes (default: a random one in 100-232)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.steps < 1 or args.rounds < 1:
@@ -181,19 +214,25 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         print("lfo bench viz needs the websockets package: .venv/bin/pip install websockets==17.4", file=sys.stderr)
         return 2
-    out = run(args.steps, args.rounds, args.expert, args.map, reliability=args.reliability)
+    out = run(args.steps, args.rounds, args.expert, args.map, domain=args.domain, reliability=args.reliability)
     if args.json:
         print(json.dumps(out))
     else:
+        labels = {"without": "without viz", "bare": "bare reader", "with": "with viz"}
         for row in out["rounds"]:
-            extra = (f"  (client got {row['client_messages']} messages; viz used {row['viz_cpu_s']:.1f} s CPU)"
-                     if row["viz"] else "")
-            print(f"pair {row['pair']} {'with' if row['viz'] else 'without':>7} viz: "
-                  f"{row['steps_per_s']:8.1f} steps/s{extra}")
-        print(f"median without viz {out['without_viz_steps_per_s']:.1f} steps/s, with viz "
-              f"{out['with_viz_steps_per_s']:.1f} steps/s")
-        print(f"with/without per pair: median x{out['ratio_median']:.3f} (range {out['ratio_min']:.3f}-"
-              f"{out['ratio_max']:.3f}); slowdown {out['slowdown_percent']:.1f} % (aim <= 10 %)")
+            extra = ""
+            if row["kind"] == "with":
+                extra = f"  (client got {row['client_messages']} messages; viz used {row['viz_cpu_s']:.1f} s CPU)"
+            elif row["kind"] == "bare":
+                extra = f"  (the reader used {row['viz_cpu_s']:.1f} s CPU)"
+            print(f"triple {row['pair']} {labels[row['kind']]:>11}: {row['steps_per_s']:8.1f} steps/s{extra}")
+        print(f"median without viz {out['without_viz_steps_per_s']:.1f} steps/s, bare reader "
+              f"{out['bare_reader_steps_per_s']:.1f}, with viz {out['with_viz_steps_per_s']:.1f}")
+        for key, text in (("ratio", "with/without"), ("ratio_bare_without", "bare/without (the DDS floor)"),
+                          ("ratio_with_bare", "with/bare (the viz beyond the floor)")):
+            print(f"{text}: median x{out[key + '_median']:.3f} (range {out[key + '_min']:.3f}-"
+                  f"{out[key + '_max']:.3f})")
+        print(f"slowdown {out['slowdown_percent']:.1f} % (aim <= 10 %)")
     return 0
 
 

@@ -16,9 +16,13 @@ kinds of channels:
   has a vacuum frame before the simulator publishes /tf). They are decoded only while a client listens.
 
 Every channel is advertised from the start, but a stream topic is subscribed on DDS only while a client
-watches it (or a view derived from it): an unwatched topic costs the lock-step run nothing. Latched topics
-(map, dirt, episode, /tf_static) are always subscribed, kept, and re-sent to each client that subscribes
-later, as a late DDS reader would get them. The layout shipped in :mod:`lfo_learner.viz_layout` shows them.
+watches it (or a view derived from it): an unwatched topic costs the lock-step run nothing. The subscriptions
+live on a hidden helper node (``_viz_streams``) that no executor spins: every ``drain_period`` s the viz takes
+whatever queued on each and forwards it in one pass. Why: dispatching each message through an executor cost
+this process about a core at lock-step rates (six topics at ~2000 steps/s), on the cores the simulator and
+the expert need; taken in batches the same messages cost a fraction (``lfo bench viz`` prints the viz's CPU).
+Latched topics (map, dirt, episode, /tf_static) are always subscribed, kept, and re-sent to each client that
+subscribes later, as a late DDS reader would get them. The layout shipped in :mod:`lfo_learner.viz_layout` shows them.
 
 Names: topics are subscribed by their relative names (:func:`lfo_msgs_py.contract.node_topic`), so ``lfo viz``
 with ``-r __ns:=/robot2`` shows the world of that namespace; channels keep the root names (``/lfo/scan``), so
@@ -59,7 +63,11 @@ PARAMS: tuple[Param, ...] = (
     Param("reliability", "reliable", "QoS of the stream subscriptions (latched topics stay reliable): reliable, "
           "every message; or best_effort, which may lose messages and measured slower here (lfo bench viz "
           "--reliability): for best-effort-only publishers", choices=("reliable", "best_effort")),
-    Param("queue_depth", 1000, "reader queue per forwarded stream topic", int_range=(1, 1_000_000)),
+    Param("queue_depth", 1000, "reader queue per forwarded stream topic: what may queue between two drains "
+          "(older messages are dropped beyond it)", int_range=(1, 1_000_000)),
+    Param("drain_period", 0.02, "seconds between two passes that take and forward every queued message "
+          "(a view needs no more than its display rate; a longer period costs less CPU per message)",
+          float_range=(0.001, 1.0)),
 )
 
 SUMMARY = ("Foxglove WebSocket view of a run: the /lfo topics as raw CDR (ros2msg schemas), TF, and the belief, "
@@ -89,6 +97,9 @@ _ACTIONS_SCHEMA = {
 }
 #: Steps kept while pairing predicted and actual actions (either may come first).
 _PAIR_WINDOW = 256
+#: Derived views that show a state, not a series: built from the newest message of each drain only (the
+#: pose's ``map -> base_link`` frame; the raw /lfo/pose and /tf still go out message by message).
+_LATEST_ONLY = frozenset({C.TOPIC_POSE})
 
 
 def _stamp(ns: int) -> dict[str, int]:
@@ -193,6 +204,7 @@ class _Forward:
         self.channel = channel
         self.latched = latched
         self.subscription: Any = None
+        self.sink: Callable[[bytes], None] | None = None  # what _drain hands each message taken
         self.last: bytes | None = None  # latched topics: the last message, for clients that come later
 
 
@@ -206,6 +218,8 @@ class VizNode(Node):
         import foxglove
         from foxglove.channels import FrameTransformsChannel
 
+        # the stream subscriptions' node: never spun, drained by _drain (see the module docstring)
+        self.streams = Node("_viz_streams", context=self.context)
         self.fg_context = foxglove.Context()
         self.listener = _Listener()
         self._announce: list[str] | None = []
@@ -220,6 +234,7 @@ class VizNode(Node):
         }
         self.tf_channel = FrameTransformsChannel(VIZ_TF, context=self.fg_context)
         self.pairs = ActionPairs()
+        self._latest: dict[str, tuple[Callable[[Any], None], bytes, Any]] = {}  # name -> newest (see _LATEST_ONLY)
         self.derived: dict[str, Callable[[Any], None]] = {
             C.TOPIC_POSE: self._pose_to_tf,
             C.TOPIC_PREDICTED_BELIEF: self._json_sink(VIZ_BELIEF, distribution_json),
@@ -245,6 +260,7 @@ class VizNode(Node):
         self._announce = None
         wall_timer(self, self.p["discovery_period"], self._discover)
         wall_timer(self, 0.05, self._on_client_events)
+        wall_timer(self, self.p["drain_period"], self._drain)
         self.get_logger().info(f"Foxglove WebSocket server on ws://{self.p['host']}:{self.port} "
                                f"(protocol foxglove.sdk.v1), forwarding {len(self.wanted)} topic(s)")
 
@@ -301,7 +317,7 @@ class VizNode(Node):
         old = self.forwards.pop(name, None)
         if old is not None:
             if old.subscription is not None:
-                self.destroy_subscription(old.subscription)
+                self.streams.destroy_subscription(old.subscription)
             if old.channel is not None:
                 old.channel.close()
         profile = self._profile(name)
@@ -334,17 +350,35 @@ class VizNode(Node):
                 continue
             needed = self._needed(name, fwd)
             if needed and fwd.subscription is None:
-                fwd.subscription = self.create_subscription(fwd.msg_type, C.node_topic(name),
-                                                            self._callback(name, fwd), fwd.profile, raw=True)
+                fwd.sink = self._callback(name, fwd)
+                fwd.subscription = self.streams.create_subscription(fwd.msg_type, C.node_topic(name), fwd.sink,
+                                                                    fwd.profile, raw=True)
             elif not needed and fwd.subscription is not None:
-                self.destroy_subscription(fwd.subscription)
+                self.streams.destroy_subscription(fwd.subscription)
                 fwd.subscription = None
+
+    def _drain(self) -> None:
+        """Take every message queued on each subscription and forward it (oldest first, topic by topic)."""
+        for fwd in list(self.forwards.values()):
+            sub = fwd.subscription
+            if sub is None:
+                continue
+            take, msg_type, sink = sub.handle.take_message, fwd.msg_type, fwd.sink
+            while True:
+                got = take(msg_type, True)
+                if got is None:
+                    break
+                sink(got[0])
+        latest, self._latest = self._latest, {}
+        for name, (derive, data, msg_type) in latest.items():
+            self._derive(name, derive, data, msg_type)
 
     def _callback(self, name: str, fwd: _Forward) -> Callable[[bytes], None]:
         base = fwd.channel.base if fwd.channel is not None else None
         derived = self.derived.get(name)
         derived_channel = self.derived_channel.get(name)
         latched, msg_type = fwd.latched, fwd.msg_type
+        latest_only = name in _LATEST_ONLY
 
         def callback(data: bytes) -> None:
             if base is not None and base.has_sinks():
@@ -352,12 +386,18 @@ class VizNode(Node):
             if latched:
                 fwd.last = data
             if derived is not None and derived_channel.has_sinks():
-                try:
-                    derived(deserialize_message(data, msg_type))
-                except (codecs.CodecError, AttributeError, ValueError, TypeError, IndexError) as exc:
-                    self.get_logger().warning(f"{name}: cannot derive a view: {exc}", throttle_duration_sec=5.0)
+                if latest_only:  # decoded once per drain, the newest message only
+                    self._latest[name] = (derived, data, msg_type)
+                else:
+                    self._derive(name, derived, data, msg_type)
 
         return callback
+
+    def _derive(self, name: str, derived: Callable[[Any], None], data: bytes, msg_type: Any) -> None:
+        try:
+            derived(deserialize_message(data, msg_type))
+        except (codecs.CodecError, AttributeError, ValueError, TypeError, IndexError) as exc:
+            self.get_logger().warning(f"{name}: cannot derive a view: {exc}", throttle_duration_sec=5.0)
 
     def _on_client_events(self) -> None:
         """Follow subscribe/unsubscribe of clients; send the last latched message to a new subscriber."""
@@ -410,14 +450,14 @@ class VizNode(Node):
         for fwd in self.forwards.values():
             if fwd.channel is not None:
                 fwd.channel.close()
+        self.streams.destroy_node()
 
 
 def spin(node: VizNode, stop: StopFlag) -> int:
-    """Spin with rclpy's C++ events executor until SIGINT/SIGTERM.
+    """Spin the node's timers (graph polls, client events, the drain) until SIGINT/SIGTERM.
 
-    Why not the default executor: it rebuilds a wait set in Python for every callback, which at a few
-    thousand messages per second (six topics per lock-step step) costs a large share of a core that the
-    simulator and the expert need on a small machine; the events executor dispatches from C++.
+    The stream messages never go through the executor (see :meth:`VizNode._drain`); rclpy's C++ events
+    executor runs the timers and the parameter services.
     """
     from rclpy.experimental import EventsExecutor
 

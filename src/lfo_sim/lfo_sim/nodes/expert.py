@@ -217,12 +217,12 @@ class ExpertNode(Node):
                 self.get_logger().warning(f"step {t}: scan differs from the shadow world {seen} vs {(ranges, intens)}")
         state = self.expert.state()  # the state the distribution is drawn from (before the update)
         action, probs = self.expert.label(obs) if self.teach else self.expert.act(obs)
+        self.pub_out.publish(codecs.encode_action(action, stamp))
         self.pub_state.publish(codecs.encode_json({
             "stamp_ns": stamp, "step": t, "episode": desc.id, "expert": self.expert.name,
             "state": state, "probs": [float(p) for p in probs], "action": int(action),
             **({"mode": "teach"} if self.teach else {}),
         }))
-        self.pub_out.publish(codecs.encode_action(action, stamp))
         if self.teach:  # the driver's command of this step decides where the world (and the expert) go
             self._awaiting = (t, stamp, obs, int(action))
             executed = self._executed.pop(stamp, None)

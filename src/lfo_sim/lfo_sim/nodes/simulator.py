@@ -33,7 +33,6 @@ import sys
 import time
 from typing import Sequence
 
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from lfo_msgs_py import codecs
@@ -49,6 +48,7 @@ from lfo_msgs_py.node_support import (
     declare_all,
     describe_endpoints,
     has_flag,
+    make_executor,
     run_node,
     uses_sim_time,
     wait_acked,
@@ -102,7 +102,7 @@ class SimulatorNode(Node):
             raise ParameterError("parameter 'use_sim_time': the simulator is the source of /clock and runs on "
                                  "wall time; set use_sim_time only on the nodes that follow it")
         self.guard = WorldGuard(self)
-        self.executor_ = SingleThreadedExecutor()
+        self.executor_ = make_executor(self.context)
         self.executor_.add_node(self)
         self.robot: RobotSimulation | None = None
         if self.p["world"] == "diffdrive":
@@ -272,10 +272,10 @@ class SimulatorNode(Node):
             per = world.perceive()
             x, y = world.position
             self.pub_clock.publish(_clock(stamp))
-            self.pub_pose.publish(codecs.encode_pose(x + half, y + half, stamp))
-            self.pub_tf.publish(codecs.encode_grid_tf(x + half, y + half, stamp))
             self._published_step = plan.first_step + t
             self.pub_scan.publish(codecs.encode_scan(per.distances, per.dirt, stamp, world.range_max))
+            self.pub_pose.publish(codecs.encode_pose(x + half, y + half, stamp))
+            self.pub_tf.publish(codecs.encode_grid_tf(x + half, y + half, stamp))
             action = self._wait_action(stamp)
             if action is None:
                 if self.stop.is_set():

@@ -1,0 +1,56 @@
+"""A bare DDS reader for ``lfo bench viz``: subscribes to the topics ``lfo viz`` forwards and takes nothing.
+
+What it measures: the cost a reader of those topics puts on the lock-step run by merely existing. The
+writers of the simulator and the expert deliver every message to one more reader (Fast DDS sends each
+sample to each matched reader inside ``publish()``), and this process's DDS threads wake for each one. No
+rclpy executor runs, no message is taken or decoded: whatever the viz costs beyond this is the viz's own.
+
+    python -m lfo_learner.benchmarks.bare_reader [--reliability reliable|best_effort] [--depth N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import signal
+import sys
+import threading
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bare_reader", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--reliability", default="reliable", choices=("reliable", "best_effort"))
+    ap.add_argument("--depth", type=int, default=1000, help="reader queue per topic (as lfo viz's queue_depth)")
+    args = ap.parse_args(argv)
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    from lfo_msgs_py import contract as C
+    from lfo_msgs_py.message_types import load_message_type
+    from lfo_msgs_py.qos import qos_profile
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = Node("bare_reader")
+    subs = []
+    for name, topic in C.TOPICS.items():  # the topics lfo viz subscribes to by default, with its QoS
+        spec = topic.qos
+        if spec.durability != "transient_local":
+            spec = spec.with_depth(args.depth)
+            if args.reliability == "best_effort":
+                spec = dataclasses.replace(spec, reliability="best_effort")
+        subs.append(node.create_subscription(load_message_type(topic.type), C.node_topic(name), lambda _m: None,
+                                             qos_profile(spec), raw=True))
+    print(f"bare reader: {len(subs)} topics", flush=True)
+    stop.wait()  # never spun: messages queue in DDS (the oldest dropped beyond --depth) and are never taken
+    node.destroy_node()
+    rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
