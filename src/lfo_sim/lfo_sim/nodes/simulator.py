@@ -33,6 +33,7 @@ import sys
 import time
 from typing import Sequence
 
+from rclpy.duration import Duration
 from rclpy.node import Node
 
 from lfo_msgs_py import codecs
@@ -215,6 +216,19 @@ class SimulatorNode(Node):
         self.guard.check()
         return self._action
 
+    def _wait_episode_acked(self, timeout_s: float = 2.0) -> None:
+        """Wait until every reader of the episode description has it, before the episode's first scan.
+
+        Why: matching is not symmetric in time. Our scan writer may count a reader whose own side has not yet
+        matched our writer; that reader drops the first scan, and in lock-step nothing else is sent until the
+        writer's periodic heartbeat (3 s in Fast DDS) repairs it: measured, a 3 s stall at step 0 in about a
+        third of the runs with one more participant on the graph (``lfo bench viz``). A participant announces
+        its writers in order, the scan writer before the episode's, so a reader that acknowledged the episode
+        has matched the scan writer too. Bounded: a reader that never answers costs ``timeout_s`` once.
+        """
+        if not self.pub_episode.wait_for_all_acked(Duration(seconds=timeout_s)):
+            self.get_logger().debug(f"episode description not acknowledged by every reader within {timeout_s} s")
+
     def _refuse_foreign(self) -> None:
         if self._foreign is not None:
             # Most often another simulator is publishing on our topics: say so if the graph shows it (give
@@ -259,11 +273,12 @@ class SimulatorNode(Node):
         )
         self.pub_dirt.publish(codecs.encode_dirt_markers(sorted(world.dirt), stamp0))
         self.pub_episode.publish(codecs.encode_episode(plan.description))
+        self._wait_episode_acked()
         self.get_logger().info(f"episode {plan.index}: {plan.description.id} ({plan.steps} steps)")
         consecutive = 0
         path = [world.position]
         half = plan.spec.vacuum_size / 2.0
-        tick = started = time.monotonic()
+        tick = started = first_answer = time.monotonic()
         for t in range(plan.steps):
             if self.stop.is_set():
                 self.get_logger().info(f"stopped by {self.stop.signal_name or 'request'} at step {t}")
@@ -277,6 +292,8 @@ class SimulatorNode(Node):
             self.pub_pose.publish(codecs.encode_pose(x + half, y + half, stamp))
             self.pub_tf.publish(codecs.encode_grid_tf(x + half, y + half, stamp))
             action = self._wait_action(stamp)
+            if t == 0:
+                first_answer = time.monotonic()
             if action is None:
                 if self.stop.is_set():
                     continue
@@ -299,9 +316,14 @@ class SimulatorNode(Node):
                 self.stop.wait(max(0.0, tick - time.monotonic()))
         # One last clock tick closes the episode's time span for recorders and players.
         self.pub_clock.publish(_clock(plan.stamp_ns(plan.steps)))
+        # the rate of the lock-step itself, from the first step's answer on: the first step also waits for the
+        # driver to be ready (its own readers matching), which is start-up, not throughput
+        ended = time.monotonic()
+        rate = ((plan.steps - 1) / max(ended - first_answer, 1e-9) if plan.steps > 1
+                else plan.steps / max(ended - started, 1e-9))
         summary = {"episode": plan.description.id, "map": plan.spec.name,
                    **summarize(plan.spec, path).to_dict(),
-                   "steps_per_s": round(plan.steps / max(time.monotonic() - started, 1e-9), 1)}
+                   "steps_per_s": round(rate, 1), "first_step_s": round(first_answer - started, 4)}
         self.summaries.append(summary)
         self.get_logger().info(f"episode {plan.index} done: {json.dumps(summary)} counts {json.dumps(self.counts)}")
         return None
