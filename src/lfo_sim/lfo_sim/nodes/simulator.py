@@ -33,7 +33,6 @@ import sys
 import time
 from typing import Sequence
 
-from rclpy.duration import Duration
 from rclpy.node import Node
 
 from lfo_msgs_py import codecs
@@ -226,8 +225,8 @@ class SimulatorNode(Node):
         its writers in order, the scan writer before the episode's, so a reader that acknowledged the episode
         has matched the scan writer too. Bounded: a reader that never answers costs ``timeout_s`` once.
         """
-        if not self.pub_episode.wait_for_all_acked(Duration(seconds=timeout_s)):
-            self.get_logger().debug(f"episode description not acknowledged by every reader within {timeout_s} s")
+        for topic_name in wait_acked([self.pub_episode], timeout_s):
+            self.get_logger().debug(f"{topic_name}: not acknowledged by every reader within {timeout_s} s")
 
     def _refuse_foreign(self) -> None:
         if self._foreign is not None:
