@@ -41,3 +41,19 @@ def test_bad_options_are_one_line_errors():
     res = subprocess.run([LFO, "bench", "viz", "--steps", "0"], capture_output=True, text=True, timeout=60,
                          env=ros_env())
     assert res.returncode == 2 and "must be >= 1" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_the_layout_client_watches_the_panels_topics_and_what_they_are_built_from():
+    pytest.importorskip("foxglove")
+    from lfo_learner.benchmarks.viz import watched
+    from lfo_learner.viz_layout import VIZ_ACTIONS, VIZ_TF, derived_sources, layout_channels
+    from lfo_msgs_py import contract as C
+
+    channels, topics = watched("layout")
+    assert channels == frozenset(layout_channels())
+    assert {C.TOPIC_SCAN, C.TOPIC_MAP, C.TOPIC_DIRT, C.TOPIC_POSE, VIZ_ACTIONS, VIZ_TF} <= channels
+    # derived channels read their sources: the actions plot reads both commands, the frame the pose
+    assert {C.TOPIC_CMD_VEL, C.TOPIC_PREDICTED_CMD_VEL, C.TOPIC_POSE, C.TOPIC_TF} <= set(topics)
+    assert C.TOPIC_EXPERT_STATE not in topics and C.TOPIC_CLOCK not in topics  # no panel shows them
+    assert all(t in C.TOPICS for t in topics) and set(derived_sources()) <= channels
+    assert watched("all") == (None, tuple(C.TOPICS))

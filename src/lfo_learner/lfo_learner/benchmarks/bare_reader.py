@@ -5,7 +5,7 @@ writers of the simulator and the expert deliver every message to one more reader
 sample to each matched reader inside ``publish()``), and this process's DDS threads wake for each one. No
 rclpy executor runs, no message is taken or decoded: whatever the viz costs beyond this is the viz's own.
 
-    python -m lfo_learner.benchmarks.bare_reader [--reliability reliable|best_effort] [--depth N]
+    python -m lfo_learner.benchmarks.bare_reader [--reliability reliable|best_effort] [--depth N] [--topics A,B]
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--reliability", default="reliable", choices=("reliable", "best_effort"))
     ap.add_argument("--depth", type=int, default=1000, help="reader queue per topic (as lfo viz's queue_depth)")
+    ap.add_argument("--topics", default="", help="comma-separated contract topics (default: every one)")
     args = ap.parse_args(argv)
     import rclpy
     from rclpy.node import Node
@@ -31,13 +32,19 @@ def main(argv: list[str] | None = None) -> int:
     from lfo_msgs_py.message_types import load_message_type
     from lfo_msgs_py.qos import qos_profile
 
+    wanted = [t for t in args.topics.split(",") if t] or list(C.TOPICS)
+    unknown = [t for t in wanted if t not in C.TOPICS]
+    if unknown:
+        print(f"bare_reader: not contract topics: {', '.join(unknown)}", file=sys.stderr)
+        return 2
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = Node("bare_reader")
     subs = []
-    for name, topic in C.TOPICS.items():  # the topics lfo viz subscribes to by default, with its QoS
+    for name in wanted:  # the topics lfo viz subscribes to (by default all of them), with its QoS
+        topic = C.TOPICS[name]
         spec = topic.qos
         if spec.durability != "transient_local":
             spec = spec.with_depth(args.depth)

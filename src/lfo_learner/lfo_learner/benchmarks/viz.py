@@ -14,7 +14,7 @@ action, like ``lfo bench lockstep``). Reported: median steps/s of each kind, and
 the per-triple ratios with/without (the aim: >= 0.9, at most 10 % slower), bare/without (the DDS floor) and
 with/bare (what the viz costs beyond the floor).
 
-    lfo bench viz [--steps 2000] [--rounds 6] [--reliability reliable|best_effort] [--json]
+    lfo bench viz [--steps 2000] [--rounds 6] [--reliability reliable|best_effort] [--client all|layout] [--json]
 
 Needs the ``websockets`` package for its client (a test dependency of lfo).
 """
@@ -40,7 +40,8 @@ from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 class _Client:
     """A Foxglove client in a thread: subscribes to every advertised channel and counts what arrives."""
 
-    def __init__(self, port: int, timeout: float = 60.0) -> None:
+    def __init__(self, port: int, timeout: float = 60.0, only: frozenset[str] | None = None) -> None:
+        self.only = only  # the channel topics to subscribe to (None: every one advertised)
         from websockets.sync.client import connect
 
         deadline = time.monotonic() + timeout
@@ -74,7 +75,8 @@ class _Client:
                 continue
             msg = json.loads(frame)
             if msg.get("op") == "advertise":
-                new = [c["id"] for c in msg["channels"] if c["id"] not in self.subscribed]
+                new = [c["id"] for c in msg["channels"] if c["id"] not in self.subscribed
+                       and (self.only is None or c["topic"] in self.only)]
                 self.subscribed.update(new)
                 self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": i}
                                                                                for i in new]}))
@@ -105,10 +107,25 @@ def _free_port() -> int:
 
 #: The kinds of round (see the module docstring).
 KINDS = ("without", "bare", "with")
+#: What the client watches: every channel, or those of the shipped layout (lfo_learner.viz_layout).
+CLIENTS = ("all", "layout")
+
+
+def watched(client: str) -> tuple[frozenset[str] | None, tuple[str, ...]]:
+    """(the channels the client subscribes to, None for all; the DDS topics the viz then reads)."""
+    from lfo_msgs_py import contract as C
+
+    if client == "all":
+        return None, tuple(C.TOPICS)
+    from lfo_learner.viz_layout import derived_sources, layout_channels
+
+    channels, derived = layout_channels(), derived_sources()
+    topics = [t for ch in channels for t in derived.get(ch, (ch,)) if t in C.TOPICS]
+    return frozenset(channels), tuple(dict.fromkeys(topics))
 
 
 def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, env: dict, index: int,
-              reliability: str = "reliable") -> dict:
+              reliability: str = "reliable", client_kind: str = "all") -> dict:
     """One episode; steps/s as the simulator measured it, and what the client received.
 
     With the viz (or the bare reader), the simulator and the expert wait for its readers too (scan; cmd_vel and
@@ -116,13 +133,14 @@ def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, 
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, not {kind!r}")
     with_viz = kind == "with"
+    only, topics = watched(client_kind)
     procs: list[NodeProcess] = []
     client = None
     viz_cpu = 0.0
     try:
         if kind == "bare":
             bare = NodeProcess([sys.executable, "-m", "lfo_learner.benchmarks.bare_reader", "--reliability",
-                                reliability], name="bare_reader", env=env,
+                                reliability, "--topics", ",".join(topics)], name="bare_reader", env=env,
                                log_path=workdir / f"bare-{index}.log").start()
             procs.append(bare)
             if not bare.wait_for_output("bare reader:", 30):
@@ -133,16 +151,20 @@ def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, 
                                "-p", f"reliability:={reliability}"],
                               name="viz", env=env, log_path=workdir / f"viz-{index}.log").start()
             procs.append(viz)
-            client = _Client(port)
+            client = _Client(port, only=only)
             if not client.advertised.wait(30):
                 raise RuntimeError(f"lfo viz advertised no channels:\n{viz.output()[-2000:]}")
         extra = kind != "without"
-        readers = {"min_subscribers": 2, "min_state_subscribers": 1} if extra else {}
+        from lfo_msgs_py import contract as C
+
+        readers = {"min_subscribers": 2 if C.TOPIC_CMD_VEL in topics else 1,
+                   "min_state_subscribers": 1 if C.TOPIC_EXPERT_STATE in topics else 0} if extra else {}
         procs.append(NodeProcess(node_command("lfo_sim", "expert", {"expert": expert, **readers}), name="expert",
                                  env=env,
                                  log_path=workdir / f"expert-{index}.log").start())
         sim = NodeProcess(node_command("lfo_sim", "simulator", {
-            "map": map_name, "steps": steps, "expert": expert, "min_subscribers": 2 if extra else 1,
+            "map": map_name, "steps": steps, "expert": expert,
+            "min_subscribers": 2 if extra and C.TOPIC_SCAN in topics else 1,
         }), name="simulator", env=env, log_path=workdir / f"sim-{index}.log").start()
         procs.append(sim)
         code = sim.wait(600)
@@ -160,7 +182,7 @@ def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, 
 
 
 def run(steps: int = 2000, rounds: int = 6, expert: str = "rnd", map_name: str = "8x8",
-        domain: int | None = None, reliability: str = "reliable") -> dict[str, Any]:
+        domain: int | None = None, reliability: str = "reliable", client: str = "all") -> dict[str, Any]:
     """``rounds`` triples of rounds (order reversed every other triple); medians and per-triple ratios."""
     domain = domain if domain is not None else random.SystemRandom().randint(100, 232)
     rows: list[dict] = []
@@ -170,8 +192,8 @@ def run(steps: int = 2000, rounds: int = 6, expert: str = "rnd", map_name: str =
         for r in range(rounds):
             order = KINDS if r % 2 == 0 else KINDS[::-1]
             for k, kind in enumerate(order):
-                rows.append(run_round(kind, expert, map_name, steps, workdir, env, len(KINDS) * r + k, reliability)
-                            | {"pair": r})
+                rows.append(run_round(kind, expert, map_name, steps, workdir, env, len(KINDS) * r + k, reliability,
+                                      client) | {"pair": r})
     ratios: dict[str, list[float]] = {"with_without": [], "bare_without": [], "with_bare": []}
     for r in range(rounds):
         sps = {row["kind"]: row["steps_per_s"] for row in rows if row["pair"] == r}
@@ -180,7 +202,8 @@ def run(steps: int = 2000, rounds: int = 6, expert: str = "rnd", map_name: str =
         ratios["with_bare"].append(sps["with"] / sps["bare"])
     med = {kind: statistics.median(row["steps_per_s"] for row in rows if row["kind"] == kind) for kind in KINDS}
     out: dict[str, Any] = {
-        "steps": steps, "expert": expert, "map": map_name, "reliability": reliability, "rounds": rows,
+        "steps": steps, "expert": expert, "map": map_name, "reliability": reliability, "client": client,
+        "topics": list(watched(client)[1]), "rounds": rows,
         "without_viz_steps_per_s": med["without"], "bare_reader_steps_per_s": med["bare"],
         "with_viz_steps_per_s": med["with"],
     }
@@ -202,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--map", default="8x8")
     ap.add_argument("--reliability", default="reliable", choices=("reliable", "best_effort"),
                     help="the viz's stream subscriptions (its reliability parameter; default reliable)")
+    ap.add_argument("--client", default="all", choices=CLIENTS,
+                    help="what the Foxglove client (and the bare reader) watches: every channel (default), or the "
+                         "shipped layout's channels and the topics they are built from")
     ap.add_argument("--domain", type=int, default=None,
                     help="ROS domain of the benchmark's processes (default: a random one in 100-232)")
     ap.add_argument("--json", action="store_true")
@@ -214,7 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         print("lfo bench viz needs the websockets package: .venv/bin/pip install websockets==17.4", file=sys.stderr)
         return 2
-    out = run(args.steps, args.rounds, args.expert, args.map, domain=args.domain, reliability=args.reliability)
+    out = run(args.steps, args.rounds, args.expert, args.map, domain=args.domain, reliability=args.reliability,
+              client=args.client)
     if args.json:
         print(json.dumps(out))
     else:

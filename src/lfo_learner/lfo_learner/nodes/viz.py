@@ -42,7 +42,7 @@ from rclpy.serialization import deserialize_message
 
 from lfo_learner.bag.errors import UnknownTypeError
 from lfo_learner.bag.msgdefs import message_definition
-from lfo_learner.viz_layout import VIZ_ACCURACY, VIZ_ACTION_PROBS, VIZ_ACTIONS, VIZ_BELIEF, VIZ_TF
+from lfo_learner.viz_layout import VIZ_ACCURACY, VIZ_ACTION_PROBS, VIZ_ACTIONS, VIZ_BELIEF, VIZ_TF, derived_sources
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.message_types import MessageTypeError, load_message_type
@@ -243,11 +243,9 @@ class VizNode(Node):
             C.TOPIC_CMD_VEL: self._action_sink("actual"),
             C.TOPIC_PREDICTED_CMD_VEL: self._action_sink("predicted"),
         }
-        self.derived_channel = {C.TOPIC_POSE: self.tf_channel, C.TOPIC_PREDICTED_BELIEF: self.json_channels[VIZ_BELIEF],
-                                C.TOPIC_PREDICTED_ACTION_PROBS: self.json_channels[VIZ_ACTION_PROBS],
-                                C.TOPIC_LEARNER_STATUS: self.json_channels[VIZ_ACCURACY],
-                                C.TOPIC_CMD_VEL: self.json_channels[VIZ_ACTIONS],
-                                C.TOPIC_PREDICTED_CMD_VEL: self.json_channels[VIZ_ACTIONS]}
+        channels = {**self.json_channels, VIZ_TF: self.tf_channel}
+        self.derived_channel = {source: channels[name] for name, sources in derived_sources().items()
+                                for source in sources}
         for name in self.wanted:  # contract topics at once (the run may start right away), the rest on discovery
             if name in C.TOPICS:
                 self._forward(name, C.TOPICS[name].type)

@@ -28,6 +28,41 @@ VIZ_ACTIONS = "/lfo/viz/actions"
 VIZ_TF = "/lfo/viz/tf"
 
 
+def derived_sources() -> dict[str, tuple[str, ...]]:
+    """Each derived channel and the topics it is built from: what the viz subscribes to while it is watched."""
+    from lfo_msgs_py import contract as C
+
+    return {VIZ_TF: (C.TOPIC_POSE,), VIZ_BELIEF: (C.TOPIC_PREDICTED_BELIEF,),
+            VIZ_ACTION_PROBS: (C.TOPIC_PREDICTED_ACTION_PROBS,), VIZ_ACCURACY: (C.TOPIC_LEARNER_STATUS,),
+            VIZ_ACTIONS: (C.TOPIC_CMD_VEL, C.TOPIC_PREDICTED_CMD_VEL)}
+
+
+def layout_channels() -> tuple[str, ...]:
+    """The channels a Foxglove client showing this layout subscribes to (needs foxglove-sdk).
+
+    The panels' topics, read from :func:`build_layout` (3-D panel topics, plot series), and the transform
+    channels, which the 3-D panel follows whichever topics it shows.
+    """
+    from lfo_msgs_py import contract as C
+
+    found: list[str] = []
+
+    def walk(node: object) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                if key == "topics" and isinstance(value, dict):
+                    found.extend(k for k in value if k.startswith("/"))
+                elif key == "value" and isinstance(value, str) and value.startswith("/"):
+                    found.append(value.split(".", 1)[0])
+                walk(value)
+        elif isinstance(node, list):
+            for item in node:
+                walk(item)
+
+    walk(build_layout())
+    return tuple(dict.fromkeys([*found, C.TOPIC_TF, C.TOPIC_TF_STATIC, VIZ_TF]))
+
+
 def build_layout() -> dict:
     """The layout as a JSON-ready dict (needs foxglove-sdk)."""
     import foxglove.layouts as fl

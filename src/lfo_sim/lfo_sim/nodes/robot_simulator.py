@@ -134,10 +134,9 @@ class RobotSimulation:
         rates, dt = plan.rates, plan.rates.dt
         lidar = world.lidar.config
         self.pub_episode.publish(codecs.encode_episode(plan.description))
-        # tick 0 only once every reader has the description (so has matched our earlier-announced clock and scan
-        # writers: see SimulatorNode._wait_episode_acked; a lost first tick waits 3 s for the DDS heartbeat)
-        for topic_name in wait_acked([self.pub_episode], 2.0):
-            log.debug(f"{topic_name}: not acknowledged by every reader within 2.0 s")
+        if plan.index == 0:  # a moment for every reader to match our writers (SimulatorNode._wait_episode_acked)
+            for topic_name in wait_acked([self.pub_episode], 0.5):
+                log.debug(f"{topic_name}: not acknowledged by every reader within 0.5 s")
         self.pub_tf_static.publish(codecs.encode_scan_mount_tf(plan.stamp_ns(0), *LIDAR_MOUNT))
         log.info(f"episode {plan.index}: {plan.description.id} ({plan.ticks} ticks, {plan.commands} commands)")
         command = (0.0, 0.0)
