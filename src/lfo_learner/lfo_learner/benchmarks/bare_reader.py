@@ -11,7 +11,6 @@ rclpy executor runs, no message is taken or decoded: whatever the viz costs beyo
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import signal
 import sys
 import threading
@@ -28,6 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
 
+    from lfo_learner.nodes.viz import stream_qos
     from lfo_msgs_py import contract as C
     from lfo_msgs_py.message_types import load_message_type
     from lfo_msgs_py.qos import qos_profile
@@ -45,11 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     subs = []
     for name in wanted:  # the topics lfo viz subscribes to (by default all of them), with its QoS
         topic = C.TOPICS[name]
-        spec = topic.qos
-        if spec.durability != "transient_local":
-            spec = spec.with_depth(args.depth)
-            if args.reliability == "best_effort":
-                spec = dataclasses.replace(spec, reliability="best_effort")
+        spec = stream_qos(topic.qos, args.depth, args.reliability)
         subs.append(node.create_subscription(load_message_type(topic.type), C.node_topic(name), lambda _m: None,
                                              qos_profile(spec), raw=True))
     print(f"bare reader: {len(subs)} topics", flush=True)

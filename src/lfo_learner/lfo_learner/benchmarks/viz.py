@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
+from lfo_msgs_py import contract as C
 
 
 class _Client:
@@ -113,8 +114,6 @@ CLIENTS = ("all", "layout")
 
 def watched(client: str) -> tuple[frozenset[str] | None, tuple[str, ...]]:
     """(the channels the client subscribes to, None for all; the DDS topics the viz then reads)."""
-    from lfo_msgs_py import contract as C
-
     if client == "all":
         return None, tuple(C.TOPICS)
     from lfo_learner.viz_layout import derived_sources, layout_channels
@@ -125,7 +124,8 @@ def watched(client: str) -> tuple[frozenset[str] | None, tuple[str, ...]]:
 
 
 def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, env: dict, index: int,
-              reliability: str = "reliable", client_kind: str = "all") -> dict:
+              reliability: str = "reliable", client_kind: str = "all",
+              watch: tuple[frozenset[str] | None, tuple[str, ...]] | None = None) -> dict:
     """One episode; steps/s as the simulator measured it, and what the client received.
 
     With the viz (or the bare reader), the simulator and the expert wait for its readers too (scan; cmd_vel and
@@ -133,7 +133,7 @@ def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, 
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, not {kind!r}")
     with_viz = kind == "with"
-    only, topics = watched(client_kind)
+    only, topics = watch if watch is not None else watched(client_kind)
     procs: list[NodeProcess] = []
     client = None
     viz_cpu = 0.0
@@ -155,8 +155,6 @@ def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, 
             if not client.advertised.wait(30):
                 raise RuntimeError(f"lfo viz advertised no channels:\n{viz.output()[-2000:]}")
         extra = kind != "without"
-        from lfo_msgs_py import contract as C
-
         readers = {"min_subscribers": 2 if C.TOPIC_CMD_VEL in topics else 1,
                    "min_state_subscribers": 1 if C.TOPIC_EXPERT_STATE in topics else 0} if extra else {}
         procs.append(NodeProcess(node_command("lfo_sim", "expert", {"expert": expert, **readers}), name="expert",
@@ -186,6 +184,7 @@ def run(steps: int = 2000, rounds: int = 6, expert: str = "rnd", map_name: str =
     """``rounds`` triples of rounds (order reversed every other triple); medians and per-triple ratios."""
     domain = domain if domain is not None else random.SystemRandom().randint(100, 232)
     rows: list[dict] = []
+    watch = watched(client)
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp)
         env = ros_env(domain_id=domain, log_dir=workdir / "roslog")
@@ -193,7 +192,7 @@ def run(steps: int = 2000, rounds: int = 6, expert: str = "rnd", map_name: str =
             order = KINDS if r % 2 == 0 else KINDS[::-1]
             for k, kind in enumerate(order):
                 rows.append(run_round(kind, expert, map_name, steps, workdir, env, len(KINDS) * r + k, reliability,
-                                      client) | {"pair": r})
+                                      client, watch) | {"pair": r})
     ratios: dict[str, list[float]] = {"with_without": [], "bare_without": [], "with_bare": []}
     for r in range(rounds):
         sps = {row["kind"]: row["steps_per_s"] for row in rows if row["pair"] == r}
@@ -203,7 +202,7 @@ def run(steps: int = 2000, rounds: int = 6, expert: str = "rnd", map_name: str =
     med = {kind: statistics.median(row["steps_per_s"] for row in rows if row["kind"] == kind) for kind in KINDS}
     out: dict[str, Any] = {
         "steps": steps, "expert": expert, "map": map_name, "reliability": reliability, "client": client,
-        "topics": list(watched(client)[1]), "rounds": rows,
+        "topics": list(watch[1]), "rounds": rows,
         "without_viz_steps_per_s": med["without"], "bare_reader_steps_per_s": med["bare"],
         "with_viz_steps_per_s": med["with"],
     }

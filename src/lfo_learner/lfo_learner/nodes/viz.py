@@ -102,6 +102,15 @@ _PAIR_WINDOW = 256
 _LATEST_ONLY = frozenset({C.TOPIC_POSE})
 
 
+def stream_qos(spec: QosSpec, depth: int, reliability: str) -> QosSpec:
+    """The viz's subscription QoS for a topic offered as ``spec``: latched ones as they are; streams ``depth``
+    deep (what may queue between two drains) and ``reliability`` (best_effort matches reliable writers too)."""
+    if spec.durability == "transient_local":
+        return spec
+    spec = spec.with_depth(depth)
+    return dataclasses.replace(spec, reliability="best_effort") if reliability == "best_effort" else spec
+
+
 def _stamp(ns: int) -> dict[str, int]:
     return {"sec": int(ns) // 1_000_000_000, "nsec": int(ns) % 1_000_000_000}
 
@@ -283,15 +292,11 @@ class VizNode(Node):
     def _profile(self, name: str) -> Any:
         if name in C.TOPICS:
             spec = C.TOPICS[name].qos
-            if spec.durability != "transient_local":
-                spec = spec.with_depth(self.p["queue_depth"])
         else:
             offered = [QosSpec.from_rclpy(i.qos_profile)
                        for i in self.get_publishers_info_by_topic(self._resolved(name))]
             spec = compatible_subscription(offered, self.p["queue_depth"])
-        if spec.durability != "transient_local" and self.p["reliability"] == "best_effort":
-            spec = dataclasses.replace(spec, reliability="best_effort")  # matches reliable writers too
-        return qos_profile(spec)
+        return qos_profile(stream_qos(spec, self.p["queue_depth"], self.p["reliability"]))
 
     def _forward(self, name: str, type_name: str) -> None:
         """Advertise ``name`` as a channel of ``type_name`` (replacing an older type); subscribe if wanted."""

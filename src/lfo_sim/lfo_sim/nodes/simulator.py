@@ -48,6 +48,7 @@ from lfo_msgs_py.node_support import (
     declare_all,
     describe_endpoints,
     has_flag,
+    let_readers_match,
     make_executor,
     run_node,
     uses_sim_time,
@@ -215,21 +216,6 @@ class SimulatorNode(Node):
         self.guard.check()
         return self._action
 
-    def _wait_episode_acked(self, timeout_s: float = 0.5) -> None:
-        """Before the session's first scan, give every reader of the episode description a moment to have it.
-
-        Why: matching is not symmetric in time. Our scan writer may count a reader whose own side has not yet
-        matched our writer; that reader drops the first scan, and in lock-step nothing else is sent until the
-        writer's periodic heartbeat (3 s in Fast DDS) repairs it: measured, a 3 s stall at step 0 in about a
-        third of the runs with one more participant on the graph (``lfo bench viz``). A participant announces
-        its writers in order, the scan writer before the episode's, so a reader that acknowledged the episode
-        has matched the scan writer too. Bounded and once per session: acknowledgements come with the writer's
-        heartbeats, so the wait is often the whole ``timeout_s`` (at every episode, 2 s each made a 20-episode
-        session 10x slower).
-        """
-        for topic_name in wait_acked([self.pub_episode], timeout_s):
-            self.get_logger().debug(f"{topic_name}: not acknowledged by every reader within {timeout_s} s")
-
     def _refuse_foreign(self) -> None:
         if self._foreign is not None:
             # Most often another simulator is publishing on our topics: say so if the graph shows it (give
@@ -274,8 +260,8 @@ class SimulatorNode(Node):
         )
         self.pub_dirt.publish(codecs.encode_dirt_markers(sorted(world.dirt), stamp0))
         self.pub_episode.publish(codecs.encode_episode(plan.description))
-        if plan.index == 0:
-            self._wait_episode_acked()
+        if plan.index == 0:  # every reader has matched our scan writer before the first scan
+            let_readers_match(self.pub_episode, self.get_logger())
         self.get_logger().info(f"episode {plan.index}: {plan.description.id} ({plan.steps} steps)")
         consecutive = 0
         path = [world.position]
