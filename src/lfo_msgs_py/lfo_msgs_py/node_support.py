@@ -246,22 +246,6 @@ def wait_acked(publishers: Sequence[Any], timeout_s: float = 5.0) -> list[str]:
     return [p.topic_name for p in publishers if not p.wait_for_all_acked(Duration(seconds=timeout_s))]
 
 
-def let_readers_match(publisher: Any, logger: Any, timeout_s: float = 0.5) -> None:
-    """Before a session's first lock-step message, give every reader of ``publisher`` a moment to have its data.
-
-    Why: matching is not symmetric in time. A writer may count a reader whose own side has not yet matched the
-    writer; that reader drops the first message, and in lock-step nothing else is sent until the writer's
-    periodic heartbeat (3 s in Fast DDS) repairs it: measured, a 3 s stall at step 0 in about a third of the
-    runs with one more participant on the graph (``lfo bench viz``). A participant announces its writers in
-    order, so a reader that acknowledged a later-created writer's message (the simulators pass their episode
-    writer, created after the clock and scan writers) has matched the earlier writers too. Bounded, and to be
-    called once per session: acknowledgements come with the writer's heartbeats, so the wait is often the
-    whole ``timeout_s`` (at every episode, 2 s each made a 20-episode session 10x slower).
-    """
-    for topic_name in wait_acked([publisher], timeout_s):
-        logger.debug(f"{topic_name}: not acknowledged by every reader within {timeout_s} s")
-
-
 def _first_line(exc: BaseException) -> str:
     """rcl's messages end in ", at /path/file.c:123" and may span lines: the part a user can act on."""
     text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__

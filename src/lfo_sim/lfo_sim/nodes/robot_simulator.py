@@ -29,7 +29,7 @@ from typing import Any
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.message_types import load_message_type
-from lfo_msgs_py.node_support import EXIT_ERROR, EXIT_OK, ParameterError, StopFlag, let_readers_match, wait_acked
+from lfo_msgs_py.node_support import EXIT_ERROR, EXIT_OK, ParameterError, StopFlag, wait_acked
 from lfo_msgs_py.qos import qos_profile
 from lfo_sim.diffdrive.rooms import RoomError
 from lfo_sim.diffdrive.session import RobotEpisodePlan, plan_robot_session
@@ -134,8 +134,6 @@ class RobotSimulation:
         rates, dt = plan.rates, plan.rates.dt
         lidar = world.lidar.config
         self.pub_episode.publish(codecs.encode_episode(plan.description))
-        if plan.index == 0:  # every reader has matched our clock and scan writers before tick 0
-            let_readers_match(self.pub_episode, log)
         self.pub_tf_static.publish(codecs.encode_scan_mount_tf(plan.stamp_ns(0), *LIDAR_MOUNT))
         log.info(f"episode {plan.index}: {plan.description.id} ({plan.ticks} ticks, {plan.commands} commands)")
         command = (0.0, 0.0)

@@ -48,7 +48,6 @@ from lfo_msgs_py.node_support import (
     declare_all,
     describe_endpoints,
     has_flag,
-    let_readers_match,
     make_executor,
     run_node,
     uses_sim_time,
@@ -260,8 +259,6 @@ class SimulatorNode(Node):
         )
         self.pub_dirt.publish(codecs.encode_dirt_markers(sorted(world.dirt), stamp0))
         self.pub_episode.publish(codecs.encode_episode(plan.description))
-        if plan.index == 0:  # every reader has matched our scan writer before the first scan
-            let_readers_match(self.pub_episode, self.get_logger())
         self.get_logger().info(f"episode {plan.index}: {plan.description.id} ({plan.steps} steps)")
         consecutive = 0
         path = [world.position]
@@ -305,7 +302,11 @@ class SimulatorNode(Node):
         # One last clock tick closes the episode's time span for recorders and players.
         self.pub_clock.publish(_clock(plan.stamp_ns(plan.steps)))
         # the rate of the lock-step itself, from the first step's answer on: the first step also waits for the
-        # driver to be ready (its own readers matching), which is start-up, not throughput
+        # driver to be ready (its own readers matching), which is start-up, not throughput. With one more
+        # participant on the graph it sometimes takes ~2.5 s: a reader our scan writer counted had not matched
+        # the writer yet and dropped the first scan, which only the writer's periodic heartbeat (3 s in Fast
+        # DDS) repairs (measured in about a third of the runs; waiting 0.5 s for the episode description's
+        # acknowledgement before the first scan did not change that, and was taken out)
         ended = time.monotonic()
         rate = ((plan.steps - 1) / max(ended - first_answer, 1e-9) if plan.steps > 1
                 else plan.steps / max(ended - started, 1e-9))
