@@ -91,6 +91,13 @@ def test_bench_latency_json_shape():
     out = json.loads(res.stdout)
     assert set(out) >= {"relay_p50_us", "relay_p99_us", "learner_p50_us", "learner_p99_us", "max_rate_hz"}
     assert out["learner_p50_us"] > 0 and out["max_rate_hz"] > 0
+    assert set(out["handshake_lost"]) == {"relay", "learner"}  # both answered a ping before the measured ones
+
+
+def test_bench_lockstep_bad_names_are_bad_input():
+    for opts, word in ((("--maps", "nosuch"), "nosuch"), (("--experts", "rnd,nobody"), "nobody")):
+        res = lfo("bench", "lockstep", "--steps", "10", *opts)
+        assert res.returncode == 2 and word in res.stderr and "Traceback" not in res.stderr
 
 
 @pytest.mark.ros

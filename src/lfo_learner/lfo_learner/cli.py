@@ -42,6 +42,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except Exception as exc:  # a typed learner error no handler caught: its message, never a traceback
+        from lfo_learner.errors import LfoLearnerError
+
+        if not isinstance(exc, LfoLearnerError):
+            raise
+        print(f"lfo {args.command}: {exc}", file=sys.stderr)
+        return 2 if isinstance(exc, ValueError) else 1
 
 
 if __name__ == "__main__":

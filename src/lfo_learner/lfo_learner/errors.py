@@ -76,3 +76,8 @@ class ModelFileKindError(ModelFileError, UnknownModelKindError):
 
 class ModelArraysError(ModelFileError):
     """Arrays missing, unexpected, of a non-numeric dtype or of a shape that does not fit the model."""
+
+
+# --- benchmarks --------------------------------------------------------------------------------------------
+class BenchmarkError(LfoLearnerError, RuntimeError):
+    """A benchmark that could not measure: a process that did not start, a node that never answered."""

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from lfo_learner.errors import BenchmarkError
 from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 
 #: The relay's own topics, so it can stay up while the learner is measured (and the other way round).
@@ -119,7 +120,7 @@ class _Driver:
             else:
                 time.sleep(0.02)
         if pending:
-            raise RuntimeError(f"the benchmarked node(s) {', '.join(pending)} did not appear on the graph")
+            raise BenchmarkError(f"the benchmarked node(s) {', '.join(pending)} did not appear on the graph")
 
     def _scan(self, stamp: int):
         from lfo_msgs_py.codecs import encode_scan
@@ -134,24 +135,50 @@ class _Driver:
 
     def ping(self, name: str, n: int) -> list[float]:
         """``n`` ping-pongs with one target; the latencies in microseconds."""
-        from lfo_msgs_py.codecs import encode_action
-
         target = self.targets[name]
         lat = []
         for i, stamp in enumerate(self._stamps(target, n)):
-            msg = self._scan(stamp)
-            key = (name, stamp)
-            t0 = time.perf_counter()
-            target.pub_scan.publish(msg)
-            with self.cond:
-                ok = self.cond.wait_for(lambda k=key: k in self.received, timeout=5.0)
-                t1 = self.received.pop(key, None)
-            if not ok or t1 is None:
-                raise RuntimeError(f"no prediction from the {name} for ping {i}")
-            lat.append((t1 - t0) * 1e6)
-            if target.answer:
-                self.pub_cmd.publish(encode_action(int(self.rng.integers(5)), stamp))
+            t = self._round_trip(target, stamp, timeout=5.0)
+            if t is None:
+                raise BenchmarkError(f"no prediction from the {name} for ping {i} within 5 s")
+            lat.append(t)
         return lat
+
+    def handshake(self, name: str, timeout: float = 30.0) -> int:
+        """Ping until the target answers: the number of pings lost on the way.
+
+        Matched counts are not symmetric in time: this driver's scan writer may count the target's reader before
+        that reader matched the writer (it drops the scan; only the writer's periodic heartbeat, every 3 s, repairs
+        it), and the target's prediction writer may not yet count this driver's reader (a volatile topic: the
+        prediction goes to nobody, for good). A ping answered end to end is the one proof that both ways work.
+        """
+        target = self.targets[name]
+        lost = 0
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            (stamp,) = self._stamps(target, 1)
+            if self._round_trip(target, stamp, timeout=0.5) is not None:
+                return lost
+            lost += 1
+        raise BenchmarkError(f"the {name} answered none of {lost} pings in {timeout:.0f} s")
+
+    def _round_trip(self, target: _Target, stamp: int, timeout: float) -> float | None:
+        """One ping: the microseconds until its prediction came back (None: none within ``timeout``).
+
+        The step is closed with its action either way (the learner waits for it before its next prediction).
+        """
+        from lfo_msgs_py.codecs import encode_action
+
+        key = (target.name, stamp)
+        msg = self._scan(stamp)
+        t0 = time.perf_counter()
+        target.pub_scan.publish(msg)
+        with self.cond:
+            self.cond.wait_for(lambda: key in self.received, timeout=timeout)
+            t1 = self.received.pop(key, None)
+        if target.answer:
+            self.pub_cmd.publish(encode_action(int(self.rng.integers(5)), stamp))
+        return None if t1 is None else (t1 - t0) * 1e6
 
     def flood(self, name: str, rate: float, seconds: float) -> bool:
         """Open loop at ``rate`` scans/s (each followed by its action): True if every scan got a prediction."""
@@ -210,6 +237,7 @@ def run(pings: int = 5000, rounds: int = 10, rates: tuple[float, ...] = DEFAULT_
     per_round_pings = [pings // rounds + (1 if r < pings % rounds else 0) for r in range(rounds)]
     lat: dict[str, list[float]] = {"relay": [], "learner": []}
     per_round: list[dict[str, float]] = []
+    handshake_lost: dict[str, int] = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
         model = tmpd / "bench-model.npz"
@@ -222,7 +250,8 @@ def run(pings: int = 5000, rounds: int = 10, rates: tuple[float, ...] = DEFAULT_
                       "-r", f"{C.TOPIC_SCAN}:={RELAY_SCAN}", "-r", f"{C.TOPIC_PREDICTED_CMD_VEL}:={RELAY_PRED}"]
         procs = [
             NodeProcess(relay_argv, name="relay", env=env, log_path=tmpd / "relay.log"),
-            NodeProcess(node_command("lfo_learner", "learner", {"model_path": str(model)}), name="learner",
+            NodeProcess(node_command("lfo_learner", "learner", {"model_path": str(model), "min_subscribers": 1}),
+                        name="learner",
                         env=env, log_path=tmpd / "learner.log"),
         ]
         driver = _Driver()
@@ -231,6 +260,7 @@ def run(pings: int = 5000, rounds: int = 10, rates: tuple[float, ...] = DEFAULT_
                 p.start()
             driver.wait_ready(("relay", "learner"))
             for name in ("relay", "learner"):
+                handshake_lost[name] = driver.handshake(name)
                 driver.ping(name, warmup)
             for n, order in zip(per_round_pings, round_order(rounds)):
                 row: dict[str, float] = {}
@@ -258,4 +288,5 @@ def run(pings: int = 5000, rounds: int = 10, rates: tuple[float, ...] = DEFAULT_
     results.update(summarize(per_round))
     results["rounds"] = per_round
     results["pings_per_target"] = pings
+    results["handshake_lost"] = handshake_lost
     return results

@@ -15,6 +15,7 @@ import re
 import tempfile
 from pathlib import Path
 
+from lfo_learner.errors import BenchmarkError
 from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 
 
@@ -31,7 +32,7 @@ def run(expert: str, map_name: str, steps: int, workdir: Path, domain: int) -> d
         ex.stop()
     m = re.search(r"episode 0 done: (\{.*?\}) counts (\{.*?\})", sim.output())
     if code != 0 or not m:
-        raise RuntimeError(f"simulator failed ({code}):\n{sim.output()[-2000:]}")
+        raise BenchmarkError(f"simulator failed ({code}):\n{sim.output()[-2000:]}")
     summary, counts = json.loads(m.group(1)), json.loads(m.group(2))
     return {"expert": expert, "map": map_name, "steps": steps, "steps_per_s": summary["steps_per_s"],
             "timeouts": counts["timeouts"]}
@@ -45,11 +46,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--maps", default="8x8,32x32")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    from lfo_sim.experts.registry import expert_class
+    from lfo_sim.maps import load_map
+
+    experts, maps = args.experts.split(","), args.maps.split(",")
+    try:  # bad names are bad input (exit 2), not a simulator that failed
+        for e in experts:
+            expert_class(e)
+        for m in maps:
+            load_map(m)
+    except ValueError as exc:
+        ap.exit(2, f"lfo bench lockstep: {exc}\n")
     domain = random.SystemRandom().randint(100, 232)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for e in args.experts.split(","):
-            for m in args.maps.split(","):
+        for e in experts:
+            for m in maps:
                 rows.append(run(e, m, args.steps, Path(tmp), domain))
     out = {"cases": rows, "min_steps_per_s": min(r["steps_per_s"] for r in rows)}
     if args.json:

@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from lfo_learner.errors import BenchmarkError
 from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
 from lfo_msgs_py import contract as C
 
@@ -54,7 +55,7 @@ class _Client:
                 break
             except OSError:
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"lfo viz did not start serving on port {port}") from None
+                    raise BenchmarkError(f"lfo viz did not start serving on port {port}") from None
                 time.sleep(0.1)
         self.messages = 0
         self.subscribed: set[int] = set()
@@ -144,7 +145,7 @@ def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, 
                                log_path=workdir / f"bare-{index}.log").start()
             procs.append(bare)
             if not bare.wait_for_output("bare reader:", 30):
-                raise RuntimeError(f"the bare reader did not start:\n{bare.output()[-2000:]}")
+                raise BenchmarkError(f"the bare reader did not start:\n{bare.output()[-2000:]}")
         if with_viz:
             port = _free_port()
             viz = NodeProcess([sys.executable, "-m", "lfo_learner.nodes.viz", "--ros-args", "-p", f"port:={port}",
@@ -153,7 +154,7 @@ def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, 
             procs.append(viz)
             client = _Client(port, only=only)
             if not client.advertised.wait(30):
-                raise RuntimeError(f"lfo viz advertised no channels:\n{viz.output()[-2000:]}")
+                raise BenchmarkError(f"lfo viz advertised no channels:\n{viz.output()[-2000:]}")
         extra = kind != "without"
         readers = {"min_subscribers": 2 if C.TOPIC_CMD_VEL in topics else 1,
                    "min_state_subscribers": 1 if C.TOPIC_EXPERT_STATE in topics else 0} if extra else {}
@@ -174,7 +175,7 @@ def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, 
             client.close()
     m = re.search(r"episode 0 done: (\{.*?\})", sim.output())
     if code != 0 or not m:
-        raise RuntimeError(f"simulator failed ({code}):\n{sim.output()[-2000:]}")
+        raise BenchmarkError(f"simulator failed ({code}):\n{sim.output()[-2000:]}")
     return {"kind": kind, "viz": with_viz, "steps_per_s": json.loads(m.group(1))["steps_per_s"],
             "client_messages": client.messages if client is not None else 0, "viz_cpu_s": viz_cpu}
 
