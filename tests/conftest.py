@@ -19,12 +19,15 @@ from pathlib import Path
 
 import pytest
 
+from lfo_msgs_py.dds import apply_profiles
+
 _LOG_DIR = tempfile.mkdtemp(prefix="lfo-test-roslog-")
 os.environ["ROS_DOMAIN_ID"] = os.environ.get("LFO_TEST_DOMAIN_ID") or str(random.SystemRandom().randint(1, 232))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ["ROS_LOG_DIR"] = _LOG_DIR
 os.environ["AMENT_PREFIX_PATH"] = sys.prefix
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+apply_profiles()  # the tests' own participants use lfo's Fast DDS timings too (lfo_msgs_py.dds)
 os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(tempfile.gettempdir()) / "lfo-numba-cache"))
 
 

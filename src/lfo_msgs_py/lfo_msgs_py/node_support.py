@@ -67,6 +67,9 @@ def init_rclpy(args: Sequence[str] | None) -> StopFlag:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    from lfo_msgs_py.dds import apply_profiles
+
+    apply_profiles()  # before the first DDS participant (lfo_msgs_py.dds)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     return StopFlag().install()
 
@@ -317,6 +320,9 @@ class BackgroundNode:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
 
+        from lfo_msgs_py.dds import apply_profiles
+
+        apply_profiles()  # before the first DDS participant (lfo_msgs_py.dds)
         self.context = Context()
         rclpy.init(context=self.context)
         self.node = make_node(self.context)

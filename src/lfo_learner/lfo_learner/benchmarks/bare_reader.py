@@ -15,6 +15,8 @@ import signal
 import sys
 import threading
 
+from lfo_msgs_py.dds import apply_profiles
+
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bare_reader", description=__doc__,
@@ -40,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    apply_profiles()  # the same DDS timings as every lfo node
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = Node("bare_reader")
     subs = []

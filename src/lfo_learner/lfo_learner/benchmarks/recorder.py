@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from lfo_learner.tools.processes import NodeProcess, node_command, ros_env
+from lfo_msgs_py.dds import apply_profiles
 
 TOPICS = [f"/bench/scan{i}" for i in range(4)]
 
@@ -74,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmpd:
         env["ROS_LOG_DIR"] = str(Path(tmpd) / "roslog")
         os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR")})
+        apply_profiles()  # the same DDS timings as every lfo node
         rclpy.init()
         node = Node("recorder_bench")
         pubs = [node.create_publisher(LaserScan, t, qos_profile(QOS_STREAM)) for t in TOPICS]

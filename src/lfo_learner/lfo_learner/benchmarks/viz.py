@@ -176,7 +176,9 @@ def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, 
     m = re.search(r"episode 0 done: (\{.*?\})", sim.output())
     if code != 0 or not m:
         raise BenchmarkError(f"simulator failed ({code}):\n{sim.output()[-2000:]}")
-    return {"kind": kind, "viz": with_viz, "steps_per_s": json.loads(m.group(1))["steps_per_s"],
+    summary = json.loads(m.group(1))
+    return {"kind": kind, "viz": with_viz, "steps_per_s": summary["steps_per_s"],
+            "first_step_s": summary.get("first_step_s"),
             "client_messages": client.messages if client is not None else 0, "viz_cpu_s": viz_cpu}
 
 

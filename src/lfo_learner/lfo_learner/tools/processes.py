@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from lfo_msgs_py.dds import apply_profiles
+
 SHM_DIR = Path("/dev/shm")
 _PORT_MUTEX = re.compile(r"sem\.fastrtps_port\d+_mutex")
 
@@ -62,6 +64,7 @@ def ros_env(domain_id: int | None = None, log_dir: str | os.PathLike | None = No
         env["ROS_LOG_DIR"] = str(log_dir)
     if extra:
         env.update(extra)
+    apply_profiles(env)  # lfo's Fast DDS timings for every child, lfo node or not (lfo_msgs_py.dds)
     return env
 
 

@@ -303,10 +303,9 @@ class SimulatorNode(Node):
         self.pub_clock.publish(_clock(plan.stamp_ns(plan.steps)))
         # the rate of the lock-step itself, from the first step's answer on: the first step also waits for the
         # driver to be ready (its own readers matching), which is start-up, not throughput. With one more
-        # participant on the graph it sometimes takes ~2.5 s: a reader our scan writer counted had not matched
-        # the writer yet and dropped the first scan, which only the writer's periodic heartbeat (3 s in Fast
-        # DDS) repairs (measured in about a third of the runs; waiting 0.5 s for the episode description's
-        # acknowledgement before the first scan did not change that, and was taken out)
+        # participant on the graph it can take up to a participant announcement period: a reader our scan writer
+        # counted had not matched the writer yet (its participant had not learnt of ours) and dropped the first
+        # scan (~3 s with Fast DDS's stock timings, ~0.5 s with lfo's: lfo_msgs_py.dds)
         ended = time.monotonic()
         rate = ((plan.steps - 1) / max(ended - first_answer, 1e-9) if plan.steps > 1
                 else plan.steps / max(ended - started, 1e-9))
