@@ -507,3 +507,42 @@ def test_a_toggle_needs_the_action_link_iohmm_cannot_learn_it() -> None:
     io = evaluate(IOHMM(n_states=2, n_restarts=3).fit(train), test).accuracy
     assert lfo >= truth - 2.0, (lfo, truth)
     assert io <= truth - 8.0, (io, truth)
+
+
+def test_history_keys_collapse_repeats_only_for_positive_depths() -> None:
+    from types import SimpleNamespace
+
+    from lfo_learner.models.dbn import _history_keys
+
+    y = np.array([0, 0, 0, 1, 1, 2])  # "RRRDD" then one more action; keys describe the actions *before* each step
+    data = SimpleNamespace(y=y, offsets=np.array([0, len(y)]), n_steps=len(y))
+    base = 3 + 1
+
+    def key(*actions: int) -> int:
+        k = 0
+        for a in actions:
+            k = k * base + a + 1
+        return k
+
+    assert _history_keys(data, 2, 3).tolist() == [0, key(0), key(0), key(0), key(0, 1), key(0, 1)]
+    assert _history_keys(data, -3, 3).tolist() == [0, key(0), key(0, 0), key(0, 0, 0), key(0, 0, 1), key(0, 1, 1)]
+    assert _history_keys(data, 0, 3).tolist() == [0] * 6
+
+
+def test_a_clock_with_repeated_actions_is_learned_from_plain_history_labels() -> None:
+    """SEQ-like: a fixed action sequence with repeats, perception noise that says nothing about it. Collapsed
+    labels merge "after one 1" with "after two 1s"; labels that keep repeats give each position its own."""
+    rng = np.random.default_rng(3)
+    seq = [0, 1, 1, 2, 0, 0, 3, 1]
+    traces = []
+    for _ in range(4):
+        y = np.array([seq[t % len(seq)] for t in range(400)])
+        x = rng.integers(0, 2, size=(400, 2))
+        traces.append(Trace(x, y, (2, 2), 4))
+    acc = {}
+    for d in (1, -3):
+        model = DBNModel(n_states=len(seq), n_iter=30, n_restarts=1, history_depths=(d,), random_state=0)
+        acc[d] = evaluate(model.fit(traces[:3]), traces[3:]).accuracy
+    assert acc[-3] >= 99.0 and acc[-3] > acc[1], acc  # measured: 100 against 93.75
+    with pytest.raises(ModelConfigError):
+        DBNModel(history_depths=(1.5,)).fit(traces[:1])

@@ -15,7 +15,9 @@ from lfo_msgs_py import contract as C
 pytestmark = pytest.mark.ros
 
 BAGS = Path(__file__).resolve().parent.parent / "bags"
-FAST = {"n_states": 8, "n_iter": 10, "n_restarts": 1}
+# one quick restart, from the last distinct action (the recommended setting's first restart keeps repeats, for
+# SEQ's clock; alone, on ZZ, it scores ~83 % live here instead of ~96 %)
+FAST = {"n_states": 8, "n_iter": 10, "n_restarts": 1, "history_depths": (1,)}
 
 
 @pytest.fixture(scope="module")

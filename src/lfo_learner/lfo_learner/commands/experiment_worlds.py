@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from lfo_learner.commands.experiment import _bag_files  # one reading of --bags for every experiment
+from lfo_learner.learning.control_default import DEFAULT_POLICY
 
 ROBOT_COLUMNS = ("BN", "BNk2", "IOHMM", "LfODBN", "GRU", "Oracle")
 
@@ -41,8 +42,10 @@ def register(esub: argparse._SubParsersAction) -> None:
     c.add_argument("--bags", default=None, help="bags to learn from (default bags/ or bags/diffdrive)")
     c.add_argument("--experts", default=None, help="comma-separated (default: every expert with structure: "
                    "str,zz,seq,exp on the grid; all demonstrators on diffdrive)")
-    c.add_argument("--policies", default="sample", help="comma-separated control policies: argmax, sample, sharpen")
-    c.add_argument("--temperature", type=float, default=0.5, help="sharpen's temperature")
+    c.add_argument("--policies", default=DEFAULT_POLICY[0],
+                   help=f"comma-separated control policies: argmax, sample, sharpen (default {DEFAULT_POLICY[0]})")
+    c.add_argument("--temperature", type=float, default=DEFAULT_POLICY[1],
+                   help=f"sharpen's temperature (default {DEFAULT_POLICY[1]})")
     c.add_argument("--steps", type=int, default=1000, help="steps of each closed-loop run")
     c.add_argument("--teach-rounds", type=int, default=0, help="rounds of teacher mode after the passive run")
     c.add_argument("--workers", type=int, default=0, help="parallel processes (default: up to 2)")
@@ -231,6 +234,6 @@ def _closed_loop_plot(rows: list[dict], path: Path) -> None:
     table: dict[str, dict[str, float]] = {}
     for r in rows:
         if r["teach_round"] == 0:
-            table.setdefault(f"{r['expert']} ({r['policy']})", {})[r["map"]] = 100.0 * r["learned_run"]["agreement"]
+            table.setdefault(f"{r['expert']}\n({r['policy']})", {})[r["map"]] = 100.0 * r["learned_run"]["agreement"]
     accuracy_bars(table, path, title="closed loop: agreement with the expert (%), per held-out map",
                   ylabel="expert's probability of the learner's action (%)")

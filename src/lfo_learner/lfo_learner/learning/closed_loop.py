@@ -28,6 +28,7 @@ import numpy as np
 
 from lfo_learner.data.spec import FeatureSpec
 from lfo_learner.data.traces import Trace
+from lfo_learner.learning.control_default import DEFAULT_POLICY
 from lfo_learner.models.base import Model
 
 POLICIES: tuple[str, ...] = ("argmax", "sample", "sharpen")
@@ -265,9 +266,9 @@ def choose_policy(experts: Sequence[str], spec: FeatureSpec, *, world: str = "gr
     return {"rows": rows, "scores": scores, "best": best}
 
 
-__all__ = ["CANDIDATES", "POLICIES", "Controller", "Run", "WorldNotFoundError", "behaviour_of_actions", "choose_policy",
-           "demonstration_traces", "drive", "expert_reference", "learned_metrics", "path_match_steps", "policy_scores",
-           "world_class"]
+__all__ = ["CANDIDATES", "DEFAULT_POLICY", "POLICIES", "Controller", "Run", "WorldNotFoundError",
+           "behaviour_of_actions", "choose_policy", "demonstration_traces", "drive", "expert_reference",
+           "learned_metrics", "path_match_steps", "policy_scores", "world_class"]
 
 
 # --- the experiment -----------------------------------------------------------------------------------------
@@ -356,8 +357,8 @@ def _fold_job(args: tuple) -> list[dict[str, Any]]:
 
 
 def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureSpec, *, world: str = "grid",
-                    steps: int = 1000, policies: Sequence[str] = ("sample",), kind: str = "lfodbn",
-                    config: dict[str, Any] | None = None, seed: int = 0, temperature: float = 0.5,
+                    steps: int = 1000, policies: Sequence[str] = (DEFAULT_POLICY[0],), kind: str = "lfodbn",
+                    config: dict[str, Any] | None = None, seed: int = 0, temperature: float = DEFAULT_POLICY[1],
                     workers: int | None = None, progress: Callable[[str, float], None] | None = None,
                     teach_rounds: int = 0) -> list[dict[str, Any]]:
     """Leave-one-map-out closed loop per expert: every map is held out once (folds in parallel processes)."""

@@ -23,8 +23,11 @@ from lfo_learner.models.registry import make_model
 #: 3 restarts as a mixture, history initialisation). LfODBN's emission is log-linear in the perception's
 #: features with a per-perception residual (lfo issue 10: unseen perceptions get a row from their features);
 #: its transition keeps the tabular back-off CPT, which scored higher on the development maps than
-#: log-linear transitions (cpt="features") at a quarter of their fitting time.
-RECOMMENDED_LFODBN: dict[str, Any] = {"cpt": "emission", "cpt_l2": 1.0, "cpt_context_l2": 0.2}
+#: log-linear transitions (cpt="features") at a quarter of their fitting time. Its first restart starts from
+#: labels of the last 3 actions with repeats kept (history_depths -3), the other two from the last 2 and 3
+#: distinct actions: on three development sets SEQ went from 87-93 % to 100 %, ZZ, EXP and STR unchanged.
+RECOMMENDED_LFODBN: dict[str, Any] = {"cpt": "emission", "cpt_l2": 1.0, "cpt_context_l2": 0.2,
+                                      "history_depths": (-3, 2, 3)}
 DEFAULTS: dict[str, dict[str, Any]] = {
     "lfodbn": dict(RECOMMENDED_LFODBN),
     "iohmm": {},

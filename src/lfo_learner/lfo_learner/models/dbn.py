@@ -38,7 +38,11 @@ from random CPTs it rarely discovers memory that must persist over many steps (t
 vertical direction: credit "diffuses" as in Bengio & Frasconi's IOHMM analysis). ``init="history"``
 therefore labels each step by its last d *distinct* actions (runs collapsed, "RRRDD" -> (R, D)), gives
 the K most frequent labels a state each, softens the labelling (30 % random) and starts EM from the
-M-step of those soft counts; restart r uses d = ``history_depths[r % len]``. ``init="random"`` draws
+M-step of those soft counts; restart r uses d = ``history_depths[r % len]``. A negative d labels by the last
+|d| actions as they are, runs kept ("RRRDD" -> R, D, D for d = -3): what a clock needs, such as SEQ's position
+in its sequence, where "after one D" and "after two D" are different states that collapsed labels merge (on
+the development maps, a d = -3 restart in place of d = 1 took SEQ from 87-93 % to 100 %, the others unchanged;
+docs/feature_cpts.md). ``init="random"`` draws
 random transition rows per back-off group and per context and random emission rows mixed with the
 empirical p(Y | X). The restart with the highest final J is kept (``restart_histories_`` holds every
 curve). ``n_states="auto"`` picks |C| from ``state_candidates`` by held-out log-likelihood within the
@@ -494,6 +498,8 @@ class DBNModel(TraceModelMixin, Model):
         eps, a symmetric Dirichlet pseudo-count on every CPT row (keeps all probabilities > 0).
     init, history_depths:
         ``"history"`` or ``"random"`` starting points (module docstring); uniform starts are never used.
+        ``history_depths``: per restart (cyclically), d > 0 labels steps by their last d distinct actions,
+        d < 0 by their last |d| actions with repeats kept, d = 0 gives every step one label.
     unseen:
         ``"nearest"`` or ``"backoff"``: tables for contexts absent from training (module docstring).
     state_candidates:
@@ -595,7 +601,8 @@ class DBNModel(TraceModelMixin, Model):
         if not list(self.history_depths):
             raise ModelConfigError("history_depths must not be empty")
         for d in self.history_depths:
-            check_positive_int("history_depths[i]", d, minimum=0)
+            if not isinstance(d, int | np.integer) or isinstance(d, bool):
+                raise ModelConfigError(f"history_depths entries must be integers, got {d!r}")
         if self.unseen not in ("nearest", "backoff"):
             raise ModelConfigError(f"unseen must be 'nearest' or 'backoff', got {self.unseen!r}")
         if self.cpt not in CPT_KINDS:
@@ -1272,20 +1279,22 @@ def _feature_weights(params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | N
 
 
 def _history_keys(data: _Data, depth: int, n_actions: int) -> np.ndarray:
-    """Per step, a key of the last ``depth`` distinct actions before it (repeats collapsed: "RRRDD" -> R, D).
+    """Per step, a key of the last ``depth`` distinct actions before it (repeats collapsed: "RRRDD" -> R, D);
+    for a negative ``depth``, of the last ``-depth`` actions with repeats kept ("RRRDD", -3 -> R, D, D).
 
     Digits are action + 1 in base n_actions + 1: the keys' order (hence the init) is that of any valid base."""
     keys = np.zeros(data.n_steps, dtype=np.int64)
     base = int(n_actions) + 1
     y = data.y.tolist()
+    plain, depth = depth < 0, abs(int(depth))
     for k in range(len(data.offsets) - 1):
         hist: list[int] = []
         for t in range(int(data.offsets[k]), int(data.offsets[k + 1])):
             key = 0
-            for a in hist[-depth:]:
+            for a in (hist[-depth:] if depth else ()):
                 key = key * base + a + 1
             keys[t] = key
-            if not hist or hist[-1] != y[t]:
+            if plain or not hist or hist[-1] != y[t]:
                 hist.append(y[t])
     return keys
 

@@ -69,7 +69,9 @@ def accuracy_bars(table: Mapping[str, Mapping[str, float]], path: str | Path, ti
     ax.set_xticklabels(rows)
     ax.set_ylabel(ylabel)
     ax.set_ylim(0, 100)
-    ax.legend(ncol=len(cols), fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.08))
+    # below the tick labels, however many lines they take
+    lines = max((str(r).count("\n") + 1 for r in rows), default=1)
+    ax.legend(ncol=len(cols), fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.06 - 0.06 * lines))
     ax.set_title(title)
     return _save(plt, fig, path)
 
