@@ -73,6 +73,7 @@ def test_cluster_is_loopback_only(client) -> None:
 
 @pytest.mark.parametrize("config", [
     {"n_states": 3, "n_iter": 6, "n_restarts": 3},  # history init, a mixture of 3 parallel restarts
+    {"n_states": 3, "n_iter": 4, "n_restarts": 3, "history_depths": (-3, 2, 3)},  # the recommended labels
     {"n_states": "auto", "state_candidates": (2, 3), "n_iter": 4, "n_restarts": 2, "cpt": "emission"},
     {"n_states": 3, "n_iter": 5, "n_restarts": 2, "init_modes": 3, "combine": "best"},
 ])
