@@ -120,6 +120,21 @@ def test_signals_end_both_nodes_cleanly(start, sig):
         assert not sim.killed and not exp_proc.killed
 
 
+def test_sigusr1_dumps_the_stacks_and_the_node_goes_on(start):
+    """What a supervisor asks for before it kills a node that ignored SIGINT/SIGTERM (NodeProcess.stop)."""
+    import time
+
+    proc = start("expert", "expert", {"expert": "rnd"})
+    assert proc.wait_for_output("expert", 30), proc.output()
+    proc.proc.send_signal(signal.SIGUSR1)
+    deadline = time.monotonic() + 10
+    while "most recent call first" not in proc.output() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert "most recent call first" in proc.output(), proc.output()
+    assert proc.poll() is None  # still running: the dump is not a stop
+    assert proc.stop(sig=signal.SIGTERM) == 0 and not proc.killed
+
+
 def test_missing_reply_times_out_and_is_counted(start):
     """A driver that answers three steps then goes silent: timeouts are logged, counted, then abort."""
     answered = []

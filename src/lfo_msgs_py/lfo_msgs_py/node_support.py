@@ -7,6 +7,7 @@ therefore turns SIGINT and SIGTERM into one :class:`StopFlag` and polls it in it
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import threading
@@ -71,6 +72,9 @@ def init_rclpy(args: Sequence[str] | None) -> StopFlag:
 
     apply_profiles()  # before the first DDS participant (lfo_msgs_py.dds)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    # SIGUSR1 prints every thread's Python stack to stderr (the node's log), even while the main thread sits in
+    # C++: what a supervisor asks for before it kills a node that ignored SIGINT/SIGTERM (NodeProcess.stop)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     return StopFlag().install()
 
 

@@ -177,6 +177,12 @@ class NodeProcess:
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
+                # where it is stuck, into its log, before it goes (lfo nodes dump their stacks on SIGUSR1)
+                self.proc.send_signal(signal.SIGUSR1)
+                try:
+                    self.proc.wait(1.0)
+                except subprocess.TimeoutExpired:
+                    pass
                 self.proc.kill()
                 self.killed = True
                 self.proc.wait(10)
