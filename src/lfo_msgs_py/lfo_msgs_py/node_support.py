@@ -11,6 +11,7 @@ import faulthandler
 import os
 import signal
 import threading
+import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -35,22 +36,42 @@ class NodeFailure(RuntimeError):
 
 
 class StopFlag:
-    """Set by SIGINT/SIGTERM (or by code); loops poll :meth:`is_set` and :meth:`wait`."""
+    """Set by SIGINT/SIGTERM (or by code); loops poll :meth:`is_set` and :meth:`wait`.
+
+    Why a plain flag and short sleeps, not a ``threading.Event``: a signal handler runs in the main thread, in
+    between two bytecodes of whatever it was doing, and ``Event.set()`` takes the lock that ``Event.wait()``
+    holds while it checks the flag. A signal that lands there deadlocks the process: a simulator in its
+    real-time ``stop.wait()`` ignored SIGINT until it was killed (about 1 run in 100 of the signal test; found
+    by the SIGUSR1 stack dump). Setting a bool takes no lock.
+    """
+
+    #: How often :meth:`wait` looks at the flag (seconds): a stop is seen within this.
+    POLL_S = 0.01
 
     def __init__(self) -> None:
-        self._event = threading.Event()
+        self._flag = False
         self.signal_name: str | None = None
 
     def set(self, signal_name: str | None = None) -> None:
         if signal_name and self.signal_name is None:
             self.signal_name = signal_name
-        self._event.set()
+        self._flag = True
 
     def is_set(self) -> bool:
-        return self._event.is_set()
+        return self._flag
 
-    def wait(self, timeout: float) -> bool:
-        return self._event.wait(timeout)
+    def wait(self, timeout: float | None = None) -> bool:
+        """Sleep until set or ``timeout`` seconds passed (None: until set); whether it is set."""
+        deadline = None if timeout is None else time.monotonic() + max(0.0, float(timeout))
+        while not self._flag:
+            if deadline is None:
+                time.sleep(self.POLL_S)
+                continue
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            time.sleep(min(remaining, self.POLL_S))
+        return self._flag
 
     def install(self) -> StopFlag:
         """Route SIGINT and SIGTERM here (call after ``rclpy.init(signal_handler_options=NO)``)."""

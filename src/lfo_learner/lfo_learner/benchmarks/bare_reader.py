@@ -11,11 +11,10 @@ rclpy executor runs, no message is taken or decoded: whatever the viz costs beyo
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 
 from lfo_msgs_py.dds import apply_profiles
+from lfo_msgs_py.node_support import StopFlag
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,11 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"bare_reader: not contract topics: {', '.join(unknown)}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
     apply_profiles()  # the same DDS timings as every lfo node
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopFlag().install()  # lock-free: an Event set from a signal handler can deadlock its own wait()
     node = Node("bare_reader")
     subs = []
     for name in wanted:  # the topics lfo viz subscribes to (by default all of them), with its QoS
