@@ -13,8 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from lfo_msgs_py.dds import apply_profiles
-from lfo_msgs_py.node_support import StopFlag
+from lfo_msgs_py.node_support import init_rclpy
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,7 +25,6 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import rclpy
     from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
 
     from lfo_learner.nodes.viz import stream_qos
     from lfo_msgs_py import contract as C
@@ -38,9 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"bare_reader: not contract topics: {', '.join(unknown)}", file=sys.stderr)
         return 2
-    apply_profiles()  # the same DDS timings as every lfo node
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    stop = StopFlag().install()  # lock-free: an Event set from a signal handler can deadlock its own wait()
+    stop = init_rclpy(None)  # as every lfo node: lfo's DDS timings, our SIGINT/SIGTERM flag, SIGUSR1 stacks
     node = Node("bare_reader")
     subs = []
     for name in wanted:  # the topics lfo viz subscribes to (by default all of them), with its QoS

@@ -148,8 +148,8 @@ class _Driver:
         """Ping until the target answers: the number of pings lost on the way.
 
         Matched counts are not symmetric in time: this driver's scan writer may count the target's reader before
-        that reader matched the writer (it drops the scan; only the writer's periodic heartbeat, every 3 s, repairs
-        it), and the target's prediction writer may not yet count this driver's reader (a volatile topic: the
+        that reader matched the writer (it drops the scan until discovery and the writer's heartbeat repair it),
+        and the target's prediction writer may not yet count this driver's reader (a volatile topic: the
         prediction goes to nobody, for good). A ping answered end to end is the one proof that both ways work.
         """
         target = self.targets[name]

@@ -125,16 +125,17 @@ def watched(client: str) -> tuple[frozenset[str] | None, tuple[str, ...]]:
 
 
 def run_round(kind: str, expert: str, map_name: str, steps: int, workdir: Path, env: dict, index: int,
-              reliability: str = "reliable", client_kind: str = "all",
+              reliability: str = "reliable",
               watch: tuple[frozenset[str] | None, tuple[str, ...]] | None = None) -> dict:
-    """One episode; steps/s as the simulator measured it, and what the client received.
+    """One episode; steps/s as the simulator measured it, and what the client received. ``watch``:
+    :func:`watched` of the run's client (default every channel).
 
     With the viz (or the bare reader), the simulator and the expert wait for its readers too (scan; cmd_vel and
     expert state), so the client is sent every step's messages, not only those after discovery caught up."""
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, not {kind!r}")
     with_viz = kind == "with"
-    only, topics = watch if watch is not None else watched(client_kind)
+    only, topics = watch if watch is not None else watched("all")
     procs: list[NodeProcess] = []
     client = None
     viz_cpu = 0.0
@@ -195,7 +196,7 @@ def run(steps: int = 2000, rounds: int = 6, expert: str = "rnd", map_name: str =
             order = KINDS if r % 2 == 0 else KINDS[::-1]
             for k, kind in enumerate(order):
                 rows.append(run_round(kind, expert, map_name, steps, workdir, env, len(KINDS) * r + k, reliability,
-                                      client, watch) | {"pair": r})
+                                      watch) | {"pair": r})
     ratios: dict[str, list[float]] = {"with_without": [], "bare_without": [], "with_bare": []}
     for r in range(rounds):
         sps = {row["kind"]: row["steps_per_s"] for row in rows if row["pair"] == r}

@@ -456,28 +456,9 @@ class VizNode(Node):
         self.streams.destroy_node()
 
 
-def spin(node: VizNode, stop: StopFlag) -> int:
-    """Spin the node's timers (graph polls, client events, the drain) until SIGINT/SIGTERM.
-
-    The stream messages never go through the executor (see :meth:`VizNode._drain`); rclpy's C++ events
-    executor runs the timers and the parameter services.
-    """
-    from rclpy.experimental import EventsExecutor
-
-    executor = EventsExecutor(context=node.context)
-    executor.add_node(node)
-    try:
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
-    finally:
-        executor.remove_node(node)
-        executor.shutdown()
-    return 0
-
-
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run lfo_learner viz``, of the venv's ``viz`` script and of ``lfo viz``."""
-    return run_node("viz", SUMMARY, PARAMS, args, VizNode, body=spin, cleanup=lambda node: node.close())
+    return run_node("viz", SUMMARY, PARAMS, args, VizNode, cleanup=lambda node: node.close())
 
 
 if __name__ == "__main__":
