@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from rosutil import Probe
 
-from lfo_learner.learning.closed_loop import Controller, drive, path_match_steps, policy_scores
+from lfo_learner.learning.closed_loop import Controller, drive, path_match_steps, policy_scores, summarise
 from lfo_learner.tools.processes import ros_env
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
@@ -52,6 +52,52 @@ def test_closed_loop_json_contract_and_a_teach_round(tmp_path):
             assert (run["steps_to_clean"] is None) == (run["dirt_cleaned"] < run["dirt_total"])
         assert 0.0 <= lr["agreement"] <= 1.0 and 0 <= lr["path_match_steps"] <= 150  # ZZ is deterministic
     assert {r["map"] for r in rows} == {p.name.split("zz-")[1].rsplit("-0.mcap")[0] for p in BAGS.glob("zz-*.mcap")}
+
+
+def _row(expert, m, e, expert_steps, learned_steps, path=None, dirt=2):
+    def run(steps):
+        return {"dirt_cleaned": dirt if steps else 1, "dirt_total": dirt, "steps_to_clean": steps}
+
+    lr = dict(run(learned_steps), agreement=0.5, path_match_steps=path)
+    return {"world": "grid", "expert": expert, "map": m, "policy": "sample", "teach_round": 0, "episode": e,
+            "expert_run": run(expert_steps), "learned_run": lr}
+
+
+def test_summarise_compares_means_over_episodes_and_shows_the_single_run_noise_floor():
+    rows = [_row("str", "a", 0, 10, 20), _row("str", "a", 1, 30, 20),  # means 20 vs 20: ratio 1
+            _row("str", "b", 0, 10, None), _row("str", "b", 1, 10, 10)]  # a run left dirt: counts steps + 1
+    (s,) = summarise(rows, steps=100)
+    assert s["maps"] == 2 and s["episodes"] == 2
+    assert s["steps_ratio"] == pytest.approx(np.mean([1.0, (101 + 10) / 20]))
+    assert s["steps_ratio_single_run"] == pytest.approx(np.mean([(2 + 2 / 3) / 2, (10.1 + 1) / 2]))
+    # the expert against its own other episode: map a 30/10 and 10/30, map b 1 and 1
+    assert s["expert_self_ratio_single_run"] == pytest.approx(np.mean([(3 + 1 / 3) / 2, 1.0]))
+    assert s["dirt_maps"] == 1  # map b: the learned runs clean less on average
+    zz = [_row("zz", "a", e, 5, 5, path=p) for e, p in enumerate((960, 10, 990))] + [_row("zz", "b", 0, 5, 5, path=3)]
+    (z,) = summarise(zz, steps=1000)
+    assert z["path_match_maps"] == 1 and "steps_ratio" not in z  # a: median 960 >= 950; b: 3
+
+
+def test_closed_loop_episodes_are_seeded_runs_beside_the_experts_of_the_same_seed(tmp_path):
+    res = subprocess.run([LFO, "experiment", "closed-loop", "--bags", str(BAGS / "str-8x8*.mcap"), "--experts", "str",
+                          "--steps", "200", "--episodes", "3", "--out", str(tmp_path), "--json"],
+                         capture_output=True, text=True, timeout=600, env=ros_env())
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    rows = out["rows"]
+    maps = {r["map"] for r in rows}
+    assert len(rows) == 3 * len(maps) and len(maps) >= 2
+    for m in maps:
+        mine = sorted((r for r in rows if r["map"] == m), key=lambda r: r["episode"])
+        assert [r["episode"] for r in mine] == [0, 1, 2]
+    # STR's random picks: the expert's own runs differ between seeds somewhere
+    assert len({json.dumps(r["expert_run"], sort_keys=True) for r in rows}) > len(maps)
+    (s,) = out["summary"]
+    assert s["expert"] == "str" and s["episodes"] == 3 and s["maps"] == len(maps)
+    assert {"dirt_maps", "steps_ratio", "steps_ratio_single_run", "expert_self_ratio_single_run"} <= set(s)
+    bad = subprocess.run([LFO, "experiment", "closed-loop", "--episodes", "0"], capture_output=True, text=True,
+                         env=ros_env())
+    assert bad.returncode == 2 and "--episodes" in bad.stderr and "Traceback" not in bad.stderr
 
 
 @pytest.mark.ros

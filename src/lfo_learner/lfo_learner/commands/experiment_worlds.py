@@ -18,9 +18,13 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from lfo_learner.commands.experiment import _bag_files  # one reading of --bags for every experiment
 from lfo_learner.learning.control_default import DEFAULT_POLICY
+
+#: Seeded closed-loop runs per map and policy by default (see ``--episodes``).
+EPISODES = 1
 
 ROBOT_COLUMNS = ("BN", "BNk2", "IOHMM", "LfODBN", "GRU", "Oracle")
 
@@ -48,6 +52,9 @@ def register(esub: argparse._SubParsersAction) -> None:
                    help=f"sharpen's temperature (default {DEFAULT_POLICY[1]})")
     c.add_argument("--steps", type=int, default=1000, help="steps of each closed-loop run")
     c.add_argument("--teach-rounds", type=int, default=0, help="rounds of teacher mode after the passive run")
+    c.add_argument("--episodes", type=int, default=EPISODES,
+                   help=f"seeded runs per map and policy, each beside the expert's own run of the same seed "
+                   f"(default {EPISODES}: one run of a stochastic expert is a draw, not its behaviour)")
     c.add_argument("--workers", type=int, default=0, help="parallel processes (default: up to 2)")
     c.add_argument("--out", default="runs/closed-loop", help="output directory (table, plot, rows.json)")
     c.add_argument("--json", action="store_true", help="print one JSON object")
@@ -122,18 +129,19 @@ def closed_loop(args: argparse.Namespace) -> int:
     from lfo_learner.data.dataset import load_traces
     from lfo_learner.data.spec import FeatureSpec, default_spec
     from lfo_learner.errors import LfoLearnerError
-    from lfo_learner.learning.closed_loop import POLICIES, WorldNotFoundError, run_closed_loop, world_class
+    from lfo_learner.learning import closed_loop as cl
     from lfo_learner.learning.experiments import group_by_expert
     from lfo_learner.tools.progress import progress_bar
 
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
-    bad = [p for p in policies if p not in POLICIES]
+    bad = [p for p in policies if p not in cl.POLICIES]
     if bad or not policies:
-        print(f"lfo experiment closed-loop: unknown --policies {args.policies!r}; policies: {', '.join(POLICIES)}",
+        print(f"lfo experiment closed-loop: unknown --policies {args.policies!r}; policies: {', '.join(cl.POLICIES)}",
               file=sys.stderr)
         return 2
-    if args.teach_rounds < 0 or args.steps < 1:
-        print("lfo experiment closed-loop: --steps must be >= 1 and --teach-rounds >= 0", file=sys.stderr)
+    if args.teach_rounds < 0 or args.steps < 1 or args.episodes < 1:
+        print("lfo experiment closed-loop: --steps and --episodes must be >= 1 and --teach-rounds >= 0",
+              file=sys.stderr)
         return 2
     robot = args.world == "diffdrive"
     files = _bag_files(args.bags or ("bags/diffdrive" if robot else "bags"))
@@ -142,10 +150,10 @@ def closed_loop(args: argparse.Namespace) -> int:
         return 2
     t0 = time.monotonic()
     try:
-        world_class(args.world)
+        cl.world_class(args.world)
         spec = FeatureSpec.load("turtlebot3") if robot else default_spec()
         traces = load_traces(files, spec, lenient=robot)
-    except (LfoLearnerError, WorldNotFoundError, ValueError, OSError) as exc:
+    except (LfoLearnerError, cl.WorldNotFoundError, ValueError, OSError) as exc:
         print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
         return 2
     by_expert = group_by_expert(traces)
@@ -158,15 +166,16 @@ def closed_loop(args: argparse.Namespace) -> int:
         return 2
     chosen = {e.lower(): by_expert[e] for e in wanted}
     with progress_bar("closed loop", enabled=not args.json) as bar:
-        rows = run_closed_loop(chosen, spec, world=args.world, steps=args.steps, policies=policies,
+        rows = cl.run_closed_loop(chosen, spec, world=args.world, steps=args.steps, policies=policies,
                                temperature=args.temperature, workers=args.workers or None,
-                               teach_rounds=args.teach_rounds, progress=bar)
+                               teach_rounds=args.teach_rounds, episodes=args.episodes, progress=bar)
     seconds = time.monotonic() - t0
-    result = {"rows": rows, "seconds": round(seconds, 2)}
+    summary = cl.summarise(rows, args.steps)
+    result = {"rows": rows, "summary": summary, "seconds": round(seconds, 2)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "rows.json").write_text(json.dumps(result, indent=1))
-    text = _closed_loop_table(rows)
+    text = _closed_loop_table(rows) + "\n" + _summary_table(summary, args.steps)
     (out / "closed-loop.md").write_text(text)
     try:
         _closed_loop_plot(rows, out / "closed-loop.png")
@@ -224,6 +233,24 @@ def _closed_loop_table(rows: list[dict]) -> str:
         pm = lr.get("path_match_steps")
         lines.append(f"| {r['expert']} | {r['map']} | {r['policy']} | {r['teach_round']} | {dirt} | {stc} | {cells} "
                      f"| {lr['agreement']:.2f} | {'–' if pm is None else pm} |")
+    return "\n".join(lines) + "\n"
+
+
+def _summary_table(summary: list[dict], steps: int) -> str:
+    """The goals' measures (:func:`lfo_learner.learning.closed_loop.summarise`), one line per expert/policy/round."""
+    lines = ["| expert | policy | round | episodes | path ≥ 95 % (maps) | dirt ≥ expert's (maps) | steps ratio "
+             "(of means) | single-run ratio | expert vs itself, single run |",
+             "|---|---|---:|---:|---|---|---:|---:|---:|"]
+
+    def f(x: Any) -> str:
+        return "–" if x is None else f"{x:.2f}"
+
+    for s in summary:
+        pm = f"{s['path_match_maps']}/{s['maps']}" if "path_match_maps" in s else "–"
+        dm = f"{s['dirt_maps']}/{s['maps']}" if "dirt_maps" in s else "–"
+        lines.append(f"| {s['expert']} | {s['policy']} | {s['teach_round']} | {s['episodes']} | {pm} | {dm} "
+                     f"| {f(s.get('steps_ratio'))} | {f(s.get('steps_ratio_single_run'))} "
+                     f"| {f(s.get('expert_self_ratio_single_run'))} |")
     return "\n".join(lines) + "\n"
 
 

@@ -268,7 +268,7 @@ def choose_policy(experts: Sequence[str], spec: FeatureSpec, *, world: str = "gr
 
 __all__ = ["CANDIDATES", "DEFAULT_POLICY", "POLICIES", "Controller", "Run", "WorldNotFoundError",
            "behaviour_of_actions", "choose_policy", "demonstration_traces", "drive", "expert_reference",
-           "learned_metrics", "path_match_steps", "policy_scores", "world_class"]
+           "learned_metrics", "path_match_steps", "policy_scores", "summarise", "world_class"]
 
 
 # --- the experiment -----------------------------------------------------------------------------------------
@@ -283,16 +283,25 @@ class ClosedLoopRow:
     expert_run: dict[str, Any]
     learned_run: dict[str, Any]
     teach_round: int = 0
+    episode: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {"world": self.world, "expert": self.expert, "map": self.map, "policy": self.policy,
-                "expert_run": self.expert_run, "learned_run": self.learned_run, "teach_round": self.teach_round}
+                "expert_run": self.expert_run, "learned_run": self.learned_run, "teach_round": self.teach_round,
+                "episode": self.episode}
 
 
 def run_fold(world: str, expert: str, test_map: str, train_traces: Sequence[Trace], spec: FeatureSpec,
              steps: int, policies: Sequence[str], kind: str = "lfodbn", config: dict[str, Any] | None = None,
-             seed: int = 0, temperature: float = 0.5, teach_rounds: int = 0) -> list[ClosedLoopRow]:
-    """Train on ``train_traces``, drive ``test_map`` once per policy, and stand the expert's own run beside it.
+             seed: int = 0, temperature: float = 0.5, teach_rounds: int = 0,
+             episodes: int = 1) -> list[ClosedLoopRow]:
+    """Train on ``train_traces``, drive ``test_map`` once per policy and episode, and stand the expert's own run
+    beside each.
+
+    Episode ``e`` seeds the world's expert (its own run and its shadow), and the controller, with ``seed + e``;
+    episode 0 is the single run of ``episodes=1``. A stochastic expert's steps to clean vary several-fold from
+    one seed to the next (STR on 32x32: 74 to over 600), so one run per map compares two draws, not two
+    behaviours: see :func:`summarise`.
 
     ``teach_rounds`` > 0: after the passive run, each round trains again with the expert's corrections of
     the learner's own runs on the *training* maps added (the expert, shadowing the learner, labels every
@@ -304,17 +313,18 @@ def run_fold(world: str, expert: str, test_map: str, train_traces: Sequence[Trac
     from lfo_learner.learning.training import train
 
     env_cls = world_class(world)
-    ref = expert_reference(env_cls, test_map, expert, steps, seed=seed)
+    refs = [expert_reference(env_cls, test_map, expert, steps, seed=seed + e) for e in range(int(episodes))]
     data = list(train_traces)
     train_maps = [str(t.meta.get("map")) for t in train_traces]
     rows = []
     for rnd in range(int(teach_rounds) + 1):
         model = train(data, kind, config)
         for policy in policies:
-            env = env_cls(test_map, expert, seed=seed)
-            run = drive(model, spec, env, steps, Controller(policy, temperature, seed))
-            rows.append(ClosedLoopRow(world, expert, str(test_map), policy, dict(ref["task"]),
-                                      learned_metrics(run, ref), rnd))
+            for e, ref in enumerate(refs):
+                env = env_cls(test_map, expert, seed=seed + e)
+                run = drive(model, spec, env, steps, Controller(policy, temperature, seed + e))
+                rows.append(ClosedLoopRow(world, expert, str(test_map), policy, dict(ref["task"]),
+                                          learned_metrics(run, ref), rnd, e))
         if rnd < teach_rounds:
             data += [corrections(model, spec, env_cls, m, expert, steps, policies[0], temperature, seed + rnd + 1)
                      for m in train_maps]
@@ -349,10 +359,11 @@ def corrections(model: Model, spec: FeatureSpec, env_cls: Any, map_name: Any, ex
 
 
 def _fold_job(args: tuple) -> list[dict[str, Any]]:
-    world, expert, test_map, train_traces, spec_dict, steps, policies, kind, config, seed, temperature, teach = args
+    (world, expert, test_map, train_traces, spec_dict, steps, policies, kind, config, seed, temperature, teach,
+     episodes) = args
     spec = FeatureSpec.from_dict(spec_dict)
     rows = run_fold(world, expert, test_map, train_traces, spec, steps, policies, kind, config, seed, temperature,
-                    teach)
+                    teach, episodes)
     return [r.to_dict() for r in rows]
 
 
@@ -360,8 +371,9 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
                     steps: int = 1000, policies: Sequence[str] = (DEFAULT_POLICY[0],), kind: str = "lfodbn",
                     config: dict[str, Any] | None = None, seed: int = 0, temperature: float = DEFAULT_POLICY[1],
                     workers: int | None = None, progress: Callable[[str, float], None] | None = None,
-                    teach_rounds: int = 0) -> list[dict[str, Any]]:
-    """Leave-one-map-out closed loop per expert: every map is held out once (folds in parallel processes)."""
+                    teach_rounds: int = 0, episodes: int = 1) -> list[dict[str, Any]]:
+    """Leave-one-map-out closed loop per expert: every map is held out once (folds in parallel processes),
+    driven ``episodes`` times per policy (see :func:`run_fold`)."""
     import os
     from concurrent.futures import ProcessPoolExecutor
 
@@ -371,7 +383,7 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
         for test_map in maps:
             train_tr = [t for t, m in zip(traces, maps) if m != test_map]
             jobs.append((world, expert, test_map, train_tr, spec.to_dict(), steps, tuple(policies), kind, config,
-                         seed, temperature, int(teach_rounds)))
+                         seed, temperature, int(teach_rounds), int(episodes)))
     n_workers = workers or min(len(jobs), os.cpu_count() or 1) or 1
     rows: list[dict[str, Any]] = []
     if n_workers <= 1:
@@ -386,3 +398,59 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
             if progress:
                 progress(f"{jobs[k][1]} {jobs[k][2]}", (k + 1) / len(jobs))
     return rows
+
+
+def summarise(rows: Sequence[dict[str, Any]], steps: int) -> list[dict[str, Any]]:
+    """The closed-loop goals' measures per (expert, policy, teach round), over maps and episodes.
+
+    * a deterministic expert (``path_match_steps`` not None): ``path_match_maps``, the maps where the median
+      episode follows the expert's path for at least 95 % of the steps (of ``maps``);
+    * otherwise:
+      - ``dirt_maps``: the maps where the learned runs clean, on average, at least the expert's dirt;
+      - ``steps_ratio``: over the maps where the expert cleans everything in every episode, the mean of
+        (mean learned steps to clean) / (mean expert steps to clean), a run that leaves dirt counting
+        ``steps + 1``;
+      - ``steps_ratio_single_run``: the same mean of per-episode ratios (what one run per map measures);
+      - ``expert_self_ratio_single_run``: that single-run figure for the expert itself, each of its runs
+        against the next episode's (with 2+ episodes): the noise floor of a single-run comparison. For STR it
+        is about 1.2 on the seven maps, the expert against itself.
+    """
+    groups: dict[tuple, dict[str, list[dict]]] = {}
+    for r in rows:
+        key = (r["expert"], r["policy"], r.get("teach_round", 0))
+        groups.setdefault(key, {}).setdefault(str(r["map"]), []).append(r)
+    out = []
+    for (expert, policy, rnd), by_map in groups.items():
+        res: dict[str, Any] = {"expert": expert, "policy": policy, "teach_round": rnd, "maps": len(by_map),
+                               "episodes": max(len(v) for v in by_map.values())}
+        some = next(iter(by_map.values()))[0]["learned_run"]
+        if some.get("path_match_steps") is not None:
+            res["path_match_maps"] = int(sum(
+                np.median([r["learned_run"]["path_match_steps"] for r in rs]) >= 0.95 * steps
+                for rs in by_map.values()))
+            out.append(res)
+            continue
+        if "dirt_cleaned" not in some:  # a world without dirt (the robot world): its table says what it has
+            out.append(res)
+            continue
+
+        def stc(run: dict) -> int:
+            return run["steps_to_clean"] if run["steps_to_clean"] is not None else steps + 1
+
+        res["dirt_maps"] = int(sum(
+            np.mean([r["learned_run"]["dirt_cleaned"] for r in rs])
+            >= np.mean([r["expert_run"]["dirt_cleaned"] for r in rs]) for rs in by_map.values()))
+        full = {m: rs for m, rs in by_map.items() if all(r["expert_run"]["steps_to_clean"] for r in rs)}
+        if full:
+            res["steps_ratio"] = float(np.mean([
+                np.mean([stc(r["learned_run"]) for r in rs]) / np.mean([stc(r["expert_run"]) for r in rs])
+                for rs in full.values()]))
+            res["steps_ratio_single_run"] = float(np.mean([
+                np.mean([stc(r["learned_run"]) / stc(r["expert_run"]) for r in rs]) for rs in full.values()]))
+            if res["episodes"] > 1:
+                res["expert_self_ratio_single_run"] = float(np.mean([
+                    np.mean([stc(rs[(k + 1) % len(rs)]["expert_run"]) / stc(r["expert_run"])
+                             for k, r in enumerate(rs)]) for rs in full.values()]))
+        out.append(res)
+    return out
+
