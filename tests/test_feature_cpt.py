@@ -98,6 +98,50 @@ def test_m_step_with_groups_and_residual_is_the_numeric_optimum() -> None:
         assert abs(vals[0] - vals[1]) / (2 * h) < 1e-4
 
 
+def test_shared_weights_m_step_is_the_numeric_optimum_and_folds_into_the_rows() -> None:
+    """Rows with a part shared by the rows of a group: the gradient vanishes at the result in W, S and U alike,
+    and the folded weights (what a file stores) give the same rows without S."""
+    rng = np.random.default_rng(5)
+    n_ctx, G, R, n_out = 12, 2, 3, 3
+    x = rng.integers(0, 8, n_ctx)
+    group = np.arange(n_ctx) % G
+    phi = fc.design(x, X_CARDS)
+    cnt = rng.gamma(1.0, 2.0, (n_ctx, R, n_out))
+    l2, l2c = 0.5, 2.0
+    cpt = fc.LogLinearCPT.zeros(G, R, n_out, phi.shape[1], n_ctx, residual=True, shared=True)
+    fitted, q = fc.m_step(cpt, cnt, phi, group, l2, l2c, maxiter=1000)
+    assert q == pytest.approx(fc.objective(fitted, cnt, phi, group, l2, l2c))
+    assert np.abs(fitted.S).max() > 0.05  # the shared part is used
+    h = 1e-5
+    for arr_name, idx in [("W", (1, 0, 2, 3)), ("S", (0, 1, 0)), ("S", (1, 2, 4)), ("U", (4, 1, 1))]:
+        vals = []
+        for sgn in (1, -1):
+            moved = fitted.copy()
+            getattr(moved, arr_name)[idx] += sgn * h
+            vals.append(fc.objective(moved, cnt, phi, group, l2, l2c))
+        assert abs(vals[0] - vals[1]) / (2 * h) < 1e-4
+    folded = fc.LogLinearCPT(fitted.folded(), fitted.U)
+    np.testing.assert_allclose(fc.rows(folded, phi, group), fc.rows(fitted, phi, group), atol=1e-12)
+
+
+def test_shared_weights_carry_a_rule_to_a_state_that_never_met_its_perception() -> None:
+    """Row 0 saw feature 0 = 1 always with output 1; row 1 never saw feature 0 = 1. With shared weights row 1's
+    row for that perception leans to output 1 too; without, it stays at its own (uninformed) mix."""
+    phi = fc.design(np.arange(8), X_CARDS)
+    f0 = np.array(np.unravel_index(np.arange(8), X_CARDS))[0]
+    cnt = np.zeros((8, 2, 2))
+    cnt[f0 == 1, 0, 1] = 20.0  # row 0: f0 = 1 -> output 1
+    cnt[f0 == 0, 0, 0] = 20.0  # row 0: f0 = 0 -> output 0
+    cnt[f0 == 0, 1, :] = 10.0  # row 1: only f0 = 0, outputs even
+    group = np.zeros(8, dtype=np.int64)
+    p = {}
+    for shared in (False, True):
+        cpt = fc.LogLinearCPT.zeros(1, 2, 2, phi.shape[1], 8, residual=False, shared=shared)
+        fitted, _ = fc.m_step(cpt, cnt, phi, group, 1.0, 0.0, maxiter=500)
+        p[shared] = fc.rows(fitted, phi, group)[f0 == 1, 1, 1].mean()
+    assert p[False] == pytest.approx(0.5, abs=0.05) and p[True] > 0.8
+
+
 def test_m_step_never_decreases_q_even_with_one_iteration() -> None:
     rng = np.random.default_rng(2)
     phi = fc.design(np.arange(8), X_CARDS)
@@ -115,10 +159,12 @@ def test_m_step_never_decreases_q_even_with_one_iteration() -> None:
 @pytest.mark.parametrize("cpt", ["features", "emission"])
 @pytest.mark.parametrize("init", ["history", "random"])
 @pytest.mark.parametrize("residual", [1.0, None])
-def test_generalised_em_never_decreases_the_penalised_loglik(cpt: str, init: str, residual: float | None) -> None:
+@pytest.mark.parametrize("shared", [False, True])
+def test_generalised_em_never_decreases_the_penalised_loglik(cpt: str, init: str, residual: float | None,
+                                                             shared: bool) -> None:
     traces = _traces(3, 6, 150)
     m = DBNModel(n_states=3, n_iter=25, tol=0.0, n_restarts=2, init=init, cpt=cpt, cpt_context_l2=residual,
-                 combine="best").fit(traces)
+                 combine="best", cpt_shared=shared).fit(traces)
     for hist in m.restart_histories_:
         assert np.all(np.diff(hist) >= -1e-7 * np.abs(hist[:-1])), np.diff(hist).min()
     # J = data log-likelihood + the L2 log prior: the recorded data part is what score() says
@@ -179,18 +225,19 @@ def test_em_recovers_a_feature_cpt_model() -> None:
 
 
 # --- unseen contexts, the filter, files --------------------------------------------------------------------
-def _fit_without_feature0(cpt: str = "features") -> tuple[DBNModel, list[Trace], Trace]:
+def _fit_without_feature0(cpt: str = "features", shared: bool = False) -> tuple[DBNModel, list[Trace], Trace]:
     traces = _traces(6, 6, 150)
     train = []
     for tr in traces[:-1]:
         keep = tr.x[:, 0] == 0
         train.append(Trace(tr.x[keep], tr.y[keep], tr.x_cards, tr.n_actions))
-    m = DBNModel(n_states=2, n_iter=15, n_restarts=2, cpt=cpt).fit(train)
+    m = DBNModel(n_states=2, n_iter=15, n_restarts=2, cpt=cpt, cpt_shared=shared).fit(train)
     return m, train, traces[-1]
 
 
-def test_an_unseen_context_gets_the_row_of_its_features() -> None:
-    m, _, _ = _fit_without_feature0()
+@pytest.mark.parametrize("shared", [False, True])
+def test_an_unseen_context_gets_the_row_of_its_features(shared: bool) -> None:
+    m, _, _ = _fit_without_feature0(shared=shared)
     unseen = [x for x in range(8) if x not in set(m.emit_keys_.tolist())]
     assert unseen and all(np.unravel_index(x, X_CARDS)[0] == 1 for x in unseen)
     K, A = m.n_states_, m.n_actions_
@@ -211,9 +258,9 @@ def test_an_unseen_context_gets_the_row_of_its_features() -> None:
     assert not np.allclose(m.unseen_emit(unseen[0]), m.unseen_emit(unseen[-1]))
 
 
-@pytest.mark.parametrize("cpt", ["features", "emission"])
-def test_filter_equals_brute_force_enumeration_with_unseen_contexts(cpt: str) -> None:
-    m, _, test = _fit_without_feature0(cpt)
+@pytest.mark.parametrize(("cpt", "shared"), [("features", False), ("emission", False), ("features", True)])
+def test_filter_equals_brute_force_enumeration_with_unseen_contexts(cpt: str, shared: bool) -> None:
+    m, _, test = _fit_without_feature0(cpt, shared)
     tr = Trace(test.x[:6], test.y[:6], test.x_cards, test.n_actions)
     assert (tr.x[:, 0] == 1).any()  # the trace holds contexts never seen in training
     K, A = m.n_states_, m.n_actions_
@@ -238,12 +285,13 @@ def test_filter_equals_brute_force_enumeration_with_unseen_contexts(cpt: str) ->
     np.testing.assert_allclose(m.predict_proba_trace(tr)[-1], p, rtol=1e-10)
 
 
-@pytest.mark.parametrize("cpt", ["features", "emission"])
-def test_save_load_gives_identical_predictions(cpt: str, tmp_path) -> None:
-    m, _, test = _fit_without_feature0(cpt)
+@pytest.mark.parametrize(("cpt", "shared"), [("features", False), ("emission", False), ("emission", True)])
+def test_save_load_gives_identical_predictions(cpt: str, shared: bool, tmp_path) -> None:
+    m, _, test = _fit_without_feature0(cpt, shared)
     path = save_model(m, tmp_path / "m.npz")
     loaded, meta = load_model(path)
     assert meta["config"]["cpt"] == cpt and loaded.cpt == cpt
+    assert meta["config"]["cpt_shared"] == shared and loaded.cpt_shared == shared
     np.testing.assert_array_equal(loaded.predict_proba_trace(test), m.predict_proba_trace(test))
     f1, f2 = m.make_filter(), loaded.make_filter()
     for f in (f1, f2):

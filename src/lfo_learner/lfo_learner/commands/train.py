@@ -1,7 +1,8 @@
 """``lfo train BAG... -o MODEL``: fit a model on recorded bags and save it (JSON + npz, never pickle).
 
 Without model options it trains LfODBN with the recommended **best** setting (|C| = 16, 3 restarts as a
-mixture, an emission log-linear in the perception's features, a tabular back-off transition). ``--cpt``
+mixture, an emission log-linear in the perception's features with a part shared by every hidden state, a
+tabular back-off transition). ``--cpt``
 picks the CPTs of LfODBN / IOHMM: ``tabular``, ``features`` (both conditionals over the features) or
 ``emission``; ``--states auto`` chooses |C| by held-out likelihood within the training traces.
 """

@@ -26,8 +26,11 @@ from lfo_learner.models.registry import make_model
 #: log-linear transitions (cpt="features") at a quarter of their fitting time. Its first restart starts from
 #: labels of the last 3 actions with repeats kept (history_depths -3), the other two from the last 2 and 3
 #: distinct actions: on three development sets SEQ went from 87-93 % to 100 %, ZZ, EXP and STR unchanged.
-RECOMMENDED_LFODBN: dict[str, Any] = {"cpt": "emission", "cpt_l2": 1.0, "cpt_context_l2": 0.2,
-                                      "history_depths": (-3, 2, 3)}
+#: The emission rows share a part across the hidden states (cpt_shared), with the per-perception residual
+#: penalised at 2: on eight development sets offline 86.0 -> 87.4 % (EXP 68 -> 73), and in closed loop more of
+#: STR's and EXP's dirt cleaned (docs/feature_cpts.md, "Weights shared by every hidden state").
+RECOMMENDED_LFODBN: dict[str, Any] = {"cpt": "emission", "cpt_l2": 1.0, "cpt_context_l2": 2.0,
+                                      "cpt_shared": True, "history_depths": (-3, 2, 3)}
 DEFAULTS: dict[str, dict[str, Any]] = {
     "lfodbn": dict(RECOMMENDED_LFODBN),
     "iohmm": {},

@@ -517,6 +517,10 @@ class DBNModel(TraceModelMixin, Model):
         residual, rows are functions of the features alone).
     cpt_pairs:
         ``"features"`` only: add one-hots of every pair of features to phi(x) (interactions).
+    cpt_shared:
+        feature CPTs only: every row also gets weights shared by all the rows of its group (all hidden
+        states), so a rule of the perception learned in some states applies in the others
+        (:mod:`lfo_learner.models.feature_cpt`).
 
     Fitted: ``n_states_``, ``start_`` (K,), ``trans_keys_`` / ``trans_table_`` (n_ctx, K, K) with
     ``trans_table_[n, i, j] = p(C_t=j | C_{t-1}=i, ctx n)``, ``trans_backoff_`` (A', K, K), ``emit_keys_`` /
@@ -531,7 +535,7 @@ class DBNModel(TraceModelMixin, Model):
     kind = "lfodbn"
     _fitted_attributes = ("x_cards_", "n_actions_", "emit_table_")
     #: Hyper-parameters added after model format 1, with the value a file written before them meant.
-    _legacy_params: dict[str, Any] = {"cpt": "tabular"}
+    _legacy_params: dict[str, Any] = {"cpt": "tabular", "cpt_shared": False}
 
     def __init__(
         self,
@@ -554,6 +558,7 @@ class DBNModel(TraceModelMixin, Model):
         cpt_l2: float = 1.0,
         cpt_context_l2: float | None = 1.0,
         cpt_pairs: bool = False,
+        cpt_shared: bool = False,
     ) -> None:
         self.n_states = n_states
         self.action_feedback = action_feedback
@@ -574,6 +579,7 @@ class DBNModel(TraceModelMixin, Model):
         self.cpt_l2 = cpt_l2
         self.cpt_context_l2 = cpt_context_l2
         self.cpt_pairs = cpt_pairs
+        self.cpt_shared = cpt_shared
 
     # --- config --------------------------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -612,6 +618,8 @@ class DBNModel(TraceModelMixin, Model):
             check_positive_float("cpt_context_l2", self.cpt_context_l2)
         if not isinstance(self.cpt_pairs, (bool, np.bool_)):
             raise ModelConfigError(f"cpt_pairs must be a bool, got {self.cpt_pairs!r}")
+        if not isinstance(self.cpt_shared, (bool, np.bool_)):
+            raise ModelConfigError(f"cpt_shared must be a bool, got {self.cpt_shared!r}")
 
     @property
     def _features(self) -> bool:
@@ -841,9 +849,10 @@ class DBNModel(TraceModelMixin, Model):
         if self._features:
             D = self._phi_e.shape[1]
             residual = self.cpt_context_l2 is not None
-            params["fe"] = feature_cpt.LogLinearCPT.zeros(1, K, A, D, n_e, residual)
+            shared = bool(self.cpt_shared)
+            params["fe"] = feature_cpt.LogLinearCPT.zeros(1, K, A, D, n_e, residual, shared)
             if self._feature_trans:
-                params["ft"] = feature_cpt.LogLinearCPT.zeros(G, K, K, D, n_t, residual)
+                params["ft"] = feature_cpt.LogLinearCPT.zeros(G, K, K, D, n_t, residual, shared)
         return params
 
     @staticmethod
@@ -1263,9 +1272,9 @@ def _mixture(kept: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
         "phiE": np.ascontiguousarray(np.concatenate([p["phiE"] for p in kept], axis=-1)),
     }
     if "fe" in kept[0]:
-        out["emit_weights"] = np.concatenate([p["fe"].W for p in kept], axis=1)
+        out["emit_weights"] = np.concatenate([p["fe"].folded() for p in kept], axis=1)
     if "ft" in kept[0]:
-        out["trans_weights"] = np.stack([p["ft"].W for p in kept])
+        out["trans_weights"] = np.stack([p["ft"].folded() for p in kept])
     return out
 
 
@@ -1274,7 +1283,7 @@ def _feature_weights(params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | N
     what an unseen context's rows are computed from."""
     if "emit_weights" in params:
         return params["emit_weights"], params.get("trans_weights")
-    return params["fe"].W.copy(), (params["ft"].W[None].copy() if "ft" in params else None)
+    return params["fe"].folded(), (params["ft"].folded()[None] if "ft" in params else None)
 
 
 

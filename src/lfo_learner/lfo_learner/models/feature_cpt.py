@@ -11,6 +11,13 @@ exactly where it matters). Here every row is a multinomial logistic function of 
 * transition: rows r = previous state i, outputs o = next state j, group g = y_{t-1} (LfODBN; IOHMM: one
   group), context n = (x, y_{t-1}).
 
+With ``shared``, every row also carries a part common to all rows of its group, ``S[g, o] . phi(x)``, added
+to its own: ``W[g, r, o] + S[g, o]``. Why: a rule of the perception that holds whatever the hidden state ("dirt
+ahead on the left: go left") is then learned from every state's steps, and applies in a state that never met
+that perception in training, which is what a learner meets when *it* drives (its own slips lead it to
+(state, perception) pairs the expert never visits). Both parts have the L2 penalty ``l2``; the rows are the
+sum, so the stored weights (:meth:`LogLinearCPT.folded`) keep the file layout and the filter unchanged.
+
 ``phi(x)`` is a constant plus a one-hot column per feature value (and, with ``pairs``, one per value pair
 of two features). ``U`` is an optional per-context residual for the contexts present in training (None =
 pure features): with its own, stronger L2 penalty it lets a well-observed context keep its own row (as the
@@ -63,21 +70,33 @@ def design_width(x_cards: Sequence[int], pairs: bool = False) -> int:
 
 @dataclass
 class LogLinearCPT:
-    """Parameters of one family of log-linear rows: ``W`` (G, R, n_out, D) and ``U`` (n_ctx, R, n_out) or None."""
+    """Parameters of one family of log-linear rows: ``W`` (G, R, n_out, D), ``U`` (n_ctx, R, n_out) or None,
+    and ``S`` (G, n_out, D), the part shared by the rows of a group, or None."""
 
     W: np.ndarray
     U: np.ndarray | None
+    S: np.ndarray | None = None
 
     @classmethod
-    def zeros(cls, G: int, R: int, n_out: int, D: int, n_ctx: int, residual: bool) -> LogLinearCPT:
-        return cls(np.zeros((G, R, n_out, D)), np.zeros((n_ctx, R, n_out)) if residual else None)
+    def zeros(cls, G: int, R: int, n_out: int, D: int, n_ctx: int, residual: bool,
+              shared: bool = False) -> LogLinearCPT:
+        return cls(np.zeros((G, R, n_out, D)), np.zeros((n_ctx, R, n_out)) if residual else None,
+                   np.zeros((G, n_out, D)) if shared else None)
 
     def copy(self) -> LogLinearCPT:
-        return LogLinearCPT(self.W.copy(), None if self.U is None else self.U.copy())
+        return LogLinearCPT(self.W.copy(), None if self.U is None else self.U.copy(),
+                            None if self.S is None else self.S.copy())
+
+    def folded(self) -> np.ndarray:
+        """Each row's feature weights, its own part plus the shared one: (G, R, n_out, D)."""
+        return self.W.copy() if self.S is None else self.W + self.S[:, None]
 
 
-def _logits(W: np.ndarray, U: np.ndarray | None, phi: np.ndarray, groups: list[np.ndarray]) -> np.ndarray:
+def _logits(W: np.ndarray, U: np.ndarray | None, phi: np.ndarray, groups: list[np.ndarray],
+            S: np.ndarray | None = None) -> np.ndarray:
     G, R, n_out, D = W.shape
+    if S is not None:
+        W = W + S[:, None]
     out = np.empty((len(phi), R * n_out))
     for g, idx in enumerate(groups):
         if len(idx):
@@ -102,12 +121,14 @@ def rows(cpt: LogLinearCPT, phi: np.ndarray, group: np.ndarray, with_residual: b
     ``with_residual=False`` gives the feature rows alone (what an unseen context gets)."""
     G = cpt.W.shape[0]
     U = cpt.U if with_residual else None
-    return np.exp(_log_softmax(_logits(cpt.W, U, phi, _group_index(np.asarray(group), G))))
+    return np.exp(_log_softmax(_logits(cpt.W, U, phi, _group_index(np.asarray(group), G), cpt.S)))
 
 
 def penalty(cpt: LogLinearCPT, l2: float, l2_context: float) -> float:
-    """The log prior: -(l2 / 2) |W|^2 - (l2_context / 2) |U|^2."""
+    """The log prior: -(l2 / 2) (|W|^2 + |S|^2) - (l2_context / 2) |U|^2."""
     pen = -0.5 * float(l2) * float(np.sum(cpt.W**2))
+    if cpt.S is not None:
+        pen -= 0.5 * float(l2) * float(np.sum(cpt.S**2))
     if cpt.U is not None:
         pen -= 0.5 * float(l2_context) * float(np.sum(cpt.U**2))
     return pen
@@ -117,7 +138,7 @@ def objective(cpt: LogLinearCPT, cnt: np.ndarray, phi: np.ndarray, group: np.nda
               l2_context: float) -> float:
     """Q = sum cnt * log p + penalty (what the M-step maximises)."""
     G = cpt.W.shape[0]
-    logp = _log_softmax(_logits(cpt.W, cpt.U, phi, _group_index(np.asarray(group), G)))
+    logp = _log_softmax(_logits(cpt.W, cpt.U, phi, _group_index(np.asarray(group), G), cpt.S))
     return float(np.sum(cnt * logp)) + penalty(cpt, l2, l2_context)
 
 
@@ -195,27 +216,40 @@ def m_step(cpt: LogLinearCPT, cnt: np.ndarray, phi: np.ndarray, group: np.ndarra
     cnt = np.asarray(cnt, dtype=np.float64)
     tot = cnt.sum(axis=-1, keepdims=True)
     nW = G * R * n_out * D
+    has_s = cpt.S is not None
+    nS = G * n_out * D if has_s else 0
     has_u = cpt.U is not None
     l2, l2c = float(l2), float(l2_context)
 
     def fun(v: np.ndarray) -> tuple[float, np.ndarray]:
         Wf = v[:nW].reshape(R * n_out, G * D)
         z = X @ Wf.T  # (n, R n_out)
+        f = -0.5 * l2 * float(Wf.ravel() @ Wf.ravel())
+        if has_s:
+            Sf = v[nW:nW + nS].reshape(n_out, G * D)
+            z = (z.reshape(n, R, n_out) + (X @ Sf.T)[:, None, :]).reshape(n, R * n_out)
+            f -= 0.5 * l2 * float(Sf.ravel() @ Sf.ravel())
         if has_u:
-            U = v[nW:].reshape(n, R * n_out)
+            U = v[nW + nS:].reshape(n, R * n_out)
             z = z + U
+            f -= 0.5 * l2c * float(U.ravel() @ U.ravel())
         logp = _log_softmax(z.reshape(n, R, n_out))
-        f = float(np.sum(cnt * logp)) - 0.5 * l2 * float(Wf.ravel() @ Wf.ravel())
+        f += float(np.sum(cnt * logp))
         res = (cnt - tot * np.exp(logp)).reshape(n, R * n_out)  # d Q / d logits
-        gW = (res.T @ X - l2 * Wf).reshape(-1)
-        if not has_u:
-            return -f, -gW
-        f -= 0.5 * l2c * float(U.ravel() @ U.ravel())
-        return -f, -np.concatenate([gW, (res - l2c * U).reshape(-1)])
+        grads = [(res.T @ X - l2 * Wf).reshape(-1)]
+        if has_s:
+            grads.append((res.reshape(n, R, n_out).sum(axis=1).T @ X - l2 * Sf).reshape(-1))
+        if has_u:
+            grads.append((res - l2c * U).reshape(-1))
+        return -f, -np.concatenate(grads)
 
-    Wf0 = cpt.W.transpose(1, 2, 0, 3).reshape(-1)
-    v0 = np.concatenate([Wf0] + ([cpt.U.reshape(-1)] if has_u else []))
-    v, fv = _lbfgs(fun, v0, maxiter)
+    parts = [cpt.W.transpose(1, 2, 0, 3).reshape(-1)]
+    if has_s:
+        parts.append(cpt.S.transpose(1, 0, 2).reshape(-1))
+    if has_u:
+        parts.append(cpt.U.reshape(-1))
+    v, fv = _lbfgs(fun, np.concatenate(parts), maxiter)
     W = v[:nW].reshape(R, n_out, G, D).transpose(2, 0, 1, 3).copy()
-    U = v[nW:].reshape(n, R, n_out).copy() if has_u else None
-    return LogLinearCPT(W, U), -float(fv)
+    S = v[nW:nW + nS].reshape(n_out, G, D).transpose(1, 0, 2).copy() if has_s else None
+    U = v[nW + nS:].reshape(n, R, n_out).copy() if has_u else None
+    return LogLinearCPT(W, U, S), -float(fv)
