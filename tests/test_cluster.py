@@ -76,6 +76,7 @@ def test_cluster_is_loopback_only(client) -> None:
     {"n_states": 3, "n_iter": 4, "n_restarts": 3, "history_depths": (-3, 2, 3)},  # the recommended labels
     {"n_states": "auto", "state_candidates": (2, 3), "n_iter": 4, "n_restarts": 2, "cpt": "emission"},
     {"n_states": 3, "n_iter": 5, "n_restarts": 2, "init_modes": 3, "combine": "best"},
+    {"n_states": 2, "n_iter": 4, "n_restarts": 2, "cpt": "emission", "trace_clusters": 2},  # trace pieces
 ])
 def test_cluster_fit_equals_the_single_process_fit(client, bags, config) -> None:
     ref = DBNModel(**config).fit(load_traces(sorted(bags)))

@@ -50,8 +50,8 @@ def test_two_worlds_in_two_namespaces_run_side_by_side_cleanly(start, ros_tmp):
                             ns=ns)
         sims[ns] = start(f"simulator{ns[1:]}", "lfo_sim", "simulator",
                          {"map": "8x8", "steps": steps, "expert": expert, "min_subscribers": readers}, ns=ns)
-    for sim in sims.values():
-        assert sim.wait(120) == 0, sim.output()
+    for ns, sim in sims.items():
+        assert sim.wait(120) == 0, sim.output() + "\n--- its expert:\n" + experts[ns].output()
     for ns, exp in experts.items():
         assert exp.stop() == 0
         counts = _expert_counts(exp.output())

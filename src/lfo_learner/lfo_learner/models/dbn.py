@@ -83,6 +83,15 @@ so a test trace "chooses" the restart that explains it, online. Same arrays, sam
 ``score`` is the mixture's. ``combine="best"`` keeps the single best restart (IOHMM default).
 ``init_modes`` > 1 (off by default) gives each trace a random block of states in the history init.
 
+Trace clusters (``trace_clusters`` = k >= 2, off by default): after the restarts, the training traces are
+clustered (k-means on each trace's histogram of its last two actions, then rounds of reassigning every trace to
+the cluster model that explains it best), one more model is fitted per cluster, and their blocks join the
+mixture: the model and its k components each get start weight 1 / (k + 1). A test trace then finds, online,
+the component of the traces it behaves like (an 8x8 map where EXP stops after ~50 steps, or a 32x32 map it
+explores all run; a vacuum that shifts one row or two). Still the same arrays and filter; a component's row
+for a context it never saw is its own unseen row. It needs the traces' pieces as sources
+(:meth:`LocalSource.subset`, :meth:`LocalSource.score`), which a cluster source answers too.
+
 Defaults: chosen on leave-one-map-out runs over a *development* set of 28 random-rectangle maps (4 groups
 of 7: five 8..16-cell maps with a 1x1 vacuum and two 20..32-cell maps with a 2x2 vacuum, 1000 steps per
 expert, an expert seed per map), never on the evaluation maps: |C| = 16, 50 iterations, 3 restarts
@@ -508,6 +517,8 @@ class DBNModel(TraceModelMixin, Model):
         > 1: the history init also splits the states into that many blocks, one random block per trace.
     combine:
         ``"mixture"`` (all restarts as one block-diagonal model, their Bayesian average) or ``"best"``.
+    trace_clusters:
+        k >= 2: add k components fitted on clusters of the training traces (module docstring); 0 = off.
     cpt:
         ``"tabular"`` (one row per observed context, back-off priors) or ``"features"`` (log-linear rows over
         the perception's features, :mod:`lfo_learner.models.feature_cpt`; the priors ``emit_prior`` /
@@ -535,7 +546,7 @@ class DBNModel(TraceModelMixin, Model):
     kind = "lfodbn"
     _fitted_attributes = ("x_cards_", "n_actions_", "emit_table_")
     #: Hyper-parameters added after model format 1, with the value a file written before them meant.
-    _legacy_params: dict[str, Any] = {"cpt": "tabular", "cpt_shared": False}
+    _legacy_params: dict[str, Any] = {"cpt": "tabular", "cpt_shared": False, "trace_clusters": 0}
 
     def __init__(
         self,
@@ -559,6 +570,7 @@ class DBNModel(TraceModelMixin, Model):
         cpt_context_l2: float | None = 1.0,
         cpt_pairs: bool = False,
         cpt_shared: bool = False,
+        trace_clusters: int = 0,
     ) -> None:
         self.n_states = n_states
         self.action_feedback = action_feedback
@@ -580,6 +592,7 @@ class DBNModel(TraceModelMixin, Model):
         self.cpt_context_l2 = cpt_context_l2
         self.cpt_pairs = cpt_pairs
         self.cpt_shared = cpt_shared
+        self.trace_clusters = trace_clusters
 
     # --- config --------------------------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -620,6 +633,9 @@ class DBNModel(TraceModelMixin, Model):
             raise ModelConfigError(f"cpt_pairs must be a bool, got {self.cpt_pairs!r}")
         if not isinstance(self.cpt_shared, (bool, np.bool_)):
             raise ModelConfigError(f"cpt_shared must be a bool, got {self.cpt_shared!r}")
+        if (isinstance(self.trace_clusters, (bool, np.bool_)) or not isinstance(self.trace_clusters, (int, np.integer))
+                or self.trace_clusters < 0 or self.trace_clusters == 1):
+            raise ModelConfigError(f"trace_clusters must be 0 (off) or an integer >= 2, got {self.trace_clusters!r}")
 
     @property
     def _features(self) -> bool:
@@ -669,8 +685,14 @@ class DBNModel(TraceModelMixin, Model):
             fit_progress = _sub_progress(progress, 0.5, 1.0)
         else:
             K = int(self.n_states)
+        k = int(self.trace_clusters)
         with _single_blas_thread(self._features):
-            self._fit_em(source, K, fit_progress)
+            if k >= 2 and source.n_traces >= k:
+                self._fit_em(source, K, _sub_progress(fit_progress, 0.0, 0.5))
+                self._add_trace_clusters(source, K, k, _sub_progress(fit_progress, 0.5, 1.0, "trace clusters: "))
+            else:
+                self._fit_em(source, K, fit_progress)
+                self.trace_cluster_labels_ = np.zeros(0, dtype=np.int64)
         self.fit_stats_ = {
             "n_traces": source.n_traces,
             "n_steps": source.n_steps,
@@ -687,6 +709,98 @@ class DBNModel(TraceModelMixin, Model):
             per_step = self.data_loglik_history_[-1] / source.n_steps
             progress(f"done: |C|={self.n_states_}, loglik/step {per_step:.4f}", 1.0)
         return self
+
+    def _add_trace_clusters(self, source: Any, K: int, k: int, progress: Progress | None, rounds: int = 3) -> None:
+        """Fit one component per cluster of the training traces and append their blocks (module docstring).
+
+        Clusters: k-means (seeded, :func:`_kmeans`) on each trace's normalised histogram of its depth -2
+        history keys (its last two actions), then up to ``rounds`` fits, each followed by reassigning every
+        trace to the component with the highest log-likelihood of it (stopping when nothing moves). Each
+        component is this model's configuration without clusters, with the same |C| per restart."""
+        n = int(source.n_traces)
+        A = int(self.n_actions_)
+        pieces = [source.subset([(i, 0, None)]) for i in range(n)]
+        try:
+            sig = [p.history_key_counts(-2, A) for p in pieces]
+            keys = np.unique(np.concatenate([kk for kk, _ in sig]))
+            X = np.zeros((n, len(keys)))
+            for i, (kk, cc) in enumerate(sig):
+                X[i, np.searchsorted(keys, kk)] = cc / max(float(np.sum(cc)), 1.0)
+            labels = _kmeans(X, k, np.random.default_rng([int(self.random_state), 3]))
+            comps: list[DBNModel | None] = []
+            for rnd in range(int(rounds)):
+                comps = []
+                for c in range(k):
+                    rows = [(i, 0, None) for i in range(n) if labels[i] == c]
+                    if progress is not None:
+                        progress(f"round {rnd + 1}, cluster {c + 1}/{k} ({len(rows)} traces)",
+                                 (rnd * k + c) / (rounds * k))
+                    comps.append(self._component(source, rows, K) if rows else None)
+                ll = np.array([[p.score(m) if m is not None else -np.inf for m in comps] for p in pieces])
+                new = ll.argmax(axis=1)
+                if np.array_equal(new, labels):
+                    break
+                labels = new
+        finally:
+            for p in pieces:
+                p.release()
+        self.trace_cluster_labels_ = np.asarray(labels, dtype=np.int64)
+        self._merge_components([m for m in comps if m is not None])
+
+    def _component(self, source: Any, rows: list[tuple[int, int, int | None]], K: int) -> DBNModel:
+        """This configuration (no clusters, |C| = K per restart) fitted on the trace pieces ``rows``."""
+        m = clone(self).set_params(n_states=int(K), trace_clusters=0)
+        m.x_cards_, m.n_actions_ = self.x_cards_, self.n_actions_
+        m.feature_names_, m.action_names_ = self.feature_names_, self.action_names_
+        sub = source.subset(rows)
+        try:
+            m._fit_em(sub, int(K), None)
+        finally:
+            sub.release()
+        return m
+
+    def _merge_components(self, comps: list[DBNModel]) -> None:
+        """Append ``comps``' blocks to this fitted model: start weight 1 / (len(comps) + 1) per model, a
+        component's tables at this model's context keys (its own unseen rows where it never saw one)."""
+        if not comps:
+            return
+        models = [self, *comps]
+        w = 1.0 / len(models)
+        G = self._n_fb
+        tk, ek = self.trans_keys_, self.emit_keys_
+
+        def rows_of(m: DBNModel) -> tuple[np.ndarray, np.ndarray]:
+            trans = np.empty((len(tk), m.n_states_, m.n_states_))
+            found, pos = lookup(m.trans_keys_, tk)
+            trans[found] = m.trans_table_[pos[found]]
+            for n in np.nonzero(~found)[0]:
+                trans[n] = m.unseen_trans(int(tk[n]))
+            emit = np.empty((len(ek), m.n_actions_, m.n_states_))
+            found, pos = lookup(m.emit_keys_, ek)
+            emit[found] = m.emit_table_[pos[found]]
+            for n in np.nonzero(~found)[0]:
+                emit[n] = m.unseen_emit(int(ek[n]))
+            return trans, emit
+
+        parts = [(self.trans_table_, self.emit_table_)] + [rows_of(m) for m in comps]
+        sizes = [m.n_states_ for m in models]
+        Kt = int(sum(sizes))
+        trans = np.zeros((len(tk), Kt, Kt))
+        backoff = np.zeros((G, Kt, Kt))
+        lo = 0
+        for m, (tr, _em), k in zip(models, parts, sizes):
+            trans[:, lo:lo + k, lo:lo + k] = tr
+            backoff[:, lo:lo + k, lo:lo + k] = m.trans_backoff_
+            lo += k
+        self.trans_table_, self.trans_backoff_ = trans, backoff
+        self.emit_table_ = np.ascontiguousarray(np.concatenate([em for _tr, em in parts], axis=2))
+        self.emit_backoff_ = np.ascontiguousarray(np.concatenate([m.emit_backoff_ for m in models], axis=1))
+        self.start_ = np.concatenate([w * m.start_ for m in models])
+        if self._features:
+            self.emit_weights_ = np.concatenate([m.emit_weights_ for m in models], axis=1)
+            if self.trans_weights_ is not None:
+                self.trans_weights_ = np.concatenate([m.trans_weights_ for m in models], axis=0)
+        self.n_states_ = Kt
 
     def _select_n_states(self, source: Any, progress: Progress | None) -> int:
         """|C| with the best held-out log-likelihood per step (ties: the smaller |C|). The candidates are
@@ -1247,6 +1361,36 @@ def _single_blas_thread(enabled: bool) -> Iterator[None]:
         return
     with threadpool_limits(1):
         yield
+
+
+def _kmeans(X: np.ndarray, k: int, rng: np.random.Generator, n_init: int = 10, iters: int = 100) -> np.ndarray:
+    """Labels (n,) of k-means on the rows of X: k-means++ starts drawn from ``rng``, Lloyd iterations, the
+    lowest within-cluster sum of squares over ``n_init`` starts (why not scikit-learn: its result depends on
+    its thread count; this one only on the seed)."""
+    n = len(X)
+    k = min(int(k), n)
+    best, best_cost = np.zeros(n, dtype=np.int64), np.inf
+    for _ in range(int(n_init)):
+        centres = [X[int(rng.integers(n))]]
+        for _c in range(1, k):
+            d2 = np.min([((X - c) ** 2).sum(axis=1) for c in centres], axis=0)
+            tot = float(d2.sum())
+            centres.append(X[int(rng.choice(n, p=d2 / tot))] if tot > 0 else X[int(rng.integers(n))])
+        C = np.array(centres)
+        lab = np.zeros(n, dtype=np.int64)
+        for _it in range(int(iters)):
+            d = ((X[:, None, :] - C[None]) ** 2).sum(axis=2)
+            new = d.argmin(axis=1)
+            for c in range(k):
+                if np.any(new == c):
+                    C[c] = X[new == c].mean(axis=0)
+            if _it and np.array_equal(new, lab):
+                break
+            lab = new
+        cost = float(((X - C[lab]) ** 2).sum())
+        if cost < best_cost - 1e-12:
+            best, best_cost = lab.copy(), cost
+    return best
 
 
 def _block_diag(mats: list[np.ndarray]) -> np.ndarray:

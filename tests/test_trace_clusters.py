@@ -1,0 +1,118 @@
+"""LfODBN's trace-cluster components (``trace_clusters``): what the clusters find, that the merged model is
+the Bayesian average of its parts, and its files and configuration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lfo_learner.data.synthetic import DBNParams, sample_traces
+from lfo_learner.data.traces import Trace
+from lfo_learner.errors import ModelConfigError
+from lfo_learner.models.dbn import DBNModel, _kmeans
+from lfo_learner.models.io import load_model, save_model
+
+X_CARDS = (2, 2)
+CONFIG = {"n_states": 2, "n_iter": 15, "n_restarts": 2, "random_state": 0}
+
+
+def _mode(flip: bool) -> DBNParams:
+    """A two-state behaviour over 4 perceptions and 3 actions: state 0 acts by x, state 1 does action 2;
+    ``flip`` reverses what state 0 does with x (the two "modes" cannot share one emission)."""
+    K, n_x, A = 2, 4, 3
+    emit = np.full((K, n_x, A), 0.02)
+    for x in range(n_x):
+        emit[0, x, (x % 2) ^ int(flip)] = 0.96
+    emit[1, :, 2] = 0.96
+    emit /= emit.sum(axis=-1, keepdims=True)
+    trans = np.zeros((K, n_x, A, K))
+    trans[0, :, :, 0], trans[0, :, :, 1] = 0.9, 0.1
+    trans[1, :, :, 1], trans[1, :, :, 0] = 0.8, 0.2
+    return DBNParams(np.array([0.5, 0.5]), trans, emit)
+
+
+def _traces(seed: int, n_per_mode: int = 4, T: int = 200) -> tuple[list[Trace], np.ndarray]:
+    rng = np.random.default_rng(seed)
+    a = sample_traces(_mode(False), n_per_mode, T, rng, x_cards=X_CARDS)
+    b = sample_traces(_mode(True), n_per_mode, T, rng, x_cards=X_CARDS)
+    order = rng.permutation(2 * n_per_mode)
+    traces = [(a + b)[i] for i in order]
+    return traces, (order >= n_per_mode).astype(int)
+
+
+def test_kmeans_is_seeded_and_finds_separated_groups() -> None:
+    rng = np.random.default_rng(0)
+    X = np.concatenate([rng.normal(0, 0.1, (6, 3)), rng.normal(3, 0.1, (5, 3))])
+    a = _kmeans(X, 2, np.random.default_rng(1))
+    b = _kmeans(X, 2, np.random.default_rng(1))
+    np.testing.assert_array_equal(a, b)
+    assert len(set(a[:6])) == 1 and len(set(a[6:])) == 1 and a[0] != a[6]
+
+
+def test_clusters_separate_two_behaviour_modes_and_the_mixture_predicts_each() -> None:
+    traces, mode = _traces(1)
+    plain = DBNModel(**CONFIG).fit(traces)
+    m = DBNModel(**CONFIG, trace_clusters=2).fit(traces)
+    lab = m.trace_cluster_labels_
+    assert len(lab) == len(traces)
+    assert len(set(lab[mode == 0])) == 1 and len(set(lab[mode == 1])) == 1 and lab[mode == 0][0] != lab[mode == 1][0]
+    # |C| = (1 + 2 components) x 2 restarts x 2 states; the start weights one third per model
+    assert m.n_states_ == 3 * plain.n_states_
+    np.testing.assert_allclose(m.start_.reshape(3, -1).sum(axis=1), 1 / 3)
+    test, test_mode = _traces(2, 2)
+    acc_plain = np.mean([(plain.predict_proba_trace(t).argmax(1) == t.y).mean() for t in test])
+    acc = np.mean([(m.predict_proba_trace(t).argmax(1) == t.y).mean() for t in test])
+    assert acc > acc_plain + 0.05, (acc, acc_plain)
+    # the online filter is the same forward pass
+    f = m.make_filter()
+    f.reset()
+    ps = []
+    for t in range(len(test[0])):
+        ps.append(f.predict(test[0].x[t]))
+        f.update(int(test[0].y[t]))
+    np.testing.assert_allclose(np.array(ps), m.predict_proba_trace(test[0]), rtol=1e-9, atol=1e-12)
+
+
+def test_the_merged_model_is_the_bayesian_average_of_the_model_and_its_components() -> None:
+    """p(y_t | past) of the merged model = sum_m w_m(t) p_m(y_t | past), w_m(t) proportional to
+    (1 / 3) x p_m(past), with each part fitted on its own: the model without clusters and one model per cluster
+    of the labels it found (contexts of the test trace all seen in training: the rows are each part's own)."""
+    traces, _ = _traces(3)
+    m = DBNModel(**CONFIG, trace_clusters=2).fit(traces)
+    parts = [DBNModel(**CONFIG).fit(traces)]
+    for c in range(2):
+        parts.append(DBNModel(**CONFIG).fit([t for t, lab in zip(traces, m.trace_cluster_labels_) if lab == c]))
+    test = _traces(4, 1)[0][0]
+    outs = [p.predict_proba_trace(test) for p in parts]
+    logw = np.full(3, -np.log(3.0))
+    for t in range(len(test)):
+        w = np.exp(logw - logw.max())
+        w /= w.sum()
+        expect = sum(w[k] * outs[k][t] for k in range(3))
+        np.testing.assert_allclose(m.predict_proba_trace(test)[t], expect, rtol=1e-7, atol=1e-10)
+        logw += np.log([outs[k][t, test.y[t]] for k in range(3)])
+        if t > 40:
+            break
+
+
+@pytest.mark.parametrize("cpt", ["emission", "features"])
+def test_save_load_and_feature_rows_of_a_clustered_model(cpt: str, tmp_path) -> None:
+    traces, _ = _traces(5, 3, 120)
+    m = DBNModel(**CONFIG, cpt=cpt, trace_clusters=2).fit(traces)
+    assert m.emit_weights_.shape[1] == m.n_states_
+    if cpt == "features":
+        assert m.trans_weights_.shape[0] * m.trans_weights_.shape[2] == m.n_states_
+    x = int(m.emit_keys_[0])
+    assert m.unseen_emit(x).shape == (m.n_actions_, m.n_states_)
+    loaded, meta = load_model(save_model(m, tmp_path / "m.npz"))
+    assert meta["config"]["trace_clusters"] == 2 and loaded.trace_clusters == 2
+    np.testing.assert_array_equal(loaded.predict_proba_trace(traces[0]), m.predict_proba_trace(traces[0]))
+
+
+def test_trace_clusters_configuration() -> None:
+    for bad in (1, -1, True, 2.5, "2"):
+        with pytest.raises(ModelConfigError, match="trace_clusters"):
+            DBNModel(trace_clusters=bad)._validate()
+    traces, _ = _traces(6, 1, 80)  # 2 traces: fewer than 3 clusters, so none are added
+    m = DBNModel(**CONFIG, trace_clusters=3).fit(traces)
+    assert m.n_states_ == 4 and len(m.trace_cluster_labels_) == 0
