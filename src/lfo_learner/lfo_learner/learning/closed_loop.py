@@ -412,8 +412,8 @@ def summarise(rows: Sequence[dict[str, Any]], steps: int) -> list[dict[str, Any]
         ``steps + 1``;
       - ``steps_ratio_single_run``: the same mean of per-episode ratios (what one run per map measures);
       - ``expert_self_ratio_single_run``: that single-run figure for the expert itself, each of its runs
-        against the next episode's (with 2+ episodes): the noise floor of a single-run comparison. For STR it
-        is about 1.2 on the seven maps, the expert against itself.
+        against the next episode's (with 2+ episodes): the noise floor of a single-run comparison (STR, ten
+        episodes on the seven maps: 1.11, the expert against itself).
     """
     groups: dict[tuple, dict[str, list[dict]]] = {}
     for r in rows:
