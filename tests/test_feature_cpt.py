@@ -76,50 +76,51 @@ def test_m_step_equals_scikit_learn_weighted_logistic_regression() -> None:
         assert fc.objective(moved, cnt, phi, np.zeros(n_x, dtype=np.int64), l2, 0.0) <= q + 1e-9
 
 
-def test_m_step_with_groups_and_residual_is_the_numeric_optimum() -> None:
-    """Several row groups and per-context residuals: the gradient vanishes at the result (brute-force check by
-    central differences of the objective)."""
-    rng = np.random.default_rng(1)
-    n_ctx, G, R, n_out = 10, 2, 2, 3
+L2, L2C = 0.5, 2.0
+
+
+def _grouped_fit(seed: int, n_ctx: int, R: int, shared: bool):
+    """An M-step over 2 row groups with per-context residuals (and, with ``shared``, a shared part), run to its
+    optimum: (fitted, q, cnt, phi, group)."""
+    rng = np.random.default_rng(seed)
+    G, n_out = 2, 3
     x = rng.integers(0, 8, n_ctx)
     group = np.arange(n_ctx) % G
     phi = fc.design(x, X_CARDS)
     cnt = rng.gamma(1.0, 2.0, (n_ctx, R, n_out))
-    l2, l2c = 0.5, 2.0
-    cpt = fc.LogLinearCPT.zeros(G, R, n_out, phi.shape[1], n_ctx, residual=True)
-    fitted, q = fc.m_step(cpt, cnt, phi, group, l2, l2c, maxiter=1000)
+    cpt = fc.LogLinearCPT.zeros(G, R, n_out, phi.shape[1], n_ctx, residual=True, shared=shared)
+    fitted, q = fc.m_step(cpt, cnt, phi, group, L2, L2C, maxiter=1000)
+    return fitted, q, cnt, phi, group
+
+
+def _assert_stationary(fitted, cnt, phi, group, coords) -> None:
+    """The objective's central-difference derivative vanishes at ``fitted`` along each (array, index)."""
     h = 1e-5
-    for arr_name, idx in [("W", (1, 0, 2, 3)), ("W", (0, 1, 0, 0)), ("U", (4, 1, 1)), ("U", (0, 0, 2))]:
+    for arr_name, idx in coords:
         vals = []
         for sgn in (1, -1):
             moved = fitted.copy()
             getattr(moved, arr_name)[idx] += sgn * h
-            vals.append(fc.objective(moved, cnt, phi, group, l2, l2c))
+            vals.append(fc.objective(moved, cnt, phi, group, L2, L2C))
         assert abs(vals[0] - vals[1]) / (2 * h) < 1e-4
+
+
+def test_m_step_with_groups_and_residual_is_the_numeric_optimum() -> None:
+    """Several row groups and per-context residuals: the gradient vanishes at the result (brute-force check by
+    central differences of the objective)."""
+    fitted, _q, cnt, phi, group = _grouped_fit(1, n_ctx=10, R=2, shared=False)
+    _assert_stationary(fitted, cnt, phi, group,
+                       [("W", (1, 0, 2, 3)), ("W", (0, 1, 0, 0)), ("U", (4, 1, 1)), ("U", (0, 0, 2))])
 
 
 def test_shared_weights_m_step_is_the_numeric_optimum_and_folds_into_the_rows() -> None:
     """Rows with a part shared by the rows of a group: the gradient vanishes at the result in W, S and U alike,
     and the folded weights (what a file stores) give the same rows without S."""
-    rng = np.random.default_rng(5)
-    n_ctx, G, R, n_out = 12, 2, 3, 3
-    x = rng.integers(0, 8, n_ctx)
-    group = np.arange(n_ctx) % G
-    phi = fc.design(x, X_CARDS)
-    cnt = rng.gamma(1.0, 2.0, (n_ctx, R, n_out))
-    l2, l2c = 0.5, 2.0
-    cpt = fc.LogLinearCPT.zeros(G, R, n_out, phi.shape[1], n_ctx, residual=True, shared=True)
-    fitted, q = fc.m_step(cpt, cnt, phi, group, l2, l2c, maxiter=1000)
-    assert q == pytest.approx(fc.objective(fitted, cnt, phi, group, l2, l2c))
+    fitted, q, cnt, phi, group = _grouped_fit(5, n_ctx=12, R=3, shared=True)
+    assert q == pytest.approx(fc.objective(fitted, cnt, phi, group, L2, L2C))
     assert np.abs(fitted.S).max() > 0.05  # the shared part is used
-    h = 1e-5
-    for arr_name, idx in [("W", (1, 0, 2, 3)), ("S", (0, 1, 0)), ("S", (1, 2, 4)), ("U", (4, 1, 1))]:
-        vals = []
-        for sgn in (1, -1):
-            moved = fitted.copy()
-            getattr(moved, arr_name)[idx] += sgn * h
-            vals.append(fc.objective(moved, cnt, phi, group, l2, l2c))
-        assert abs(vals[0] - vals[1]) / (2 * h) < 1e-4
+    _assert_stationary(fitted, cnt, phi, group,
+                       [("W", (1, 0, 2, 3)), ("S", (0, 1, 0)), ("S", (1, 2, 4)), ("U", (4, 1, 1))])
     folded = fc.LogLinearCPT(fitted.folded(), fitted.U)
     np.testing.assert_allclose(fc.rows(folded, phi, group), fc.rows(fitted, phi, group), atol=1e-12)
 

@@ -167,15 +167,15 @@ def closed_loop(args: argparse.Namespace) -> int:
     chosen = {e.lower(): by_expert[e] for e in wanted}
     with progress_bar("closed loop", enabled=not args.json) as bar:
         rows = cl.run_closed_loop(chosen, spec, world=args.world, steps=args.steps, policies=policies,
-                               temperature=args.temperature, workers=args.workers or None,
-                               teach_rounds=args.teach_rounds, episodes=args.episodes, progress=bar)
+                                  temperature=args.temperature, workers=args.workers or None,
+                                  teach_rounds=args.teach_rounds, episodes=args.episodes, progress=bar)
     seconds = time.monotonic() - t0
     summary = cl.summarise(rows, args.steps)
     result = {"rows": rows, "summary": summary, "seconds": round(seconds, 2)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "rows.json").write_text(json.dumps(result, indent=1))
-    text = _closed_loop_table(rows) + "\n" + _summary_table(summary, args.steps)
+    text = _closed_loop_table(rows) + "\n" + _summary_table(summary)
     (out / "closed-loop.md").write_text(text)
     try:
         _closed_loop_plot(rows, out / "closed-loop.png")
@@ -236,7 +236,7 @@ def _closed_loop_table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _summary_table(summary: list[dict], steps: int) -> str:
+def _summary_table(summary: list[dict]) -> str:
     """The goals' measures (:func:`lfo_learner.learning.closed_loop.summarise`), one line per expert/policy/round."""
     lines = ["| expert | policy | round | episodes | path ≥ 95 % (maps) | dirt ≥ expert's (maps) | steps ratio "
              "(of means) | single-run ratio | expert vs itself, single run |",

@@ -28,10 +28,9 @@ import numpy as np
 
 from lfo_learner.data.spec import FeatureSpec
 from lfo_learner.data.traces import Trace
-from lfo_learner.learning.control_default import DEFAULT_POLICY
+from lfo_learner.learning.control_default import DEFAULT_POLICY, POLICIES
 from lfo_learner.models.base import Model
 
-POLICIES: tuple[str, ...] = ("argmax", "sample", "sharpen")
 WORLD_GROUP = "lfo.worlds"
 
 
@@ -211,6 +210,11 @@ def _policy_job(args: tuple) -> list[dict[str, Any]]:
     return rows
 
 
+def steps_to_clean_or_over(run: dict[str, Any], steps: int) -> int:
+    """A run's steps to clean all the dirt, ``steps + 1`` if it left some (what every steps ratio counts)."""
+    return run["steps_to_clean"] if run["steps_to_clean"] is not None else steps + 1
+
+
 def policy_scores(rows: Sequence[dict[str, Any]], steps: int) -> dict[str, dict[str, Any]]:
     """Per candidate (``"sharpen@0.25"``...): per expert the closed-loop goal's measure, and their mean.
 
@@ -232,7 +236,7 @@ def policy_scores(rows: Sequence[dict[str, Any]], steps: int) -> dict[str, dict[
                 per[expert] = {"goal": "path_match", "share": share}
                 continue
             ok = [r["learned_run"]["dirt_cleaned"] >= r["expert_run"]["dirt_cleaned"] for r in rs]
-            ratios = [(r["learned_run"]["steps_to_clean"] or steps + 1) / r["expert_run"]["steps_to_clean"]
+            ratios = [steps_to_clean_or_over(r["learned_run"], steps) / r["expert_run"]["steps_to_clean"]
                       for r in rs if r["expert_run"]["steps_to_clean"]]
             per[expert] = {"goal": "dirt", "share": float(np.mean(ok)),
                            "steps_ratio": float(np.mean(ratios)) if ratios else None}
@@ -435,7 +439,7 @@ def summarise(rows: Sequence[dict[str, Any]], steps: int) -> list[dict[str, Any]
             continue
 
         def stc(run: dict) -> int:
-            return run["steps_to_clean"] if run["steps_to_clean"] is not None else steps + 1
+            return steps_to_clean_or_over(run, steps)
 
         res["dirt_maps"] = int(sum(
             np.mean([r["learned_run"]["dirt_cleaned"] for r in rs])

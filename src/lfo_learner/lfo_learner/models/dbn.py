@@ -629,10 +629,9 @@ class DBNModel(TraceModelMixin, Model):
         check_positive_float("cpt_l2", self.cpt_l2)
         if self.cpt_context_l2 is not None:
             check_positive_float("cpt_context_l2", self.cpt_context_l2)
-        if not isinstance(self.cpt_pairs, (bool, np.bool_)):
-            raise ModelConfigError(f"cpt_pairs must be a bool, got {self.cpt_pairs!r}")
-        if not isinstance(self.cpt_shared, (bool, np.bool_)):
-            raise ModelConfigError(f"cpt_shared must be a bool, got {self.cpt_shared!r}")
+        for name in ("cpt_pairs", "cpt_shared"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ModelConfigError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if (isinstance(self.trace_clusters, (bool, np.bool_)) or not isinstance(self.trace_clusters, (int, np.integer))
                 or self.trace_clusters < 0 or self.trace_clusters == 1):
             raise ModelConfigError(f"trace_clusters must be 0 (off) or an integer >= 2, got {self.trace_clusters!r}")
@@ -766,33 +765,11 @@ class DBNModel(TraceModelMixin, Model):
             return
         models = [self, *comps]
         w = 1.0 / len(models)
-        G = self._n_fb
-        tk, ek = self.trans_keys_, self.emit_keys_
-
-        def rows_of(m: DBNModel) -> tuple[np.ndarray, np.ndarray]:
-            trans = np.empty((len(tk), m.n_states_, m.n_states_))
-            found, pos = lookup(m.trans_keys_, tk)
-            trans[found] = m.trans_table_[pos[found]]
-            for n in np.nonzero(~found)[0]:
-                trans[n] = m.unseen_trans(int(tk[n]))
-            emit = np.empty((len(ek), m.n_actions_, m.n_states_))
-            found, pos = lookup(m.emit_keys_, ek)
-            emit[found] = m.emit_table_[pos[found]]
-            for n in np.nonzero(~found)[0]:
-                emit[n] = m.unseen_emit(int(ek[n]))
-            return trans, emit
-
-        parts = [(self.trans_table_, self.emit_table_)] + [rows_of(m) for m in comps]
-        sizes = [m.n_states_ for m in models]
-        Kt = int(sum(sizes))
-        trans = np.zeros((len(tk), Kt, Kt))
-        backoff = np.zeros((G, Kt, Kt))
-        lo = 0
-        for m, (tr, _em), k in zip(models, parts, sizes):
-            trans[:, lo:lo + k, lo:lo + k] = tr
-            backoff[:, lo:lo + k, lo:lo + k] = m.trans_backoff_
-            lo += k
-        self.trans_table_, self.trans_backoff_ = trans, backoff
+        parts = [(self.trans_table_, self.emit_table_)]
+        parts += [m._context_tables(self.trans_keys_, self.emit_keys_) for m in comps]
+        # every part has this configuration's |C| (components are fitted with it), so the blocks are equal
+        self.trans_table_ = _block_diag([tr for tr, _em in parts])
+        self.trans_backoff_ = _block_diag([m.trans_backoff_ for m in models])
         self.emit_table_ = np.ascontiguousarray(np.concatenate([em for _tr, em in parts], axis=2))
         self.emit_backoff_ = np.ascontiguousarray(np.concatenate([m.emit_backoff_ for m in models], axis=1))
         self.start_ = np.concatenate([w * m.start_ for m in models])
@@ -800,7 +777,7 @@ class DBNModel(TraceModelMixin, Model):
             self.emit_weights_ = np.concatenate([m.emit_weights_ for m in models], axis=1)
             if self.trans_weights_ is not None:
                 self.trans_weights_ = np.concatenate([m.trans_weights_ for m in models], axis=0)
-        self.n_states_ = Kt
+        self.n_states_ = int(sum(m.n_states_ for m in models))
 
     def _select_n_states(self, source: Any, progress: Progress | None) -> int:
         """|C| with the best held-out log-likelihood per step (ties: the smaller |C|). The candidates are
@@ -1062,23 +1039,32 @@ class DBNModel(TraceModelMixin, Model):
 
     # --- inference on new traces -----------------------------------------------------------------------------
     def _tables_for(self, data: _Data) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per-step context tables for arbitrary traces: the fitted table where seen, the back-off otherwise."""
+        """Per-step context tables for arbitrary traces: the fitted table where seen, the unseen row otherwise."""
         mask = data.tkey >= 0
         tk, tinv = np.unique(data.tkey[mask], return_inverse=True)
         tctx = np.full(len(data.tkey), -1, dtype=np.int64)
         tctx[mask] = tinv.reshape(-1)
-        trans = self.trans_backoff_[(tk % self._n_fb)] if len(tk) else self.trans_backoff_[:1].copy()
-        found, pos = lookup(self.trans_keys_, tk)
+        ek, einv = np.unique(data.ekey, return_inverse=True)
+        trans, emit = self._context_tables(tk, ek)
+        if not len(tk):  # no transition at all (one-step traces): a placeholder table the kernels index never
+            trans = self.trans_backoff_[:1].copy()
+        return trans, emit, tctx, einv.reshape(-1).astype(np.int64)
+
+    def _context_tables(self, tkeys: np.ndarray, ekeys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """This model's tables at transition context keys ``tkeys`` (n, K, K) and perceptions ``ekeys``
+        (m, A, K): the fitted row where training saw the context, its unseen row elsewhere."""
+        K, A = int(self.n_states_), int(self.n_actions_)
+        trans = np.empty((len(tkeys), K, K))
+        found, pos = lookup(self.trans_keys_, tkeys)
         trans[found] = self.trans_table_[pos[found]]
         for n in np.nonzero(~found)[0]:
-            trans[n] = self.unseen_trans(int(tk[n]))
-        ek, einv = np.unique(data.ekey, return_inverse=True)
-        emit = np.repeat(self.emit_backoff_[None], len(ek), axis=0)
-        found, pos = lookup(self.emit_keys_, ek)
+            trans[n] = self.unseen_trans(int(tkeys[n]))
+        emit = np.empty((len(ekeys), A, K))
+        found, pos = lookup(self.emit_keys_, ekeys)
         emit[found] = self.emit_table_[pos[found]]
         for n in np.nonzero(~found)[0]:
-            emit[n] = self.unseen_emit(int(ek[n]))
-        return trans, emit, tctx, einv.reshape(-1).astype(np.int64)
+            emit[n] = self.unseen_emit(int(ekeys[n]))
+        return trans, emit
 
     def _nearest(self, x: int, cand_x: np.ndarray) -> np.ndarray:
         """Indices of the candidates whose perception differs from x in the fewest features."""

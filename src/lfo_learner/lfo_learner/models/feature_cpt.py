@@ -92,11 +92,9 @@ class LogLinearCPT:
         return self.W.copy() if self.S is None else self.W + self.S[:, None]
 
 
-def _logits(W: np.ndarray, U: np.ndarray | None, phi: np.ndarray, groups: list[np.ndarray],
-            S: np.ndarray | None = None) -> np.ndarray:
+def _logits(W: np.ndarray, U: np.ndarray | None, phi: np.ndarray, groups: list[np.ndarray]) -> np.ndarray:
+    """Logits (n, R, n_out) of rows with feature weights ``W`` (the folded ones, :meth:`LogLinearCPT.folded`)."""
     G, R, n_out, D = W.shape
-    if S is not None:
-        W = W + S[:, None]
     out = np.empty((len(phi), R * n_out))
     for g, idx in enumerate(groups):
         if len(idx):
@@ -121,7 +119,7 @@ def rows(cpt: LogLinearCPT, phi: np.ndarray, group: np.ndarray, with_residual: b
     ``with_residual=False`` gives the feature rows alone (what an unseen context gets)."""
     G = cpt.W.shape[0]
     U = cpt.U if with_residual else None
-    return np.exp(_log_softmax(_logits(cpt.W, U, phi, _group_index(np.asarray(group), G), cpt.S)))
+    return np.exp(_log_softmax(_logits(cpt.folded(), U, phi, _group_index(np.asarray(group), G))))
 
 
 def penalty(cpt: LogLinearCPT, l2: float, l2_context: float) -> float:
@@ -138,7 +136,7 @@ def objective(cpt: LogLinearCPT, cnt: np.ndarray, phi: np.ndarray, group: np.nda
               l2_context: float) -> float:
     """Q = sum cnt * log p + penalty (what the M-step maximises)."""
     G = cpt.W.shape[0]
-    logp = _log_softmax(_logits(cpt.W, cpt.U, phi, _group_index(np.asarray(group), G), cpt.S))
+    logp = _log_softmax(_logits(cpt.folded(), cpt.U, phi, _group_index(np.asarray(group), G)))
     return float(np.sum(cnt * logp)) + penalty(cpt, l2, l2_context)
 
 

@@ -40,7 +40,7 @@ import numpy as np
 from rclpy.node import Node
 
 from lfo_learner.learning.closed_loop import Controller
-from lfo_learner.learning.control_default import DEFAULT_POLICY
+from lfo_learner.learning.control_default import DEFAULT_POLICY, POLICIES
 from lfo_learner.learning.online import OnlineStepper, Outcome, Prediction
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
@@ -70,7 +70,7 @@ PARAMS: tuple[Param, ...] = (
           choices=("predict", "control")),
     Param("control_policy", DEFAULT_POLICY[0], "control mode: argmax, sample (from the predicted distribution) or "
           "sharpen (sample from it raised to 1/temperature; the default, chosen on development maps)",
-          choices=("argmax", "sample", "sharpen")),
+          choices=POLICIES),
     Param("temperature", DEFAULT_POLICY[1], "control_policy sharpen: the temperature (< 1 moves toward argmax)",
           float_range=(0.01, 100.0)),
     Param("perception_qos", "reliable", "QoS of the perception subscriptions: reliable, or sensor_data for "
