@@ -45,6 +45,10 @@ def test_feature_cpts_are_an_extra_row(result: dict) -> None:
     f = case["features"]
     assert f["cpt"] == "features" and f["step_iters_per_s"] > 0 and f["rounds"] == 1
     assert f["ratio_min"] <= f["ratio_median"] <= f["ratio_max"]
+    # the recommended LfODBN's CPTs are timed too: the fit cost a default `lfo train` pays
+    r = case["recommended"]
+    assert r["config"] == em.recommended_cpt() and r["cpt"] == r["config"]["cpt"] != "tabular"
+    assert r["step_iters_per_s"] > 0 and r["rounds"] == 1 and r["ratio_min"] <= r["ratio_median"] <= r["ratio_max"]
 
 
 def test_text_names_the_implementation_and_threads(result: dict) -> None:

@@ -17,7 +17,9 @@ pytestmark = pytest.mark.ros
 BAGS = Path(__file__).resolve().parent.parent / "bags"
 # one quick restart, from the last distinct action (the recommended setting's first restart keeps repeats, for
 # SEQ's clock; alone, on ZZ, it scores ~83 % live here instead of ~96 %)
-FAST = {"n_states": 8, "n_iter": 10, "n_restarts": 1, "history_depths": (1,)}
+# a quick model for node tests; without trace clusters, which on 3 traces and 10 iterations mislead the first
+# 150 steps of 8x8-4 (84 % against 99 %; in the recommended setting, at 20 iterations, they help: 92 -> 99 %)
+FAST = {"n_states": 8, "n_iter": 10, "n_restarts": 1, "history_depths": (1,), "trace_clusters": 0}
 
 
 @pytest.fixture(scope="module")

@@ -73,6 +73,55 @@ def test_clusters_separate_two_behaviour_modes_and_the_mixture_predicts_each() -
     np.testing.assert_allclose(np.array(ps), m.predict_proba_trace(test[0]), rtol=1e-9, atol=1e-12)
 
 
+def test_split_init_gives_a_minority_mode_its_own_cluster() -> None:
+    """One trace of a mode among five of another (the 2x2 vacuum's trace among the 1x1 ones): the pooled fit
+    explains it worst, so ``trace_cluster_init="split"`` seeds a cluster with it, and it keeps that cluster."""
+    rng = np.random.default_rng(7)
+    major = sample_traces(_mode(False), 5, 200, rng, x_cards=X_CARDS)
+    minor = sample_traces(_mode(True), 1, 200, rng, x_cards=X_CARDS)
+    traces = major[:2] + minor + major[2:]
+    m = DBNModel(**CONFIG, trace_clusters=2, trace_cluster_init="split").fit(traces)
+    lab = m.trace_cluster_labels_
+    assert lab[2] not in set(np.delete(lab, 2)), lab
+    # a held-out trace of the minor mode is predicted better than by the model without clusters
+    plain = DBNModel(**CONFIG).fit(traces)
+    (test,) = sample_traces(_mode(True), 1, 300, np.random.default_rng(8), x_cards=X_CARDS)
+    acc = (m.predict_proba_trace(test).argmax(1) == test.y).mean()
+    acc_plain = (plain.predict_proba_trace(test).argmax(1) == test.y).mean()
+    assert acc > acc_plain + 0.05, (acc, acc_plain)
+
+
+@pytest.mark.parametrize("cpt", ["tabular", "emission"])
+def test_the_control_filter_drives_with_the_model_alone(cpt: str, tmp_path) -> None:
+    """A controller's filter (closed loop, control mode) leaves the components out: step by step it equals the
+    filter of the same configuration fitted without clusters, also after save and load; prediction keeps them."""
+    traces, _ = _traces(4)
+    plain = DBNModel(**CONFIG, cpt=cpt).fit(traces)
+    m = DBNModel(**CONFIG, cpt=cpt, trace_clusters=2).fit(traces)
+    assert m.control_states_ == plain.n_states_ < m.n_states_
+    save_model(m, tmp_path / "m.npz")
+    loaded, _info = load_model(tmp_path / "m.npz")
+    assert loaded.control_states_ == m.control_states_
+    test = _traces(5, 1, 150)[0][0]
+    filters = [plain.make_filter(), m.control_filter(), loaded.control_filter(), m.make_filter()]
+    out: list[list[np.ndarray]] = [[] for _ in filters]
+    for f in filters:
+        f.reset()
+    for t in range(len(test)):
+        for f, o in zip(filters, out):
+            o.append(f.predict(test.x[t]))
+            f.update(int(test.y[t]))
+    ref, ctrl, ctrl_loaded, full = (np.array(o) for o in out)
+    np.testing.assert_allclose(ctrl, ref, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ctrl_loaded, ref, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(full, m.predict_proba_trace(test), rtol=1e-9, atol=1e-12)
+    assert np.abs(full - ref).max() > 1e-3  # the prediction filter does use the components
+    # a model without components: the control filter is the prediction filter
+    f1, f2 = plain.control_filter(), plain.make_filter()
+    f1.reset(), f2.reset()
+    np.testing.assert_allclose(f1.predict(test.x[0]), f2.predict(test.x[0]))
+
+
 def test_the_merged_model_is_the_bayesian_average_of_the_model_and_its_components() -> None:
     """p(y_t | past) of the merged model = sum_m w_m(t) p_m(y_t | past), w_m(t) proportional to
     (1 / 3) x p_m(past), with each part fitted on its own: the model without clusters and one model per cluster
@@ -113,6 +162,8 @@ def test_trace_clusters_configuration() -> None:
     for bad in (1, -1, True, 2.5, "2"):
         with pytest.raises(ModelConfigError, match="trace_clusters"):
             DBNModel(trace_clusters=bad)._validate()
+    with pytest.raises(ModelConfigError, match="trace_cluster_init"):
+        DBNModel(trace_clusters=2, trace_cluster_init="random")._validate()
     traces, _ = _traces(6, 1, 80)  # 2 traces: fewer than 3 clusters, so none are added
     m = DBNModel(**CONFIG, trace_clusters=3).fit(traces)
     assert m.n_states_ == 4 and len(m.trace_cluster_labels_) == 0

@@ -30,8 +30,9 @@ How it is measured, so that a shared, noisy machine still gives an honest ratio:
 * OpenBLAS: the BLAS kernel in use and any ``OPENBLAS_CORETYPE`` / ``OPENBLAS_L2_SIZE`` setting are
   reported (those variables select a slower kernel on some processors; they are read when numpy loads, so
   unset them in the benchmark's command to remove them).
-* The feature-CPT LfODBN (``cpt="features"``, log-linear CPTs fitted by L-BFGS) is an extra row: same
-  data, fewer iterations (it is ~100x slower per iteration) and at most 3 rounds.
+* The feature-CPT LfODBN (``cpt="features"``, log-linear CPTs fitted by L-BFGS) is an extra row, and the
+  recommended configuration's CPTs (``cpt="emission"`` with shared weights, :func:`recommended_cpt`) another:
+  same data, fewer iterations (they are ~10-100x slower per iteration) and at most 3 rounds.
 
 Data: traces of 1000 steps with 8 binary features taking ~40 of the 256 values (as a vacuum expert's
 perception does) and 5 actions drawn from a random LfODBN.
@@ -90,15 +91,25 @@ def _per_iteration(t_start: float, t_end: float, stamps: list[float]) -> Timing:
     return whole, per, n
 
 
-def time_lfo(traces: list[Trace], K: int, iters: int, seed: int, cpt: str = "tabular") -> Timing:
-    """One ``DBNModel.fit`` (one restart, tol=0), stamped after every EM iteration's M-step."""
+def recommended_cpt() -> dict[str, Any]:
+    """The CPT part of the recommended LfODBN configuration (``cpt`` and its penalties), timed as its own row:
+    the fit cost users get by default, beside the paper's tabular CPTs that the ratio to hmmlearn is about."""
+    from lfo_learner.learning.training import RECOMMENDED_LFODBN
+
+    return {k: v for k, v in RECOMMENDED_LFODBN.items() if k.startswith("cpt")}
+
+
+def time_lfo(traces: list[Trace], K: int, iters: int, seed: int, cpt: str = "tabular", **config: Any) -> Timing:
+    """One ``DBNModel.fit`` (one restart, tol=0), stamped after every EM iteration's M-step; ``config``: more
+    DBNModel parameters (the recommended CPT's penalties)."""
     stamps: list[float] = []
 
     def progress(message: str, fraction: float) -> None:
         if message.startswith("restart"):  # one per EM iteration; the final "done" line is not one
             stamps.append(time.perf_counter())
 
-    m = DBNModel(n_states=K, n_iter=iters, tol=0.0, n_restarts=1, random_state=seed, cpt=cpt)
+    m = DBNModel(n_states=K, n_iter=iters, tol=0.0, n_restarts=1, random_state=seed, cpt=cpt,
+                 **config)
     t0 = time.perf_counter()
     m.fit(traces, progress=progress)
     return _per_iteration(t0, time.perf_counter(), stamps)
@@ -194,17 +205,19 @@ def _case(T: int, K: int, rounds: int, iters: int, seed: int, features: bool) ->
         sides[f"hmmlearn_{impl}"] = lambda r, impl=impl: time_hmmlearn(traces, K, iters, seed + r, impl)
     if features:
         sides["lfo_features"] = lambda r: time_lfo(traces, K, FEATURE_ITERS, seed + r, cpt="features")
+        sides["lfo_recommended"] = lambda r: time_lfo(traces, K, FEATURE_ITERS, seed + r, **recommended_cpt())
     # warm-up on one trace: compilation, caches and lazy imports stay out of the rounds
     time_lfo(traces[:1], K, 2, seed)
     for impl in HMMLEARN_IMPLEMENTATIONS:
         time_hmmlearn(traces[:1], K, 2, seed, impl)
     if features:
         time_lfo(traces[:1], K, 2, seed, cpt="features")
+        time_lfo(traces[:1], K, 2, seed, **recommended_cpt())
     runs: dict[str, list[Timing]] = {name: [] for name in sides}
     names = list(sides)
     for r in range(rounds):
         for name in names if r % 2 == 0 else names[::-1]:  # ABBA: drift in the machine's load cancels out
-            if name == "lfo_features" and r >= FEATURE_ROUNDS:
+            if name in ("lfo_features", "lfo_recommended") and r >= FEATURE_ROUNDS:
                 continue
             runs[name].append(sides[name](r))
 
@@ -234,18 +247,21 @@ def _case(T: int, K: int, rounds: int, iters: int, seed: int, features: bool) ->
         "hmmlearn_fit_seconds": _median([w for w, _, _ in runs[f"hmmlearn_{fastest}"]]),
     }
     if features:
-        f_rates = rates("lfo_features")
-        f_ratios = [a / b for a, b in zip(f_rates, hmm_rates)]
-        row["features"] = {
-            "cpt": "features",
-            "iterations": FEATURE_ITERS,
-            "rounds": len(f_rates),
-            "step_iters_per_s": _median(f_rates),
-            "ratio_median": _median(f_ratios),
-            "ratio_min": float(min(f_ratios)),
-            "ratio_max": float(max(f_ratios)),
-            "fit_seconds": _median([w for w, _, _ in runs["lfo_features"]]),
-        }
+        for key, side, config in (("features", "lfo_features", {"cpt": "features"}),
+                                  ("recommended", "lfo_recommended", recommended_cpt())):
+            f_rates = rates(side)
+            f_ratios = [a / b for a, b in zip(f_rates, hmm_rates)]
+            row[key] = {
+                "cpt": config["cpt"],
+                "config": config,
+                "iterations": FEATURE_ITERS,
+                "rounds": len(f_rates),
+                "step_iters_per_s": _median(f_rates),
+                "ratio_median": _median(f_ratios),
+                "ratio_min": float(min(f_ratios)),
+                "ratio_max": float(max(f_ratios)),
+                "fit_seconds": _median([w for w, _, _ in runs[side]]),
+            }
     return row
 
 
@@ -261,7 +277,8 @@ def run(
 
     Returns ``{"cases": [{"T", "states", "threads", "lfo_step_iters_per_s", "hmmlearn_step_iters_per_s",
     "hmmlearn_implementation", "ratio_median", "ratio_min", "ratio_max", ...}], "environment": {...}, ...}``;
-    ``features`` adds the ``cpt="features"`` row to each case (when this DBNModel has feature CPTs).
+    ``features`` adds the ``cpt="features"`` and ``"recommended"`` rows to each case (when this DBNModel has
+    feature CPTs).
     """
     if repeats < 1 or iters < 2:
         raise ValueError(f"need at least 1 round and 2 EM iterations (got {repeats} rounds, {iters} iterations)")
@@ -295,13 +312,14 @@ def format_text(res: dict[str, Any]) -> str:
             f" {c['hmmlearn_step_iters_per_s']:>10.4g} {c['hmmlearn_implementation']:>8}"
             f"  x{c['ratio_median']:.2f} [{c['ratio_min']:.2f}, {c['ratio_max']:.2f}]"
         )
-        f = c.get("features")
-        if f:
-            lines.append(
-                f"{'':>3} {'':>6} {'':>4} {f['step_iters_per_s']:>10.4g} {'':>10} {'features':>8}"
-                f"  x{f['ratio_median']:.2f} [{f['ratio_min']:.2f}, {f['ratio_max']:.2f}]"
-                f"  (cpt=features, {f['iterations']} iterations, {f['rounds']} rounds)"
-            )
+        for key in ("features", "recommended"):
+            f = c.get(key)
+            if f:
+                lines.append(
+                    f"{'':>3} {'':>6} {'':>4} {f['step_iters_per_s']:>10.4g} {'':>10} {key[:8]:>8}"
+                    f"  x{f['ratio_median']:.2f} [{f['ratio_min']:.2f}, {f['ratio_max']:.2f}]"
+                    f"  (cpt={f['cpt']}, {f['iterations']} iterations, {f['rounds']} rounds)"
+                )
     env = res["environment"]
     blas = ", ".join(f"{b['internal_api']} {b['version']} {b['architecture']}" for b in env["blas"]) or "none"
     lines.append(
@@ -339,7 +357,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=_threads, default=(1,), metavar="N,N,...",
                     help="thread counts for both sides (BLAS and numba), e.g. 1,2 (default 1)")
-    ap.add_argument("--no-features", action="store_true", help="skip the cpt=features row")
+    ap.add_argument("--no-features", action="store_true", help="skip the cpt=features and recommended-CPT rows")
     args = ap.parse_args(argv)
     try:
         res = run(repeats=args.repeats, seed=args.seed, iters=args.iters, threads=args.threads,

@@ -95,7 +95,7 @@ class Run:
 def drive(model: Model, spec: FeatureSpec, env: Any, steps: int, controller: Controller,
           on_step: Callable[[int, dict, np.ndarray, int], None] | None = None) -> Run:
     """Let ``model`` drive ``env`` for ``steps`` steps (see the module docstring)."""
-    filt = model.make_filter()
+    filt = model.control_filter()
     filt.reset()
     names = list(env.action_names)
     to_env = [names.index(a) for a in spec.action_names]

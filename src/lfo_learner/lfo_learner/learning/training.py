@@ -28,9 +28,13 @@ from lfo_learner.models.registry import make_model
 #: distinct actions: on three development sets SEQ went from 87-93 % to 100 %, ZZ, EXP and STR unchanged.
 #: The emission rows share a part across the hidden states (cpt_shared), with the per-perception residual
 #: penalised at 2: on eight development sets offline 86.0 -> 87.4 % (EXP 68 -> 73), and in closed loop more of
-#: STR's and EXP's dirt cleaned (docs/feature_cpts.md, "Weights shared by every hidden state").
+#: STR's and EXP's dirt cleaned (docs/feature_cpts.md, "Weights shared by every hidden state"). Two components
+#: fitted on clusters of the training traces join the online mixture (trace_clusters=2): on eight development
+#: sets 87.4 -> 89.4 % (ZZ 85.7 -> 88.5, EXP 73.2 -> 78.3), and on four sparse-obstacle sets, where the vacuum's
+#: size is the memory that matters, ZZ 95.1 -> 96.3 and EXP 75.6 -> 78.9; a controller drives without them
+#: (DBNModel.control_filter), since they drove worse (docs/feature_cpts.md, "Components fitted on clusters").
 RECOMMENDED_LFODBN: dict[str, Any] = {"cpt": "emission", "cpt_l2": 1.0, "cpt_context_l2": 2.0,
-                                      "cpt_shared": True, "history_depths": (-3, 2, 3)}
+                                      "cpt_shared": True, "history_depths": (-3, 2, 3), "trace_clusters": 2}
 DEFAULTS: dict[str, dict[str, Any]] = {
     "lfodbn": dict(RECOMMENDED_LFODBN),
     "iohmm": {},

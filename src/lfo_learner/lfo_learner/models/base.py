@@ -151,6 +151,11 @@ class Model(BaseEstimator, ABC):
     def make_filter(self) -> Filter:
         """A fresh online filter over this fitted model."""
 
+    def control_filter(self) -> Filter:
+        """The filter a controller drives with (closed loop, the learner node's control mode): by default the
+        same as :meth:`make_filter`; a model may leave out parts that only serve prediction."""
+        return self.make_filter()
+
     def _validate(self) -> None:
         """Check the hyper-parameters (``fit``, ``set_arrays`` and the registry call it): ModelConfigError."""
 

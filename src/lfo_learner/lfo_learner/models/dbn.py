@@ -135,6 +135,8 @@ EStep = Callable[[dict[str, Any]], tuple[float, np.ndarray, np.ndarray, np.ndarr
 
 #: Parameterisations of the two conditionals (hyper-parameter ``cpt``).
 CPT_KINDS: tuple[str, ...] = ("tabular", "features", "emission")
+#: How trace clusters start (``trace_cluster_init``): k-means on action histograms, or split off the worst-fit traces.
+TRACE_CLUSTER_INITS: tuple[str, ...] = ("kmeans", "split")
 #: L-BFGS iterations of one feature-CPT M-step (warm-started; the first, from zero weights, gets more).
 _LBFGS_ITER = 3
 _LBFGS_ITER_INIT = 50
@@ -418,8 +420,17 @@ class DBNFilter(Filter):
     ``belief`` is p(C_t | x_t, o_<t) after :meth:`predict` and p(C_t | o_<=t) after :meth:`update`.
     """
 
-    def __init__(self, model: DBNModel) -> None:
+    def __init__(self, model: DBNModel, control: bool = False) -> None:
         self._m = model
+        # control: only the model's own block (its first control_states_ states) starts with mass; the
+        # transitions are block-diagonal, so the trace-cluster components then never gain belief
+        n = int(getattr(model, "control_states_", model.n_states_))
+        if control and n < len(model.start_):
+            start = np.zeros_like(model.start_)
+            start[:n] = model.start_[:n] / model.start_[:n].sum()
+            self._start = start
+        else:
+            self._start = model.start_
         self._n_fb = int(model.trans_backoff_.shape[0])
         self._trans = {int(k): model.trans_table_[i] for i, k in enumerate(model.trans_keys_)}
         self._emit = {int(k): model.emit_table_[i] for i, k in enumerate(model.emit_keys_)}
@@ -450,7 +461,7 @@ class DBNFilter(Filter):
         m = self._m
         xi = self._x_index(x)
         if self._post is None:
-            prior = m.start_
+            prior = self._start
         else:
             key = xi * self._n_fb + (self._yprev if self._n_fb > 1 else 0)
             T = self._trans.get(key)
@@ -546,7 +557,8 @@ class DBNModel(TraceModelMixin, Model):
     kind = "lfodbn"
     _fitted_attributes = ("x_cards_", "n_actions_", "emit_table_")
     #: Hyper-parameters added after model format 1, with the value a file written before them meant.
-    _legacy_params: dict[str, Any] = {"cpt": "tabular", "cpt_shared": False, "trace_clusters": 0}
+    _legacy_params: dict[str, Any] = {"cpt": "tabular", "cpt_shared": False, "trace_clusters": 0,
+                                     "trace_cluster_init": "kmeans"}
 
     def __init__(
         self,
@@ -571,6 +583,7 @@ class DBNModel(TraceModelMixin, Model):
         cpt_pairs: bool = False,
         cpt_shared: bool = False,
         trace_clusters: int = 0,
+        trace_cluster_init: str = "kmeans",
     ) -> None:
         self.n_states = n_states
         self.action_feedback = action_feedback
@@ -593,6 +606,7 @@ class DBNModel(TraceModelMixin, Model):
         self.cpt_pairs = cpt_pairs
         self.cpt_shared = cpt_shared
         self.trace_clusters = trace_clusters
+        self.trace_cluster_init = trace_cluster_init
 
     # --- config --------------------------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -635,6 +649,9 @@ class DBNModel(TraceModelMixin, Model):
         if (isinstance(self.trace_clusters, (bool, np.bool_)) or not isinstance(self.trace_clusters, (int, np.integer))
                 or self.trace_clusters < 0 or self.trace_clusters == 1):
             raise ModelConfigError(f"trace_clusters must be 0 (off) or an integer >= 2, got {self.trace_clusters!r}")
+        if self.trace_cluster_init not in TRACE_CLUSTER_INITS:
+            raise ModelConfigError(f"trace_cluster_init must be one of {', '.join(TRACE_CLUSTER_INITS)}, "
+                                   f"got {self.trace_cluster_init!r}")
 
     @property
     def _features(self) -> bool:
@@ -720,12 +737,20 @@ class DBNModel(TraceModelMixin, Model):
         A = int(self.n_actions_)
         pieces = [source.subset([(i, 0, None)]) for i in range(n)]
         try:
-            sig = [p.history_key_counts(-2, A) for p in pieces]
-            keys = np.unique(np.concatenate([kk for kk, _ in sig]))
-            X = np.zeros((n, len(keys)))
-            for i, (kk, cc) in enumerate(sig):
-                X[i, np.searchsorted(keys, kk)] = cc / max(float(np.sum(cc)), 1.0)
-            labels = _kmeans(X, k, np.random.default_rng([int(self.random_state), 3]))
+            if self.trace_cluster_init == "split":
+                # every trace in cluster 0, and the k - 1 traces this model explains worst (per step) seed
+                # one cluster each: a mode that few traces show is what the pooled fit gets wrong
+                per_step = np.array([p.score(self) / max(int(p.n_steps), 1) for p in pieces])
+                labels = np.zeros(n, dtype=np.int64)
+                for c, i in enumerate(np.argsort(per_step, kind="stable")[:k - 1], start=1):
+                    labels[i] = c
+            else:
+                sig = [p.history_key_counts(-2, A) for p in pieces]
+                keys = np.unique(np.concatenate([kk for kk, _ in sig]))
+                X = np.zeros((n, len(keys)))
+                for i, (kk, cc) in enumerate(sig):
+                    X[i, np.searchsorted(keys, kk)] = cc / max(float(np.sum(cc)), 1.0)
+                labels = _kmeans(X, k, np.random.default_rng([int(self.random_state), 3]))
             comps: list[DBNModel | None] = []
             for rnd in range(int(rounds)):
                 comps = []
@@ -765,6 +790,7 @@ class DBNModel(TraceModelMixin, Model):
             return
         models = [self, *comps]
         w = 1.0 / len(models)
+        self.control_states_ = int(self.n_states_)
         parts = [(self.trans_table_, self.emit_table_)]
         parts += [m._context_tables(self.trans_keys_, self.emit_keys_) for m in comps]
         # every part has this configuration's |C| (components are fitted with it), so the blocks are equal
@@ -875,6 +901,7 @@ class DBNModel(TraceModelMixin, Model):
         self.loglik_history_ = np.asarray(hist)
         self.data_loglik_history_ = np.asarray(dhist)
         self.n_states_ = int(K)
+        self.control_states_ = int(K)  # every state (trace-cluster components, added later, are not)
         self.start_ = params["start"]
         self.trans_keys_, self.emit_keys_ = tkeys.astype(np.int64), ekeys.astype(np.int64)
         self.trans_table_, self.trans_backoff_ = params["trans"], params["phiT"]
@@ -1151,6 +1178,14 @@ class DBNModel(TraceModelMixin, Model):
         self._check_fitted()
         return DBNFilter(self)
 
+    def control_filter(self) -> DBNFilter:
+        """The filter a controller drives with: this model's own block only, without its trace-cluster
+        components (on development maps they predict the expert better from its actions, but when the
+        learner's own actions weigh them, a component that explains its slips gains the belief and the
+        learner drives worse: docs/feature_cpts.md). Without components, the same as :meth:`make_filter`."""
+        self._check_fitted()
+        return DBNFilter(self, control=True)
+
     # --- known parameters (synthetic data, tests) -------------------------------------------------------------
     @classmethod
     def from_params(
@@ -1173,7 +1208,7 @@ class DBNModel(TraceModelMixin, Model):
         if int(np.prod(m.x_cards_)) != n_x:
             raise ModelConfigError(f"x_cards {m.x_cards_} do not give {n_x} perception values")
         m.n_actions_, m.feature_names_, m.action_names_ = int(A), (), ()
-        m.n_states_ = int(K)
+        m.n_states_ = m.control_states_ = int(K)
         m.start_ = np.asarray(start, dtype=np.float64)
         m.trans_keys_ = np.arange(n_x * G, dtype=np.int64)
         m.trans_table_ = np.ascontiguousarray(trans.transpose(1, 2, 0, 3).reshape(n_x * G, K, K))
@@ -1223,6 +1258,7 @@ class DBNModel(TraceModelMixin, Model):
             "n_actions": np.asarray(self.n_actions_, dtype=np.int64),
             "n_states": np.asarray(self.n_states_, dtype=np.int64),
             "start": self.start_,
+            "control_states": np.asarray(self.control_states_, dtype=np.int64),
             "trans_keys": self.trans_keys_,
             "trans_table": self.trans_table_,
             "trans_backoff": self.trans_backoff_,
@@ -1277,7 +1313,11 @@ class DBNModel(TraceModelMixin, Model):
                 raise ValueError(f"{name} holds invalid probabilities")
         if self._features:
             self.emit_weights_, self.trans_weights_ = self._checked_weights(arrays, K, A, G)
+        ctrl = int(np.asarray(arrays.get("control_states", K)))
+        if not 1 <= ctrl <= K:
+            raise ValueError(f"control_states {ctrl} outside 1..{K}")
         self.n_states_ = K
+        self.control_states_ = ctrl
         self.start_ = start
         self.trans_keys_, self.trans_table_, self.trans_backoff_ = tk, np.ascontiguousarray(tt), tb
         self.emit_keys_, self.emit_table_, self.emit_backoff_ = ek, np.ascontiguousarray(et), eb
