@@ -29,17 +29,36 @@ def _save(plt, fig, path: str | Path) -> Path:
     return path
 
 
+def shown_states(belief: np.ndarray, max_rows: int) -> np.ndarray:
+    """The states a belief plot shows: all of them, or the ``max_rows`` with the highest peak, in index order."""
+    b = np.asarray(belief, dtype=float)
+    n = b.shape[1] if b.ndim == 2 else 0
+    if n <= max_rows:
+        return np.arange(n)
+    return np.sort(np.argsort(-b.max(axis=0), kind="stable")[:max_rows])
+
+
 def belief_heatmap(belief: np.ndarray, actual: Sequence[int] | None, predicted: Sequence[int] | None,
-                   action_names: Sequence[str], path: str | Path, title: str = "", max_steps: int = 300) -> Path:
-    """Belief over C_t (rows = states, columns = steps) above the actual and predicted actions."""
+                   action_names: Sequence[str], path: str | Path, title: str = "", max_steps: int = 300,
+                   max_rows: int = 32) -> Path:
+    """Belief over C_t (rows = states, columns = steps) above the actual and predicted actions.
+
+    A model with more than ``max_rows`` states (restarts and trace-cluster components multiply |C|) shows the
+    ``max_rows`` states with the highest peak belief over the plotted steps, in index order, labelled by index:
+    the others hold almost no mass, and one row per state would make the picture unreadable."""
     plt = _plt()
     b = np.asarray(belief, dtype=float)[:max_steps]
-    T, n_states = b.shape if b.ndim == 2 else (0, 0)
+    T, n_all = b.shape if b.ndim == 2 else (0, 0)
+    rows = shown_states(b, max_rows)
+    if n_all > max_rows:
+        title = f"{title or 'belief over the hidden state'} ({max_rows} of {n_all} states: highest peak belief)"
+    n_states = len(rows)
     fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(12, 2.2 + 0.25 * n_states), sharex=True,
                                    gridspec_kw={"height_ratios": [max(n_states, 2), 2.5]})
-    im = ax0.imshow(b.T, aspect="auto", interpolation="nearest", cmap="viridis", vmin=0, vmax=1)
+    im = ax0.imshow(b[:, rows].T, aspect="auto", interpolation="nearest", cmap="viridis", vmin=0, vmax=1)
     ax0.set_ylabel("hidden state c")
     ax0.set_yticks(range(n_states))
+    ax0.set_yticklabels([str(int(r)) for r in rows])
     fig.colorbar(im, ax=ax0, fraction=0.02, pad=0.01, label="p(C_t = c)")
     steps = np.arange(T)
     if actual is not None:
