@@ -316,7 +316,7 @@ def format_text(res: dict[str, Any]) -> str:
             f = c.get(key)
             if f:
                 lines.append(
-                    f"{'':>3} {'':>6} {'':>4} {f['step_iters_per_s']:>10.4g} {'':>10} {key[:8]:>8}"
+                    f"{'':>3} {'':>6} {'':>4} {f['step_iters_per_s']:>10.4g} {'':>10} {key:>8}"
                     f"  x{f['ratio_median']:.2f} [{f['ratio_min']:.2f}, {f['ratio_max']:.2f}]"
                     f"  (cpt={f['cpt']}, {f['iterations']} iterations, {f['rounds']} rounds)"
                 )
