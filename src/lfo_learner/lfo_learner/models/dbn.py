@@ -83,14 +83,18 @@ so a test trace "chooses" the restart that explains it, online. Same arrays, sam
 ``score`` is the mixture's. ``combine="best"`` keeps the single best restart (IOHMM default).
 ``init_modes`` > 1 (off by default) gives each trace a random block of states in the history init.
 
-Trace clusters (``trace_clusters`` = k >= 2, off by default): after the restarts, the training traces are
-clustered (k-means on each trace's histogram of its last two actions, then rounds of reassigning every trace to
-the cluster model that explains it best), one more model is fitted per cluster, and their blocks join the
-mixture: the model and its k components each get start weight 1 / (k + 1). A test trace then finds, online,
-the component of the traces it behaves like (an 8x8 map where EXP stops after ~50 steps, or a 32x32 map it
-explores all run; a vacuum that shifts one row or two). Still the same arrays and filter; a component's row
-for a context it never saw is its own unseen row. It needs the traces' pieces as sources
-(:meth:`LocalSource.subset`, :meth:`LocalSource.score`), which a cluster source answers too.
+Trace clusters (``trace_clusters`` = k >= 2; the class default is off, the recommended setting uses 2): after the
+restarts, the training traces are clustered (k-means on each trace's histogram of its last two actions, then
+rounds of reassigning every trace to the cluster model that explains it best), one more model is fitted per
+cluster, and their blocks join the mixture: the model and its k components each get start weight 1 / (k + 1). A
+test trace then finds, online, the component of the traces it behaves like (an 8x8 map where EXP stops after ~50
+steps, or a 32x32 map it explores all run; a vacuum that shifts one row or two). Still the same arrays and filter;
+a component's row for a context it never saw is its own unseen row. ``trace_cluster_init="split"`` starts the
+clusters from the traces the model explains worst instead of k-means. A controller drives with
+:meth:`DBNModel.control_filter`, the model's own block only (``control_states_`` states, stored in the file): when
+the learner's own actions weigh the components, one that explains its slips gains the belief, and on development
+maps it drove worse. It needs the traces' pieces as sources (:meth:`LocalSource.subset`,
+:meth:`LocalSource.score`), which a cluster source answers too.
 
 Defaults: chosen on leave-one-map-out runs over a *development* set of 28 random-rectangle maps (4 groups
 of 7: five 8..16-cell maps with a 1x1 vacuum and two 20..32-cell maps with a 2x2 vacuum, 1000 steps per
@@ -530,6 +534,9 @@ class DBNModel(TraceModelMixin, Model):
         ``"mixture"`` (all restarts as one block-diagonal model, their Bayesian average) or ``"best"``.
     trace_clusters:
         k >= 2: add k components fitted on clusters of the training traces (module docstring); 0 = off.
+    trace_cluster_init:
+        how the clusters start: ``"kmeans"`` (on each trace's histogram of its last two actions) or ``"split"``
+        (every trace in one cluster, the k - 1 traces this model explains worst per step one each).
     cpt:
         ``"tabular"`` (one row per observed context, back-off priors) or ``"features"`` (log-linear rows over
         the perception's features, :mod:`lfo_learner.models.feature_cpt`; the priors ``emit_prior`` /
