@@ -103,15 +103,25 @@ def test_closed_loop_episodes_are_seeded_runs_beside_the_experts_of_the_same_see
 @pytest.mark.ros
 def test_a_dds_control_run_commands_the_core_loops_steps(ros_tmp, start):
     """The learner node in control mode (sample, seeded) driving the simulator over DDS chooses, step for
-    step, the actions the experiment's core loop chooses with the same model, map and seed."""
-    from lfo_learner.learning.training import load_with_spec, train_from_bags
+    step, the actions the experiment's core loop chooses with the same model, map and seed; and both drive
+    with the model's own block (its control filter): the same steps as the model fitted without its
+    trace-cluster components."""
+    from lfo_learner.learning.training import drive_config, load_with_spec, train, train_from_bags
     from lfo_sim.closed_loop import GridEnv
 
     model_path = ros_tmp / "zz.npz"
-    train_from_bags([BAGS / "zz-8x8-0.mcap", BAGS / "zz-32x32-0.mcap"], model_path, kind="lfodbn", config=FAST)
+    bags = [BAGS / "zz-8x8-0.mcap", BAGS / "zz-32x32-0.mcap"]
+    train_from_bags(bags, model_path, kind="lfodbn", config=FAST)
     model, spec, _ = load_with_spec(model_path)
+    assert model.control_states_ < model.n_states_  # the recommended setting's components are in the file
     steps, seed = 120, 11
     core = drive(model, spec, GridEnv("8x8-2", "zz", seed=0), steps, Controller("sample", 0.5, seed))
+    from lfo_learner.data.dataset import load_traces
+
+    alone = train(load_traces(sorted(bags), spec), "lfodbn", drive_config("lfodbn", FAST))  # as train_from_bags
+    assert alone.n_states_ == model.control_states_
+    assert drive(alone, spec, GridEnv("8x8-2", "zz", seed=0), steps, Controller("sample", 0.5, seed)).actions \
+        == core.actions
 
     with Probe([C.TOPIC_CMD_VEL]) as probe:
         learner = start("learner", "lfo_learner", "learner", {"model_path": str(model_path), "mode": "control",

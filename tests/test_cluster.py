@@ -54,7 +54,9 @@ def client():
 
 
 def _assert_same_fit(a: DBNModel, b: DBNModel) -> None:
-    assert a.n_states_ == b.n_states_
+    assert a.n_states_ == b.n_states_ and a.control_states_ == b.control_states_
+    none = np.zeros(0, dtype=np.int64)  # a loaded model has no labels (they are not stored)
+    np.testing.assert_array_equal(getattr(a, "trace_cluster_labels_", none), getattr(b, "trace_cluster_labels_", none))
     np.testing.assert_array_equal(a.trans_keys_, b.trans_keys_)
     np.testing.assert_array_equal(a.emit_keys_, b.emit_keys_)
     for name in TABLES:
@@ -77,6 +79,8 @@ def test_cluster_is_loopback_only(client) -> None:
     {"n_states": "auto", "state_candidates": (2, 3), "n_iter": 4, "n_restarts": 2, "cpt": "emission"},
     {"n_states": 3, "n_iter": 5, "n_restarts": 2, "init_modes": 3, "combine": "best"},
     {"n_states": 2, "n_iter": 4, "n_restarts": 2, "cpt": "emission", "trace_clusters": 2},  # trace pieces
+    # the split start and the reassignment rounds score every trace in one round per model (trace_scores)
+    {"n_states": 2, "n_iter": 4, "n_restarts": 1, "trace_clusters": 3, "trace_cluster_init": "split"},
 ])
 def test_cluster_fit_equals_the_single_process_fit(client, bags, config) -> None:
     ref = DBNModel(**config).fit(load_traces(sorted(bags)))

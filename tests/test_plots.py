@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from lfo_learner.tools.plots import belief_heatmap, shown_states
@@ -18,3 +20,23 @@ def test_a_large_belief_shows_the_states_with_the_highest_peak_in_index_order(tm
     path = belief_heatmap(b, rng.integers(0, 5, 50), rng.integers(0, 5, 50), list("abcde"), tmp_path / "b.png",
                           max_rows=8)
     assert path.exists() and path.stat().st_size > 1000
+
+
+def test_the_terminal_monitor_shows_the_most_probable_states_of_a_large_belief() -> None:
+    from rich.console import Console
+
+    from lfo_learner.tools.monitor_view import BELIEF_ROWS, MonitorState, render
+
+    state = MonitorState()
+    belief = [0.0] * 144
+    belief[3], belief[120] = 0.7, 0.3
+    state.on_scan(100)
+    state.on_predicted(100, 1)
+    state.on_actual(100, 1)
+    state.on_belief(100, belief)
+    console = Console(record=True, width=120)
+    console.print(render(state))
+    text = console.export_text()
+    assert f"({BELIEF_ROWS} of 144 states: the most probable)" in text
+    assert "c3 " in text and "0.70" in text and "c120" in text and "0.30" in text
+    assert len(re.findall(r"\bc\d+\s", text)) == BELIEF_ROWS

@@ -91,7 +91,7 @@ def test_split_init_gives_a_minority_mode_its_own_cluster() -> None:
     assert acc > acc_plain + 0.05, (acc, acc_plain)
 
 
-@pytest.mark.parametrize("cpt", ["tabular", "emission"])
+@pytest.mark.parametrize("cpt", ["tabular", "emission", "features"])
 def test_the_control_filter_drives_with_the_model_alone(cpt: str, tmp_path) -> None:
     """A controller's filter (closed loop, control mode) leaves the components out: step by step it equals the
     filter of the same configuration fitted without clusters, also after save and load; prediction keeps them."""
@@ -116,10 +116,19 @@ def test_the_control_filter_drives_with_the_model_alone(cpt: str, tmp_path) -> N
     np.testing.assert_allclose(ctrl_loaded, ref, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(full, m.predict_proba_trace(test), rtol=1e-9, atol=1e-12)
     assert np.abs(full - ref).max() > 1e-3  # the prediction filter does use the components
-    # a model without components: the control filter is the prediction filter
+    # a model without components: the control filter is the prediction filter, at every step
     f1, f2 = plain.control_filter(), plain.make_filter()
     f1.reset(), f2.reset()
-    np.testing.assert_allclose(f1.predict(test.x[0]), f2.predict(test.x[0]))
+    for t in range(len(test)):
+        np.testing.assert_array_equal(f1.predict(test.x[t]), f2.predict(test.x[t]))
+        f1.update(int(test.y[t])), f2.update(int(test.y[t]))
+    # a file written before control_states was stored: the model's block is |C| x restarts (mixture)
+    old = DBNModel(**CONFIG, cpt=cpt, trace_clusters=2)
+    old.set_arrays({k: v for k, v in m.get_arrays().items() if k != "control_states"})
+    assert old.control_states_ == CONFIG["n_states"] * CONFIG["n_restarts"] == m.control_states_
+    bad = dict(m.get_arrays(), control_states=np.asarray(m.n_states_ + 1))
+    with pytest.raises(ValueError, match="control_states"):
+        DBNModel(**CONFIG, cpt=cpt, trace_clusters=2).set_arrays(bad)
 
 
 def test_the_merged_model_is_the_bayesian_average_of_the_model_and_its_components() -> None:

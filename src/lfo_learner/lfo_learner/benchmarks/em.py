@@ -32,7 +32,7 @@ How it is measured, so that a shared, noisy machine still gives an honest ratio:
   unset them in the benchmark's command to remove them).
 * The feature-CPT LfODBN (``cpt="features"``, log-linear CPTs fitted by L-BFGS) is an extra row, and the
   recommended configuration's CPTs (``cpt="emission"`` with shared weights, :func:`recommended_cpt`) another:
-  same data, fewer iterations (they are ~10-100x slower per iteration) and at most 3 rounds.
+  same data, fewer iterations (they are ~2-30x slower per iteration than the tabular CPTs) and at most 3 rounds.
 
 Data: traces of 1000 steps with 8 binary features taking ~40 of the 256 values (as a vacuum expert's
 perception does) and 5 actions drawn from a random LfODBN.

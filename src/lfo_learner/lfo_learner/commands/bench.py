@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     em.add_argument("--repeats", type=_positive_int, default=7, help="interleaved rounds (default 7)")
     em.add_argument("--threads", type=_em_threads, default=(1,), metavar="N,N",
                     help="threads per side, pinned on both (default 1)")
-    em.add_argument("--no-features", action="store_true", help="leave out the feature-CPT row")
+    em.add_argument("--no-features", action="store_true", help="leave out the cpt=features and recommended-CPT rows")
     em.set_defaults(func=_em)
     lat = bsub.add_parser("latency", help="learner latency against a null relay (real processes over DDS)")
     lat.add_argument("--json", action="store_true")

@@ -192,13 +192,14 @@ CANDIDATES: tuple[tuple[str, float], ...] = (("argmax", 0.5), ("sample", 0.5), (
 
 def _policy_job(args: tuple) -> list[dict[str, Any]]:
     """One expert: demonstrations on ``n_train`` development maps, one model, every candidate on the others."""
-    from lfo_learner.learning.training import train
+    from lfo_learner.learning.training import drive_config, train
 
     world, expert, spec_dict, n_train, n_test, steps, seed, kind, config, candidates = args
     spec = FeatureSpec.from_dict(spec_dict)
     env_cls = world_class(world)
     maps = env_cls.development_maps(n_train + n_test, seed)
-    model = train(demonstration_traces(env_cls, maps[:n_train], expert, spec, steps, seed), kind, config)
+    model = train(demonstration_traces(env_cls, maps[:n_train], expert, spec, steps, seed), kind,
+                  drive_config(kind, config))
     rows = []
     for m in maps[n_train:]:
         ref = expert_reference(env_cls, m, expert, steps, seed=seed)
@@ -314,7 +315,7 @@ def run_fold(world: str, expert: str, test_map: str, train_traces: Sequence[Trac
     recorded in teacher mode does: ``y`` the expert's label (the emission target), ``executed`` the learner's
     action (what moved the world and the expert's state: the transition's input). See docs/teacher_mode.md.
     """
-    from lfo_learner.learning.training import train
+    from lfo_learner.learning.training import drive_config, train
 
     env_cls = world_class(world)
     refs = [expert_reference(env_cls, test_map, expert, steps, seed=seed + e) for e in range(int(episodes))]
@@ -322,7 +323,7 @@ def run_fold(world: str, expert: str, test_map: str, train_traces: Sequence[Trac
     train_maps = [str(t.meta.get("map")) for t in train_traces]
     rows = []
     for rnd in range(int(teach_rounds) + 1):
-        model = train(data, kind, config)
+        model = train(data, kind, drive_config(kind, config))
         for policy in policies:
             for e, ref in enumerate(refs):
                 env = env_cls(test_map, expert, seed=seed + e)

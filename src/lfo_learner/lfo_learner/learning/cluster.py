@@ -257,7 +257,8 @@ def _t_release(shard: Any, vid: str, rows: Any, drop: bool) -> int:
 
 def _reduce(*parts: Any) -> Any:
     """Sum of partial results, in the given order (so the tree's float order is fixed): numbers, arrays, tuples
-    of them; ``{"keys", "counts"}`` merged by key; ``("union", tkeys, ekeys)`` by union."""
+    of them; ``{"keys", "counts"}`` merged by key; ``("union", tkeys, ekeys)`` by union; ``("scores", index,
+    loglik, steps)`` (per trace) concatenated."""
     first = parts[0]
     if isinstance(first, dict):
         keys = np.unique(np.concatenate([p["keys"] for p in parts]))
@@ -267,6 +268,8 @@ def _reduce(*parts: Any) -> Any:
         return {"keys": keys, "counts": counts}
     if isinstance(first, tuple) and first and isinstance(first[0], str) and first[0] == "union":
         return ("union", *(np.unique(np.concatenate([p[i] for p in parts])) for i in (1, 2)))
+    if isinstance(first, tuple) and first and isinstance(first[0], str) and first[0] == "scores":
+        return ("scores", *(np.concatenate([p[i] for p in parts]) for i in (1, 2, 3)))
     if isinstance(first, tuple):
         return tuple(_reduce(*(p[i] for p in parts)) for i in range(len(first)))
     out = first
@@ -403,6 +406,13 @@ class ClusterSource:
 
     def score(self, model: Any) -> float:
         return float(self._call("score", (_put(self.shards.client, model),), keys=False))
+
+    def trace_scores(self, model: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(log p(y | x), steps) per trace of this source, in its trace order: one round over every shard."""
+        from lfo_learner.models.dbn import ordered_scores
+
+        return ordered_scores(self._call("trace_scores", (_put(self.shards.client, model),), keys=False),
+                              self.n_traces)
 
     def subset(self, rows: Sequence[tuple[int, int, int | None]]) -> ClusterSource:
         """Trace pieces ``(global trace, start, stop or None)``, renumbered 0, 1, ... in that order."""

@@ -74,6 +74,17 @@ def train(traces: Sequence[Trace], kind: str = "lfodbn", config: dict[str, Any] 
     return model.fit(traces, progress=progress)
 
 
+def drive_config(kind: str, config: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``config`` for a model that will only drive (closed loop, the controller choice, teach rounds): an EM
+    model's trace-cluster components are left out, since its control filter never uses them
+    (:meth:`lfo_learner.models.dbn.DBNModel.control_filter`); the model's own block is fitted the same way,
+    so it drives the same steps, in about half the fitting time."""
+    cfg = dict(config or {})
+    if kind in PAPER_KINDS:
+        cfg["trace_clusters"] = 0
+    return cfg
+
+
 def train_from_bags(bags: Iterable[str | os.PathLike], out: str | os.PathLike | None, *, kind: str = "lfodbn",
                     config: dict[str, Any] | None = None, spec: FeatureSpec | str | None = None,
                     progress: Progress | None = None, cluster: str | None = None,

@@ -88,9 +88,9 @@ restarts, the training traces are clustered (k-means on each trace's histogram o
 rounds of reassigning every trace to the cluster model that explains it best), one more model is fitted per
 cluster, and their blocks join the mixture: the model and its k components each get start weight 1 / (k + 1). A
 test trace then finds, online, the component of the traces it behaves like (an 8x8 map where EXP stops after ~50
-steps, or a 32x32 map it explores all run; a vacuum that shifts one row or two). Still the same arrays and filter;
-a component's row for a context it never saw is its own unseen row. ``trace_cluster_init="split"`` starts the
-clusters from the traces the model explains worst instead of k-means. A controller drives with
+steps, or a 32x32 map it explores all run; a vacuum that shifts one row or two). Still the same arrays and filter
+arithmetic; a component's row for a context it never saw is its own unseen row. ``trace_cluster_init="split"``
+starts the clusters from the traces the model explains worst instead of k-means. A controller drives with
 :meth:`DBNModel.control_filter`, the model's own block only (``control_states_`` states, stored in the file): when
 the learner's own actions weigh the components, one that explains its slips gains the belief, and on development
 maps it drove worse. It needs the traces' pieces as sources (:meth:`LocalSource.subset`,
@@ -294,6 +294,13 @@ class _Data:
         trans, emit, tctx, ectx = model._tables_for(self)
         return float(fb.batch_loglik(model.start_, trans, emit, tctx, ectx, self.y, self.offsets).sum())
 
+    def trace_scores(self, model: DBNModel) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
+        """Per trace: ("scores", global index, log p(y | x) under ``model``, steps); shards' results concatenate
+        (``_reduce``), so one round scores every trace of a cluster source."""
+        trans, emit, tctx, ectx = model._tables_for(self)
+        ll = np.asarray(fb.batch_loglik(model.start_, trans, emit, tctx, ectx, self.y, self.offsets), dtype=float)
+        return ("scores", np.asarray(self.index, dtype=np.int64), ll, np.diff(self.offsets).astype(np.int64))
+
     def select(self, rows: Sequence[tuple[int, int, int, int]]) -> _Data:
         """A new shard of trace pieces ``(trace k, start, stop, new global index)`` in that order; a piece
         starts a trace (its first step has no transition context), as :func:`_flatten` of sliced traces."""
@@ -398,11 +405,25 @@ class LocalSource:
     def score(self, model: DBNModel) -> float:
         return self.data.score(model)
 
+    def trace_scores(self, model: DBNModel) -> tuple[np.ndarray, np.ndarray]:
+        """(log p(y | x) per trace, steps per trace) under ``model``, in trace order."""
+        return ordered_scores(self.data.trace_scores(model), self.n_traces)
+
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
         return [fn(x) for x in items]
 
     def release(self) -> None:
         self.data.release()
+
+
+def ordered_scores(part: tuple[str, np.ndarray, np.ndarray, np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(log-likelihoods, steps) of traces 0..n-1 from a (reduced) :meth:`_Data.trace_scores` result."""
+    _tag, index, ll, steps = part
+    out_ll, out_steps = np.full(n, np.nan), np.zeros(n, dtype=np.int64)
+    out_ll[index], out_steps[index] = ll, steps
+    if np.isnan(out_ll).any():
+        raise RuntimeError(f"trace scores cover {len(index)} of {n} traces")
+    return out_ll, out_steps
 
 
 def _normalize(a: np.ndarray, axis: int) -> np.ndarray:
@@ -742,39 +763,40 @@ class DBNModel(TraceModelMixin, Model):
         component is this model's configuration without clusters, with the same |C| per restart."""
         n = int(source.n_traces)
         A = int(self.n_actions_)
-        pieces = [source.subset([(i, 0, None)]) for i in range(n)]
-        try:
-            if self.trace_cluster_init == "split":
-                # every trace in cluster 0, and the k - 1 traces this model explains worst (per step) seed
-                # one cluster each: a mode that few traces show is what the pooled fit gets wrong
-                per_step = np.array([p.score(self) / max(int(p.n_steps), 1) for p in pieces])
-                labels = np.zeros(n, dtype=np.int64)
-                for c, i in enumerate(np.argsort(per_step, kind="stable")[:k - 1], start=1):
-                    labels[i] = c
-            else:
-                sig = [p.history_key_counts(-2, A) for p in pieces]
-                keys = np.unique(np.concatenate([kk for kk, _ in sig]))
-                X = np.zeros((n, len(keys)))
-                for i, (kk, cc) in enumerate(sig):
-                    X[i, np.searchsorted(keys, kk)] = cc / max(float(np.sum(cc)), 1.0)
-                labels = _kmeans(X, k, np.random.default_rng([int(self.random_state), 3]))
-            comps: list[DBNModel | None] = []
-            for rnd in range(int(rounds)):
-                comps = []
-                for c in range(k):
-                    rows = [(i, 0, None) for i in range(n) if labels[i] == c]
-                    if progress is not None:
-                        progress(f"round {rnd + 1}, cluster {c + 1}/{k} ({len(rows)} traces)",
-                                 (rnd * k + c) / (rounds * k))
-                    comps.append(self._component(source, rows, K) if rows else None)
-                ll = np.array([[p.score(m) if m is not None else -np.inf for m in comps] for p in pieces])
-                new = ll.argmax(axis=1)
-                if np.array_equal(new, labels):
-                    break
-                labels = new
-        finally:
-            for p in pieces:
-                p.release()
+        if self.trace_cluster_init == "split":
+            # every trace in cluster 0, and the k - 1 traces this model explains worst (per step) seed one
+            # cluster each: a mode that few traces show is what the pooled fit gets wrong
+            ll0, steps = source.trace_scores(self)
+            labels = np.zeros(n, dtype=np.int64)
+            for c, i in enumerate(np.argsort(ll0 / np.maximum(steps, 1), kind="stable")[:k - 1], start=1):
+                labels[i] = c
+        else:
+            sig = []
+            for i in range(n):  # one piece at a time: a piece is a copy of its trace
+                piece = source.subset([(i, 0, None)])
+                try:
+                    sig.append(piece.history_key_counts(-2, A))
+                finally:
+                    piece.release()
+            keys = np.unique(np.concatenate([kk for kk, _ in sig]))
+            X = np.zeros((n, len(keys)))
+            for i, (kk, cc) in enumerate(sig):
+                X[i, np.searchsorted(keys, kk)] = cc / max(float(np.sum(cc)), 1.0)
+            labels = _kmeans(X, k, np.random.default_rng([int(self.random_state), 3]))
+        comps: list[DBNModel | None] = []
+        for rnd in range(int(rounds)):
+            comps = []
+            for c in range(k):
+                rows = [(i, 0, None) for i in range(n) if labels[i] == c]
+                if progress is not None:
+                    progress(f"round {rnd + 1}, cluster {c + 1}/{k} ({len(rows)} traces)", (rnd * k + c) / (rounds * k))
+                comps.append(self._component(source, rows, K) if rows else None)
+            # one scoring round per component over every trace (not one per trace: a round trip on a cluster)
+            ll = np.stack([source.trace_scores(m)[0] if m is not None else np.full(n, -np.inf) for m in comps], axis=1)
+            new = ll.argmax(axis=1)
+            if np.array_equal(new, labels):
+                break
+            labels = new
         self.trace_cluster_labels_ = np.asarray(labels, dtype=np.int64)
         self._merge_components([m for m in comps if m is not None])
 
@@ -1320,9 +1342,9 @@ class DBNModel(TraceModelMixin, Model):
                 raise ValueError(f"{name} holds invalid probabilities")
         if self._features:
             self.emit_weights_, self.trans_weights_ = self._checked_weights(arrays, K, A, G)
-        ctrl = int(np.asarray(arrays.get("control_states", K)))
-        if not 1 <= ctrl <= K:
-            raise ValueError(f"control_states {ctrl} outside 1..{K}")
+        ctrl = int(np.asarray(arrays["control_states"])) if "control_states" in arrays else self._base_states(K)
+        if not 1 <= ctrl <= K or not start[:ctrl].sum() > 0:
+            raise ValueError(f"control_states {ctrl} outside 1..{K} or without start mass")
         self.n_states_ = K
         self.control_states_ = ctrl
         self.start_ = start
@@ -1339,6 +1361,15 @@ class DBNModel(TraceModelMixin, Model):
         scores = np.asarray(arrays.get("state_scores", np.zeros(0)))
         self.state_scores_ = {int(k): float(v) for k, v in zip(cands, scores)}
 
+
+    def _base_states(self, K: int) -> int:
+        """The model's own block in a file written before ``control_states`` was stored: with trace clusters and
+        a fixed |C|, the components follow a block of |C| x restarts (mixture) states; otherwise every state."""
+        if int(self.trace_clusters) >= 2 and not isinstance(self.n_states, str):
+            base = int(self.n_states) * (int(self.n_restarts) if self.combine == "mixture" else 1)
+            if 0 < base < K and K % base == 0:
+                return base
+        return K
 
     def _checked_weights(
         self, arrays: dict[str, np.ndarray], K: int, A: int, G: int

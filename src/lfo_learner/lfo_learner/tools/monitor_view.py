@@ -16,6 +16,9 @@ import numpy as np
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.episode import Episode
 
+#: Belief rows the terminal view shows at most (the most probable states).
+BELIEF_ROWS = 16
+
 
 @dataclass
 class StepRecord:
@@ -123,8 +126,13 @@ def render(state: MonitorState, title: str = "lfo monitor"):
     belief_tbl = Table(title="belief over C_t", expand=True, show_header=False)
     last_belief = next((r.belief for r in reversed(recs) if r.belief), None)
     if last_belief:
-        for i, p in enumerate(last_belief):
+        # a model with many states (restarts x trace-cluster components): the most probable ones, in index order
+        shown = sorted(np.argsort(-np.asarray(last_belief), kind="stable")[:BELIEF_ROWS].tolist())
+        for i in shown:
+            p = last_belief[i]
             belief_tbl.add_row(f"c{i}", "█" * int(round(30 * p)) + f" {p:.2f}")
+        if len(shown) < len(last_belief):
+            belief_tbl.add_row(f"({len(shown)} of {len(last_belief)} states: the most probable)", "")
     else:
         belief_tbl.add_row("(no hidden state)", "")
     ep = state.episodes[-1].id if state.episodes else ""
