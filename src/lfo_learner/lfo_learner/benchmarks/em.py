@@ -203,21 +203,21 @@ def _case(T: int, K: int, rounds: int, iters: int, seed: int, features: bool) ->
     sides: dict[str, Callable[[int], Timing]] = {"lfo": lambda r: time_lfo(traces, K, iters, seed + r)}
     for impl in HMMLEARN_IMPLEMENTATIONS:
         sides[f"hmmlearn_{impl}"] = lambda r, impl=impl: time_hmmlearn(traces, K, iters, seed + r, impl)
-    if features:
-        sides["lfo_features"] = lambda r: time_lfo(traces, K, FEATURE_ITERS, seed + r, cpt="features")
-        sides["lfo_recommended"] = lambda r: time_lfo(traces, K, FEATURE_ITERS, seed + r, **recommended_cpt())
+    # the extra rows (feature CPTs): row key -> DBNModel CPT parameters, each timed as the side "lfo_<key>"
+    extra = {"features": {"cpt": "features"}, "recommended": recommended_cpt()} if features else {}
+    for key, cfg in extra.items():
+        sides[f"lfo_{key}"] = lambda r, cfg=cfg: time_lfo(traces, K, FEATURE_ITERS, seed + r, **cfg)
     # warm-up on one trace: compilation, caches and lazy imports stay out of the rounds
     time_lfo(traces[:1], K, 2, seed)
     for impl in HMMLEARN_IMPLEMENTATIONS:
         time_hmmlearn(traces[:1], K, 2, seed, impl)
-    if features:
-        time_lfo(traces[:1], K, 2, seed, cpt="features")
-        time_lfo(traces[:1], K, 2, seed, **recommended_cpt())
+    for cfg in extra.values():
+        time_lfo(traces[:1], K, 2, seed, **cfg)
     runs: dict[str, list[Timing]] = {name: [] for name in sides}
     names = list(sides)
     for r in range(rounds):
         for name in names if r % 2 == 0 else names[::-1]:  # ABBA: drift in the machine's load cancels out
-            if name in ("lfo_features", "lfo_recommended") and r >= FEATURE_ROUNDS:
+            if name.removeprefix("lfo_") in extra and r >= FEATURE_ROUNDS:
                 continue
             runs[name].append(sides[name](r))
 
@@ -246,22 +246,20 @@ def _case(T: int, K: int, rounds: int, iters: int, seed: int, features: bool) ->
         "lfo_fit_seconds": _median([w for w, _, _ in runs["lfo"]]),
         "hmmlearn_fit_seconds": _median([w for w, _, _ in runs[f"hmmlearn_{fastest}"]]),
     }
-    if features:
-        for key, side, config in (("features", "lfo_features", {"cpt": "features"}),
-                                  ("recommended", "lfo_recommended", recommended_cpt())):
-            f_rates = rates(side)
-            f_ratios = [a / b for a, b in zip(f_rates, hmm_rates)]
-            row[key] = {
-                "cpt": config["cpt"],
-                "config": config,
-                "iterations": FEATURE_ITERS,
-                "rounds": len(f_rates),
-                "step_iters_per_s": _median(f_rates),
-                "ratio_median": _median(f_ratios),
-                "ratio_min": float(min(f_ratios)),
-                "ratio_max": float(max(f_ratios)),
-                "fit_seconds": _median([w for w, _, _ in runs[side]]),
-            }
+    for key, config in extra.items():
+        f_rates = rates(f"lfo_{key}")
+        f_ratios = [a / b for a, b in zip(f_rates, hmm_rates)]
+        row[key] = {
+            "cpt": config["cpt"],
+            "config": config,
+            "iterations": FEATURE_ITERS,
+            "rounds": len(f_rates),
+            "step_iters_per_s": _median(f_rates),
+            "ratio_median": _median(f_ratios),
+            "ratio_min": float(min(f_ratios)),
+            "ratio_max": float(max(f_ratios)),
+            "fit_seconds": _median([w for w, _, _ in runs[f"lfo_{key}"]]),
+        }
     return row
 
 

@@ -266,9 +266,10 @@ def _reduce(*parts: Any) -> Any:
         for p in parts:
             counts[np.searchsorted(keys, p["keys"])] += p["counts"]
         return {"keys": keys, "counts": counts}
-    if isinstance(first, tuple) and first and isinstance(first[0], str) and first[0] == "union":
+    tag = first[0] if isinstance(first, tuple) and first and isinstance(first[0], str) else None
+    if tag == "union":
         return ("union", *(np.unique(np.concatenate([p[i] for p in parts])) for i in (1, 2)))
-    if isinstance(first, tuple) and first and isinstance(first[0], str) and first[0] == "scores":
+    if tag == "scores":
         return ("scores", *(np.concatenate([p[i] for p in parts]) for i in (1, 2, 3)))
     if isinstance(first, tuple):
         return tuple(_reduce(*(p[i] for p in parts)) for i in range(len(first)))

@@ -80,7 +80,7 @@ def drive_config(kind: str, config: dict[str, Any] | None = None) -> dict[str, A
     (:meth:`lfo_learner.models.dbn.DBNModel.control_filter`); the model's own block is fitted the same way,
     so it drives the same steps, in about half the fitting time."""
     cfg = dict(config or {})
-    if kind in PAPER_KINDS:
+    if model_config(kind, cfg).get("trace_clusters"):
         cfg["trace_clusters"] = 0
     return cfg
 

@@ -93,8 +93,8 @@ arithmetic; a component's row for a context it never saw is its own unseen row. 
 starts the clusters from the traces the model explains worst instead of k-means. A controller drives with
 :meth:`DBNModel.control_filter`, the model's own block only (``control_states_`` states, stored in the file): when
 the learner's own actions weigh the components, one that explains its slips gains the belief, and on development
-maps it drove worse. It needs the traces' pieces as sources (:meth:`LocalSource.subset`,
-:meth:`LocalSource.score`), which a cluster source answers too.
+maps it drove worse. It needs the traces' pieces and scores as sources (:meth:`LocalSource.subset`,
+:meth:`LocalSource.trace_scores`), which a cluster source answers too.
 
 Defaults: chosen on leave-one-map-out runs over a *development* set of 28 random-rectangle maps (4 groups
 of 7: five 8..16-cell maps with a 1x1 vacuum and two 20..32-cell maps with a 2x2 vacuum, 1000 steps per
@@ -291,8 +291,7 @@ class _Data:
 
     def score(self, model: DBNModel) -> float:
         """Total log p(y | x) under a fitted model (its unseen-context tables included): :meth:`DBNModel.score`."""
-        trans, emit, tctx, ectx = model._tables_for(self)
-        return float(fb.batch_loglik(model.start_, trans, emit, tctx, ectx, self.y, self.offsets).sum())
+        return float(self.trace_scores(model)[2].sum())
 
     def trace_scores(self, model: DBNModel) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
         """Per trace: ("scores", global index, log p(y | x) under ``model``, steps); shards' results concatenate
@@ -449,7 +448,7 @@ class DBNFilter(Filter):
         self._m = model
         # control: only the model's own block (its first control_states_ states) starts with mass; the
         # transitions are block-diagonal, so the trace-cluster components then never gain belief
-        n = int(getattr(model, "control_states_", model.n_states_))
+        n = int(model.control_states_)
         if control and n < len(model.start_):
             start = np.zeros_like(model.start_)
             start[:n] = model.start_[:n] / model.start_[:n].sum()
@@ -758,9 +757,10 @@ class DBNModel(TraceModelMixin, Model):
         """Fit one component per cluster of the training traces and append their blocks (module docstring).
 
         Clusters: k-means (seeded, :func:`_kmeans`) on each trace's normalised histogram of its depth -2
-        history keys (its last two actions), then up to ``rounds`` fits, each followed by reassigning every
-        trace to the component with the highest log-likelihood of it (stopping when nothing moves). Each
-        component is this model's configuration without clusters, with the same |C| per restart."""
+        history keys (its last two actions), or the split start (``trace_cluster_init``), then up to ``rounds``
+        fits, each followed by reassigning every trace to the component with the highest log-likelihood of it
+        (stopping when nothing moves). Each component is this model's configuration without clusters, with the
+        same |C| per restart."""
         n = int(source.n_traces)
         A = int(self.n_actions_)
         if self.trace_cluster_init == "split":

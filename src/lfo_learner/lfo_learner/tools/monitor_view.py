@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lfo_learner.tools.plots import shown_states  # matplotlib itself is imported only to draw
 from lfo_msgs_py import contract as C
 from lfo_msgs_py.episode import Episode
 
@@ -127,7 +128,7 @@ def render(state: MonitorState, title: str = "lfo monitor"):
     last_belief = next((r.belief for r in reversed(recs) if r.belief), None)
     if last_belief:
         # a model with many states (restarts x trace-cluster components): the most probable ones, in index order
-        shown = sorted(np.argsort(-np.asarray(last_belief), kind="stable")[:BELIEF_ROWS].tolist())
+        shown = shown_states(np.asarray([last_belief]), BELIEF_ROWS).tolist()
         for i in shown:
             p = last_belief[i]
             belief_tbl.add_row(f"c{i}", "█" * int(round(30 * p)) + f" {p:.2f}")

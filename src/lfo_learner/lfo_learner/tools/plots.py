@@ -33,8 +33,10 @@ def shown_states(belief: np.ndarray, max_rows: int) -> np.ndarray:
     """The states a belief plot shows: all of them, or the ``max_rows`` with the highest peak, in index order."""
     b = np.asarray(belief, dtype=float)
     n = b.shape[1] if b.ndim == 2 else 0
-    if n <= max_rows or b.shape[0] == 0:
-        return np.arange(min(n, max_rows) if b.shape[0] == 0 else n)
+    if n <= max_rows:
+        return np.arange(n)
+    if not len(b):  # no step yet: no peak to rank by
+        return np.arange(max_rows)
     return np.sort(np.argsort(-b.max(axis=0), kind="stable")[:max_rows])
 
 
