@@ -158,3 +158,36 @@ def test_late_join_adopt_starts_at_the_first_step_seen():
     s.scan(120, np.array([120]))
     s.action(120, 1)
     assert f.calls == [("reset",), ("predict", 120), ("update", 1)] and s.counts["episodes"] == 1
+
+
+def test_beliefs_only_where_asked_and_the_predictions_unchanged():
+    """``beliefs=False`` (the node's setting while nobody reads its belief topic) leaves the belief out, and only
+    that: the same stream gives the same distributions, actions and filter state as with beliefs."""
+    from lfo_learner.data.synthetic import random_dbn_params, sample_traces
+    from lfo_learner.models.registry import make_model
+
+    rng = np.random.default_rng(3)
+    params = random_dbn_params(4, 3, 5, rng)
+    traces = sample_traces(params, 3, 60, rng)
+    spec = default_spec()
+    model = make_model("lfodbn", n_states=3, n_iter=3, n_restarts=1, random_state=0).fit(traces)
+    runs = {}
+    for beliefs in (True, False):
+        s = OnlineStepper(model.make_filter(), spec, beliefs=beliefs)
+        s.episode(_ep(100, 100 + 10 * 60, "ep"))
+        preds = []
+        for t, (x, y) in enumerate(zip(traces[0].x[:, 0], traces[0].y)):
+            p, _ = s.scan(100 + 10 * t, np.array([x]))  # the model's one perception feature
+            preds += p
+            s.action(100 + 10 * t, int(y))
+        runs[beliefs] = (preds, s.filter.belief)
+    with_b, without_b = runs[True][0], runs[False][0]
+    assert len(with_b) == len(without_b) == 60
+    assert all(p.belief is not None and p.belief.shape == (model.n_states_,) for p in with_b)
+    assert all(p.belief is None for p in without_b)
+    for a, b in zip(with_b, without_b):
+        assert a.action == b.action and np.array_equal(a.probs, b.probs)
+    np.testing.assert_array_equal(runs[True][1], runs[False][1])
+    # the belief handed out is the prediction's own copy: the filter going on does not change it
+    first = with_b[0].belief.copy()
+    assert np.array_equal(with_b[0].belief, first) and not np.array_equal(with_b[0].belief, with_b[5].belief)

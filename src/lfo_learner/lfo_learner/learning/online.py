@@ -75,6 +75,9 @@ class OnlineStepper:
     max_queue: int | None = 50  # None: guess only on flush_missing (the node's timeout decides)
     late_join: str = "adopt"
     counts: dict[str, int] = field(default_factory=dict)
+    #: Whether predictions carry the belief (False: ``Prediction.belief`` is None). The node sets it per scan
+    #: from its belief topic's readers: a copy per step costs where nobody reads it.
+    beliefs: bool = True
 
     def __post_init__(self) -> None:
         if self.late_join not in ("adopt", "wait"):
@@ -194,8 +197,8 @@ class OnlineStepper:
         outs: list[Outcome] = []
         while True:
             if self._open is not None:
-                ticks = self.aligner.open_ticks()
-                if self.max_queue is None or len([1 for s, _ in ticks if s > self._open.stamp_ns]) < self.max_queue:
+                if self.max_queue is None or len([1 for s, _ in self.aligner.open_ticks()
+                                                  if s > self._open.stamp_ns]) < self.max_queue:
                     return preds, outs
                 self.counts["missing_actions"] += 1
                 p = self._open
@@ -215,10 +218,12 @@ class OnlineStepper:
     def _predict(self, t: int, x: Any) -> Prediction | None:
         if not self._enter_episode(t):
             return None
-        self._open_x = tuple(int(v) for v in np.asarray(x).ravel())
-        probs = np.asarray(self.filter.predict(np.asarray(x, dtype=np.int64)), dtype=float)
-        belief = self.filter.belief
-        p = Prediction(t, probs, int(np.argmax(probs)), None if belief is None else np.array(belief, dtype=float),
+        # the per-step path does as few numpy calls as it can: live, each costs several times what it costs in a
+        # warm loop (the CPU idles between messages), and this path is the learner's added latency
+        self._open_x = x if type(x) is tuple else tuple(int(v) for v in np.asarray(x).ravel())
+        probs = np.asarray(self.filter.predict(np.asarray(self._open_x, dtype=np.int64)), dtype=float)
+        # Filter.belief is a copy already (or None); only taken where someone reads it (``beliefs``)
+        p = Prediction(t, probs, int(probs.argmax()), self.filter.belief if self.beliefs else None,
                        self._current.id if self._current else None)
         self._open = p
         return p

@@ -337,10 +337,14 @@ class LearnerNode(Node):
     def _on_message(self, topic: str):
         """The callback of one spec topic: the message goes to the stepper with its receive time."""
 
+        is_action = topic == self.spec.action.topic
+
         def callback(msg) -> None:
             t0 = time.perf_counter()
-            if topic == self.spec.action.topic:
+            if is_action:
                 self._last_input = time.monotonic()
+            else:  # a prediction may follow: it carries the belief only for a reader of the belief topic
+                self.stepper.beliefs = self.pub_belief.get_subscription_count() > 0
             try:
                 preds, outs = self.stepper.message(topic, self._receive_ns(), msg)
             except Exception as exc:  # a message the spec cannot read must not kill the node
@@ -391,7 +395,7 @@ class LearnerNode(Node):
                 self._probs_msg = codecs.encode_action_distribution(self.action_names, pred.probs, action,
                                                                     pred.stamp_ns, reuse=self._probs_msg)
                 self.pub_probs.publish(self._probs_msg)
-            if pred.belief is not None and self.pub_belief.get_subscription_count():
+            if pred.belief is not None:  # the stepper adds it when the belief topic has a reader
                 self._belief_msg = codecs.encode_belief(pred.belief, pred.stamp_ns, reuse=self._belief_msg)
                 self.pub_belief.publish(self._belief_msg)
             self.latency_us.append((time.perf_counter() - t0) * 1e6)
