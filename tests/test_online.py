@@ -172,6 +172,7 @@ def test_beliefs_only_where_asked_and_the_predictions_unchanged():
     spec = default_spec()
     model = make_model("lfodbn", n_states=3, n_iter=3, n_restarts=1, random_state=0).fit(traces)
     runs = {}
+    at_prediction = []  # each belief as it was when its prediction came out
     for beliefs in (True, False):
         s = OnlineStepper(model.make_filter(), spec, beliefs=beliefs)
         s.episode(_ep(100, 100 + 10 * 60, "ep"))
@@ -179,6 +180,8 @@ def test_beliefs_only_where_asked_and_the_predictions_unchanged():
         for t, (x, y) in enumerate(zip(traces[0].x[:, 0], traces[0].y)):
             p, _ = s.scan(100 + 10 * t, np.array([x]))  # the model's one perception feature
             preds += p
+            if beliefs:
+                at_prediction += [q.belief.copy() for q in p]
             s.action(100 + 10 * t, int(y))
         runs[beliefs] = (preds, s.filter.belief)
     with_b, without_b = runs[True][0], runs[False][0]
@@ -188,6 +191,6 @@ def test_beliefs_only_where_asked_and_the_predictions_unchanged():
     for a, b in zip(with_b, without_b):
         assert a.action == b.action and np.array_equal(a.probs, b.probs)
     np.testing.assert_array_equal(runs[True][1], runs[False][1])
-    # the belief handed out is the prediction's own copy: the filter going on does not change it
-    first = with_b[0].belief.copy()
-    assert np.array_equal(with_b[0].belief, first) and not np.array_equal(with_b[0].belief, with_b[5].belief)
+    # the belief handed out is the prediction's own copy: the filter going on (60 more updates) does not change it
+    assert all(np.array_equal(p.belief, b) for p, b in zip(with_b, at_prediction)) and len(at_prediction) == 60
+    assert not np.array_equal(with_b[0].belief, with_b[5].belief)
