@@ -214,6 +214,8 @@ def test_slice_features_are_checked_against_the_type():
 def test_learned_quantile_bins_and_kmeans_actions_round_trip(tmp_path):
     bag = write_turtlebot_bag(tmp_path / "tb3", seconds=8)
     d = FeatureSpec.load("turtlebot3").to_dict()
+    for f in d["features"][1:]:
+        f["bins"] = [0.35, 1.0]  # fixed: only the first feature learns its bins here (no supervised choice)
     d["features"][0]["bins"] = {"quantiles": 3}
     d["action"] = {"topic": "/cmd_vel", "type": "geometry_msgs/msg/Twist", "time": "log", "rule": "kmeans",
                    "fields": ["linear.x", "angular.z"], "k": 4, "seed": 1}

@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from lfo_learner.data.align import StepAligner
-from lfo_learner.data.dataset import load_traces
+from lfo_learner.data.dataset import load_traces, spec_of
 from lfo_learner.data.errors import (
     CommandOutOfBinsError,
     NoActionStepsError,
@@ -167,6 +167,16 @@ def tb3(tmp_path_factory) -> Bag:
     return write_turtlebot_bag(tmp_path_factory.mktemp("tb3") / "tb3_bag")
 
 
+def designed_spec() -> FeatureSpec:
+    """The shipped spec with fixed bins at this bag's designed levels (nearest 0.2 / 0.6 / 2.0 m, or none):
+    near < 0.35 m <= mid < 1.0 m <= far. The shipped spec chooses its edges from the demonstrations
+    (supervised bins, tests/test_binning.py); these tests check the reading of the scans themselves."""
+    d = FeatureSpec.load("turtlebot3").to_dict()
+    for f in d["features"]:
+        f["bins"] = [0.35, 1.0]
+    return FeatureSpec.from_dict(d)
+
+
 def test_turtlebot_bag_loads_with_only_the_spec_file(tb3):
     spec_file = SPEC_DIR / "turtlebot3.yaml"
     (tr,) = load_traces(tb3.path, spec_file)
@@ -176,18 +186,20 @@ def test_turtlebot_bag_loads_with_only_the_spec_file(tb3):
     assert tr.x_cards == (3,) * 8 and tr.action_names == ("forward", "turn_left", "turn_right", "stop")
     assert len(tr) == len(tb3.scan_stamps) == 60  # one step per scan, none dropped
     assert tr.stamps_ns.tolist() == tb3.scan_stamps
-    assert tr.x.tolist() == tb3.scan_x
     assert tr.y.tolist() == expected_actions(tb3, spec)
     assert set(tr.y.tolist()) == {0, 1, 2, 3} and "dropped" not in tr.meta
     assert load_traces(tb3.path, "turtlebot3")[0].y.tolist() == tr.y.tolist()  # built-in by name
+    (fixed,) = load_traces(tb3.path, designed_spec())
+    assert fixed.x.tolist() == tb3.scan_x and fixed.y.tolist() == tr.y.tolist()
 
 
 def test_replay_through_the_aligner_equals_the_loader(tb3):
     """What the learner node will do: feed each message (raw CDR, then decoded) in log-time order."""
     from rosbags.highlevel import AnyReader
 
-    spec = FeatureSpec.load("turtlebot3")
-    (tr,) = load_traces(tb3.path, spec)
+    traces = load_traces(tb3.path, "turtlebot3")
+    spec = spec_of(traces, FeatureSpec.load("turtlebot3"))  # the edges chosen on the bag, as a model stores them
+    (tr,) = traces
     for decoded in (False, True):
         al = StepAligner(spec)
         steps = []

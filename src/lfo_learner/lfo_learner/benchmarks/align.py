@@ -6,7 +6,8 @@ The file is a synthetic TurtleBot3-style recording (written with :class:`~lfo_le
 
 * ``limit``: rosbags' AnyReader over the /scan and /cmd_vel connections + ``deserialize`` of each message,
   the decoding any loader needs at least (no features, no alignment);
-* ``lfo``: ``load_traces(bag, "turtlebot3")``: 8 sector minima with range limits, bins, actions from
+* ``lfo``: ``load_traces(bag, spec)`` with the shipped ``turtlebot3`` spec as fitted on the bag (once, before
+  timing): 8 sector minima with range limits, bins, actions from
   command bins, steps aligned in time by :class:`~lfo_learner.data.align.StepAligner`;
 * ``lfo_incremental``: the same steps by feeding every message to ``StepAligner.push`` one at a time (what
   the learner node does), for comparison.
@@ -32,7 +33,7 @@ from lfo_learner.bag.msgdefs import jazzy_typestore
 from lfo_learner.bag.reader import BagReader
 from lfo_learner.bag.writer import BagWriter
 from lfo_learner.data.align import StepAligner
-from lfo_learner.data.dataset import load_traces
+from lfo_learner.data.dataset import load_traces, spec_of
 from lfo_learner.data.spec import FeatureSpec
 
 NS = 1_000_000_000
@@ -135,7 +136,9 @@ def main(argv: list[str] | None = None) -> int:
         bag = Path(tmp) / "tb3.mcap"
         make_bag(bag, args.steps, args.seed)
         size = bag.stat().st_size
-        load_traces(bag, spec)  # warm-up: typestore and code generation are once per process
+        # warm-up (typestore and code generation are once per process); the shipped spec chooses its bins from
+        # the data (supervised bins): the timed loads read with the fitted spec, as lfo eval and a model do
+        spec = spec_of(load_traces(bag, spec), spec)
         bare_rosbags(bag)
         cases = {
             "limit": lambda: bare_rosbags(bag),

@@ -192,7 +192,7 @@ def _run_robot(args: argparse.Namespace) -> int:
     from lfo_learner.data.dataset import load_traces
     from lfo_learner.data.spec import FeatureSpec
     from lfo_learner.learning.metrics import change_point_accuracy, filter_trace
-    from lfo_learner.learning.training import train_from_bags
+    from lfo_learner.learning.training import load_with_spec, train_from_bags
     from lfo_learner.models.base import evaluate
     from lfo_learner.models.registry import make_model
     from lfo_learner.tools.processes import shm_orphans
@@ -231,7 +231,8 @@ def _run_robot(args: argparse.Namespace) -> int:
     if not pred.ok or not pred.files:
         return _fail("prediction run", pred, out)
     live = _learner_summary(pred.logs.get("learner"))
-    traces = load_traces(pred.files, spec, lenient=True)
+    _, fitted_spec, _info = load_with_spec(model_path)  # the spec as trained (supervised bins: chosen edges)
+    traces = load_traces(pred.files, fitted_spec, lenient=True)
     offline = evaluate(model, traces)
     oracle = evaluate(make_model("oracle"), traces) if all(t.oracle_probs is not None for t in traces) else None
     pred_y = [np.argmax(filter_trace(model, t).probs, axis=1) for t in traces]

@@ -73,7 +73,7 @@ def register(esub: argparse._SubParsersAction) -> None:
 
 
 def robot(args: argparse.Namespace) -> int:
-    from lfo_learner.data.dataset import load_traces
+    from lfo_learner.data.dataset import load_traces, spec_of
     from lfo_learner.data.spec import FeatureSpec
     from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning.experiments import change_point_tables, group_by_expert, markdown_table, run_table1
@@ -88,7 +88,9 @@ def robot(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         spec = FeatureSpec.load(args.feature_spec)
-        traces = load_traces(files, spec, lenient=True)
+        # supervised bins are chosen per fold, on the training rooms only (run_table1's spec)
+        traces = load_traces(files, spec, lenient=True, select=False)
+        spec = spec_of(traces, spec)
     except (LfoLearnerError, ValueError, OSError) as exc:
         print(f"lfo experiment robot: {exc}", file=sys.stderr)
         return 2
@@ -102,7 +104,7 @@ def robot(args: argparse.Namespace) -> int:
         columns.remove("Oracle")
     with progress_bar("robot", enabled=not args.json) as bar:
         tables, folds = run_table1(by_expert, settings=("best",), columns=columns, workers=args.workers or None,
-                                   progress=bar)
+                                   progress=bar, spec=spec)
     changes = change_point_tables(folds, ("best",), columns)["best"]
     table = tables["best"]
     seconds = time.monotonic() - t0
@@ -126,7 +128,7 @@ def robot(args: argparse.Namespace) -> int:
 
 
 def closed_loop(args: argparse.Namespace) -> int:
-    from lfo_learner.data.dataset import load_traces
+    from lfo_learner.data.dataset import load_traces, spec_of
     from lfo_learner.data.spec import FeatureSpec, default_spec
     from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning import closed_loop as cl
@@ -152,7 +154,8 @@ def closed_loop(args: argparse.Namespace) -> int:
     try:
         cl.world_class(args.world)
         spec = FeatureSpec.load("turtlebot3") if robot else default_spec()
-        traces = load_traces(files, spec, lenient=robot)
+        traces = load_traces(files, spec, lenient=robot, select=False)  # supervised bins: chosen per fold
+        spec = spec_of(traces, spec)
     except (LfoLearnerError, cl.WorldNotFoundError, ValueError, OSError) as exc:
         print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
         return 2

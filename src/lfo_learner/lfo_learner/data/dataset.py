@@ -105,11 +105,14 @@ def load_traces(
     split_episodes: bool = True,
     strict: bool = True,
     lenient: bool = False,
+    select: bool = True,
 ) -> list[Trace]:
     """Read bags into traces (see the module docstring). Raises BagError / DataError subclasses on bad data.
 
     A spec with bins or clusters learned from data is fitted on these bags first (:func:`fit_spec`); the
-    fitted spec (what a model must store) is in each trace's ``meta["fitted_spec"]``.
+    fitted spec (what a model must store) is in each trace's ``meta["fitted_spec"]``. Supervised bins
+    (:mod:`lfo_learner.data.binning`) are then chosen on these traces' actions; ``select=False`` leaves the
+    traces on the candidate edges, for experiments that choose per fold on the training side only.
     """
     fs = _spec(spec)
     files = bag_paths(paths)
@@ -123,7 +126,18 @@ def load_traces(
     if fitted is not None:
         for tr in traces:
             tr.meta["fitted_spec"] = fitted
+    if select and fs.needs_selection and traces:
+        from lfo_learner.data.binning import recode, select_bins
+
+        traces = recode(traces, fs, select_bins(fs, traces))
     return traces
+
+
+def spec_of(traces: Sequence[Trace], spec: FeatureSpec) -> FeatureSpec:
+    """The spec the traces were read with: their ``meta["fitted_spec"]`` if :func:`load_traces` fitted one,
+    else ``spec`` (what to store with a model trained on them)."""
+    fitted = traces[0].meta.get("fitted_spec") if traces else None
+    return FeatureSpec.from_dict(fitted) if fitted else spec
 
 
 def _spec(spec: FeatureSpec | PathLike | None) -> FeatureSpec:

@@ -63,6 +63,9 @@ class Feature:
     topic: str | None = None  # None: the spec's first perception topic
     reduction: Reduction | None = None
     quantiles: int = 0  # > 0: bins learned from the data (quantiles - 1 edges), empty until fitted
+    #: > 0: supervised bins. The quantile edges are candidates, of which the fit keeps the ``supervised`` - 1
+    #: that best predict the action (:mod:`lfo_learner.data.binning`); the feature then has plain bins.
+    supervised: int = 0
 
     @property
     def card(self) -> int:
@@ -75,6 +78,11 @@ class Feature:
     @property
     def needs_fit(self) -> bool:
         return self.rule == "bins" and self.quantiles > 0 and not self.bins
+
+    @property
+    def needs_selection(self) -> bool:
+        """True while the edges are the candidates of supervised bins, not yet chosen on labelled steps."""
+        return self.rule == "bins" and self.supervised > 0
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Feature:
@@ -106,13 +114,21 @@ class Feature:
             if rule == "bins":
                 spec = d["bins"]
                 if isinstance(spec, Mapping):
+                    unknown = sorted(set(spec) - {"quantiles", "edges", "supervised"})
+                    if unknown:
+                        raise FeatureSpecError(f"feature {name!r}: unknown bins keys {', '.join(unknown)} "
+                                               "(use quantiles, supervised, edges)")
                     q = int(spec.get("quantiles", 0))
                     if q < 2:
                         raise FeatureSpecError(f"feature {name!r}: learned bins need quantiles >= 2")
+                    sup = int(spec.get("supervised", 0))
+                    if sup and not 2 <= sup <= q:
+                        raise FeatureSpecError(f"feature {name!r}: supervised bins must be 2..quantiles ({q}), "
+                                               f"got {sup}")
                     edges = tuple(float(b) for b in spec.get("edges") or ())
                     if edges and (len(edges) != q - 1 or any(b2 < b1 for b1, b2 in zip(edges, edges[1:]))):
                         raise FeatureSpecError(f"feature {name!r}: edges must be {q - 1} non-decreasing numbers")
-                    return cls(name, path, rule, bins=edges, quantiles=q, **common)
+                    return cls(name, path, rule, bins=edges, quantiles=q, supervised=sup, **common)
                 bins = tuple(float(b) for b in spec)
                 if not bins or any(b2 <= b1 for b1, b2 in zip(bins, bins[1:])):
                     raise FeatureSpecError(f"feature {name!r}: bins must be a non-empty increasing list")
@@ -133,7 +149,12 @@ class Feature:
         if self.rule == "threshold":
             d["threshold"] = {"op": self.op, "value": self.value}
         elif self.rule == "bins":
-            d["bins"] = {"quantiles": self.quantiles, "edges": list(self.bins)} if self.quantiles else list(self.bins)
+            if self.quantiles:
+                d["bins"] = {"quantiles": self.quantiles, "edges": list(self.bins)}
+                if self.supervised:
+                    d["bins"]["supervised"] = self.supervised
+            else:
+                d["bins"] = list(self.bins)
         else:
             d["values"] = list(self.values)
         return d
@@ -378,6 +399,11 @@ class FeatureSpec:
     def needs_fit(self) -> bool:
         """True if bins or clusters are learned from data and not learned yet (see :meth:`fit`)."""
         return any(f.needs_fit for f in self.features) or self.action.needs_fit
+
+    @property
+    def needs_selection(self) -> bool:
+        """True if supervised bins still hold their candidate edges (:func:`lfo_learner.data.binning.select_bins`)."""
+        return any(f.needs_selection for f in self.features)
 
     def validate(self, store: Any = None) -> None:
         """Check every field path against the types (bag typestore or Jazzy); UnknownFeatureError if not."""

@@ -378,17 +378,22 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
                     workers: int | None = None, progress: Callable[[str, float], None] | None = None,
                     teach_rounds: int = 0, episodes: int = 1) -> list[dict[str, Any]]:
     """Leave-one-map-out closed loop per expert: every map is held out once (folds in parallel processes),
-    driven ``episodes`` times per policy (see :func:`run_fold`)."""
+    driven ``episodes`` times per policy (see :func:`run_fold`). A spec with supervised bins (traces read with
+    its candidate edges) has them chosen per fold on the training traces, and the fold drives with them."""
     import os
     from concurrent.futures import ProcessPoolExecutor
+
+    from lfo_learner.data.binning import recode, select_bins
 
     jobs = []
     for expert, traces in traces_by_expert.items():
         maps = [str(t.meta.get("map")) for t in traces]
         for test_map in maps:
             train_tr = [t for t, m in zip(traces, maps) if m != test_map]
-            jobs.append((world, expert, test_map, train_tr, spec.to_dict(), steps, tuple(policies), kind, config,
-                         seed, temperature, int(teach_rounds), int(episodes)))
+            fold_spec = select_bins(spec, train_tr)
+            train_tr = recode(train_tr, spec, fold_spec)
+            jobs.append((world, expert, test_map, train_tr, fold_spec.to_dict(), steps, tuple(policies), kind,
+                         config, seed, temperature, int(teach_rounds), int(episodes)))
     n_workers = workers or min(len(jobs), os.cpu_count() or 1) or 1
     rows: list[dict[str, Any]] = []
     if n_workers <= 1:

@@ -119,14 +119,32 @@ def run_table1(by_expert: Mapping[str, Sequence[Trace]], *, settings: Sequence[s
                columns: Sequence[str] = tuple(c for c in COLUMNS if c != "GRU"), seed: int = 0,
                workers: int | None = None,
                progress: Callable[[str, float], None] | None = None,
-               cluster: str | None = None) -> tuple[dict, list[FoldResult]]:
+               cluster: str | None = None, spec: Any = None) -> tuple[dict, list[FoldResult]]:
     """Run every (setting, expert, column, fold); returns ({setting: TABLE}, fold results).
 
     ``cluster`` (``tcp://HOST:PORT`` or ``local:N``): every fold is one task on that Dask cluster instead of
     a local process pool (the folds' traces are small; each fold is an independent fit and evaluation).
 
+    ``spec``: the feature spec the traces were read with. If it has supervised bins (read with their candidate
+    edges, ``load_traces(..., select=False)``), each fold chooses them on its training traces only and every
+    column of the fold learns and is scored on the same chosen bins (:func:`lfo_learner.data.binning.fold_bins`).
+
     TABLE maps each row (experts present, then ``Avg``) to {column: accuracy %} pooled over that row's folds.
     """
+    folds: dict[tuple[str, int], tuple[list[Trace], Trace]] = {}
+
+    def fold_data(expert: str, i: int) -> tuple[list[Trace], Trace]:
+        if (expert, i) not in folds:
+            traces = by_expert[expert]
+            train = [t for j, t in enumerate(traces) if j != i]
+            test = traces[i]
+            if spec is not None and spec.needs_selection:
+                from lfo_learner.data.binning import fold_bins
+
+                _chosen, train, (test,) = fold_bins(spec, train, [test])
+            folds[expert, i] = (train, test)
+        return folds[expert, i]
+
     # A column whose configuration is the same in two settings (the baselines) is run once and shared.
     jobs: dict[tuple, tuple] = {}
     wanted: list[tuple[str, tuple]] = []
@@ -135,11 +153,11 @@ def run_table1(by_expert: Mapping[str, Sequence[Trace]], *, settings: Sequence[s
             for column in columns:
                 kind = COLUMNS[column]
                 cfg_key = json.dumps(setting_config(setting, kind, seed), sort_keys=True)
-                for i, test in enumerate(traces):
+                for i in range(len(traces)):
                     key = (expert, column, i, cfg_key)
                     if key not in jobs:
-                        train = [t for j, t in enumerate(traces) if j != i]
-                        jobs[key] = (setting, expert, column, kind, train, test, seed)
+                        train, test_i = fold_data(expert, i)
+                        jobs[key] = (setting, expert, column, kind, train, test_i, seed)
                     wanted.append((setting, key))
     # Heaviest first, so the pool's tail is short.
     weight = {"lfodbn": 4, "iohmm": 3, "gru": 5, "nnk": 2, "nn": 2}

@@ -97,13 +97,17 @@ def train_from_bags(bags: Iterable[str | os.PathLike], out: str | os.PathLike | 
     the workers load the bags themselves, ``bags_per_shard`` at a time, and run the E-steps
     (:mod:`lfo_learner.learning.cluster`); nothing but counts and tables passes through this process.
     ``lenient``: drop (and count, in the metadata) the steps strict loading refuses. A spec that learns its
-    bins or action clusters from the data is fitted on these bags first, and the fitted spec is saved."""
-    from lfo_learner.data.dataset import bag_paths, fit_spec, load_traces
+    bins or action clusters from the data is fitted on these bags first (supervised bins on their steps), and
+    the fitted spec is saved."""
+    from lfo_learner.data.dataset import bag_paths, fit_spec, load_traces, spec_of
 
     fs = spec if isinstance(spec, FeatureSpec) else (FeatureSpec.load(spec) if spec else default_spec())
     bag_list = [str(b) for b in sorted(bag_paths(list(bags)))]
     t0 = time.monotonic()
     if cluster is not None:
+        if fs.needs_selection:
+            raise ValueError(f"feature spec {fs.name!r} has supervised bins, which are chosen on the loaded traces: "
+                             "train it without --cluster, or give its chosen edges as plain bins")
         return _train_on_cluster(bag_list, out, kind, config, fs, progress, cluster, cluster_timeout,
                                  bags_per_shard, t0)
     if fs.needs_fit:
@@ -111,6 +115,7 @@ def train_from_bags(bags: Iterable[str | os.PathLike], out: str | os.PathLike | 
     traces = load_traces(bag_list, fs, lenient=lenient)
     if not traces:
         raise ValueError(f"no traces in {', '.join(bag_list)}")
+    fs = spec_of(traces, fs)  # supervised bins: the edges chosen on these traces
     model = train(traces, kind, config, progress)
     meta = {
         "bags": [os.path.basename(b) for b in bag_list],

@@ -3,17 +3,21 @@
 # Keys are documented in README.md next to this file. Choices, and why:
 # - the step clock is /scan: one step per scan (5 Hz), the rate at which the robot perceives anything new;
 # - perception: 8 sectors of 45 degrees (beam 0 = straight ahead, counter-clockwise), each reduced to its
-#   minimum range and cut into 3 bins: near (< 0.35 m: about to touch, the burger is 0.14 m across),
-#   mid (0.35 - 1.0 m), far (>= 1.0 m or no return). inf (no return), 0 (no return on some LDS firmware) and
-#   values below range_min count as range_max; NaN beams are ignored. 3^8 = 6561 joint perceptions is the
-#   most a few minutes of teleoperation can fill; drop to 4 sectors (front/left/back/right) for less data;
+#   minimum range and cut into 3 bins whose 2 edges are learned from the demonstrations (supervised bins,
+#   README.md): of the sector's 95 quantile edges, those that best tell when the demonstrator changes its
+#   action. Hand-set edges (near < 0.35 m: about to touch, the burger is 0.14 m across; far >= 1.0 m) put a
+#   turn's onset inside a bin: on the development rooms the learned edges took LfODBN's change-point accuracy
+#   from 34 % to 48 % on average (docs/feature_cpts.md, "Supervised bins"); write `bins: [0.35, 1.0]` for
+#   fixed ones. inf (no return), 0 (no return on some LDS firmware) and values below range_min count as
+#   range_max; NaN beams are ignored. 3^8 = 6561 joint perceptions is the most a few minutes of teleoperation
+#   can fill; drop to 4 sectors (front/left/back/right) for less data;
 # - actions: linear.x and angular.z of /cmd_vel in bins (|v| < 0.01 m/s still, |w| < 0.1 rad/s straight:
 #   turtlebot3_teleop's smallest steps) and 4 named actions; reversing is in no action's bins (add one if
 #   your robot backs up). /cmd_vel is geometry_msgs/Twist without a header, so its time is the bag's log time;
 #   the step's action is the first command of [scan, next scan) (the one decided at the scan), else the
 #   command in force (teleop publishes on key presses only and the base keeps the last command).
 name: turtlebot3-lds
-description: "TurtleBot3 with a 360-beam LDS: 8 sector minima in 3 range bins; forward / turn_left / turn_right /
+description: "TurtleBot3 with a 360-beam LDS: 8 sector minima in 3 learned range bins; forward / turn_left / turn_right /
   stop from /cmd_vel (Twist, log time). One step per /scan."
 version: 2
 
@@ -23,14 +27,14 @@ perception:
   stamp: header.stamp
 
 features:
-  - {name: front, field: "ranges[338:23]", reduce: min, bins: [0.35, 1.0]}
-  - {name: front_left, field: "ranges[23:68]", reduce: min, bins: [0.35, 1.0]}
-  - {name: left, field: "ranges[68:113]", reduce: min, bins: [0.35, 1.0]}
-  - {name: back_left, field: "ranges[113:158]", reduce: min, bins: [0.35, 1.0]}
-  - {name: back, field: "ranges[158:203]", reduce: min, bins: [0.35, 1.0]}
-  - {name: back_right, field: "ranges[203:248]", reduce: min, bins: [0.35, 1.0]}
-  - {name: right, field: "ranges[248:293]", reduce: min, bins: [0.35, 1.0]}
-  - {name: front_right, field: "ranges[293:338]", reduce: min, bins: [0.35, 1.0]}
+  - {name: front, field: "ranges[338:23]", reduce: min, bins: {quantiles: 96, supervised: 3}}
+  - {name: front_left, field: "ranges[23:68]", reduce: min, bins: {quantiles: 96, supervised: 3}}
+  - {name: left, field: "ranges[68:113]", reduce: min, bins: {quantiles: 96, supervised: 3}}
+  - {name: back_left, field: "ranges[113:158]", reduce: min, bins: {quantiles: 96, supervised: 3}}
+  - {name: back, field: "ranges[158:203]", reduce: min, bins: {quantiles: 96, supervised: 3}}
+  - {name: back_right, field: "ranges[203:248]", reduce: min, bins: {quantiles: 96, supervised: 3}}
+  - {name: right, field: "ranges[248:293]", reduce: min, bins: {quantiles: 96, supervised: 3}}
+  - {name: front_right, field: "ranges[293:338]", reduce: min, bins: {quantiles: 96, supervised: 3}}
 
 action:
   topic: /cmd_vel
