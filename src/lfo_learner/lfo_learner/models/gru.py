@@ -107,7 +107,9 @@ class GRUModel(TraceModelMixin, Model):
     on seeded development maps (never the test maps; ZZ, SEQ, EXP, STR), where one-hot perceptions, a cosine
     schedule from lr 0.02 and 100 epochs beat the earlier bits / constant 0.01 / 150 epochs by 1.8-3.3 points on
     average over two seeds (ZZ +4.6 to +7.9, SEQ up to +4.6) with fewer epochs; burn-in prefixes on the segments
-    hurt ZZ, and hidden/epoch increases would break the run-time budget of the Table 1 column.
+    hurt ZZ. 64 hidden units instead of 32: +0.77 on average over four development seeds (85.42 -> 86.19 %, ZZ
+    +1.9 and +2.4 on each pair of seeds) at 1.6x the fit time; 128 units, 200 epochs, 100-step segments and the
+    full-trace, constant-lr 0.01 setting of a reference GRU (ZZ 74.5 against 81.9, 10x the time) scored lower.
 
     Fitted (numpy, PyTorch's layout and gate order r, z, n): ``weight_ih_`` (3H, D), ``weight_hh_`` (3H, H),
     ``bias_ih_``, ``bias_hh_`` (3H,), ``out_weight_`` (A, H), ``out_bias_`` (A,).
@@ -118,7 +120,7 @@ class GRUModel(TraceModelMixin, Model):
 
     def __init__(
         self,
-        hidden: int = 32,
+        hidden: int = 64,
         epochs: int = 100,
         lr: float = 0.02,
         chunk: int = 50,
