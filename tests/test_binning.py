@@ -10,7 +10,7 @@ import pytest
 
 from lfo_learner.data.binning import conditional_entropy, fold_bins, recode, select_bins
 from lfo_learner.data.dataset import fit_spec, load_traces, spec_of
-from lfo_learner.data.errors import FeatureSpecError
+from lfo_learner.data.errors import FeatureSpecError, UnfittedSpecError
 from lfo_learner.data.spec import FeatureSpec
 from lfo_learner.data.traces import Trace
 
@@ -58,7 +58,7 @@ def _candidate_spec(edges: list[float], k: int) -> FeatureSpec:
 
 def test_the_cut_goes_where_the_action_changes_given_the_previous_one():
     """A demonstrator that keeps going until the range falls below candidate bin 5, then turns once and goes on:
-    H(Y_t | bin, Y_{t-1}) is lowest with the cut at 5; one more cut finds nothing better than the lowest tie."""
+    H(Y_t | bin, Y_{t-1}) is lowest with the cut at 5 (K = 2: one cut)."""
     rng = np.random.default_rng(0)
     traces = []
     for _ in range(5):
@@ -101,7 +101,7 @@ def test_spec_keys_are_checked():
         FeatureSpec.from_dict(d)
     spec = supervised_spec()
     assert spec.needs_fit and spec.needs_selection and spec.x_cards[0] == 12
-    with pytest.raises(ValueError, match="fit the spec first"):
+    with pytest.raises(UnfittedSpecError, match="fit the spec first"):
         select_bins(spec, [Trace(np.zeros((3, 8)), np.zeros(3), (12,) * 8, 4)])
 
 
@@ -112,7 +112,7 @@ def test_recoded_traces_equal_the_bags_read_with_the_chosen_edges():
     fitted = fit_spec(ROBOT_BAGS, spec)
     assert not fitted.needs_fit and fitted.needs_selection
     assert FeatureSpec.from_dict(fitted.to_dict()).to_dict() == fitted.to_dict()  # the candidates round-trip
-    cand = load_traces(ROBOT_BAGS, fitted, lenient=True, select=False)
+    cand = load_traces(ROBOT_BAGS, fitted, lenient=True)
     assert cand[0].x_cards == (12,) * 8
     chosen = select_bins(fitted, cand)
     assert chosen.x_cards == (3,) * 8 and not chosen.needs_selection
@@ -121,22 +121,57 @@ def test_recoded_traces_equal_the_bags_read_with_the_chosen_edges():
     assert len(rec) == len(direct)
     for a, b in zip(rec, direct):
         assert a.x_cards == b.x_cards and (a.x == b.x).all() and (a.y == b.y).all()
-    auto = load_traces(ROBOT_BAGS, spec, lenient=True)  # the default: fitted and chosen on these bags
-    assert spec_of(auto, spec).to_dict() == chosen.to_dict()
-    assert all((a.x == b.x).all() for a, b in zip(auto, rec))
+    read = load_traces(ROBOT_BAGS, spec, lenient=True)  # a read never chooses from actions: candidates
+    assert spec_of(read, spec).to_dict() == fitted.to_dict() and read[0].x_cards == (12,) * 8
 
 
 @pytest.mark.skipif(not ROBOT_BAGS, reason="no committed robot bags")
-def test_a_fold_chooses_on_its_training_traces_only():
-    spec = fit_spec(ROBOT_BAGS, supervised_spec())
-    cand = load_traces(ROBOT_BAGS, spec, lenient=True, select=False)
-    train, test = cand[1:], cand[0]
-    chosen, tr2, (te2,) = fold_bins(spec, train, [test])
-    flipped = Trace(test.x, (test.y + 1) % test.n_actions, test.x_cards, test.n_actions)
-    chosen_f, _, _ = fold_bins(spec, train, [flipped])
-    assert chosen_f.to_dict() == chosen.to_dict()  # the held-out labels never move an edge
-    assert chosen.to_dict() == select_bins(spec, train).to_dict()
-    assert te2.x_cards == chosen.x_cards and all(t.x_cards == chosen.x_cards for t in tr2)
+def _watch_choices(monkeypatch) -> list[set[str]]:
+    """Record the rooms of the traces every supervised-bins choice sees (in the process that chooses)."""
+    import lfo_learner.data.binning as binning
+
+    seen: list[set[str]] = []
+    real = binning.select_bins
+
+    def watched(spec, traces):
+        if spec.needs_selection:
+            seen.append({f"{t.meta.get('expert')}/{t.meta.get('map')}" for t in traces})
+        return real(spec, traces)
+
+    monkeypatch.setattr(binning, "select_bins", watched)
+    return seen
+
+
+def _assert_leave_one_out(seen: list[set[str]]) -> None:
+    rooms: dict[str, set[str]] = {}
+    for b in ROBOT_BAGS:
+        expert, rest = b.stem.split("-", 1)
+        rooms.setdefault(expert, set()).add(rest.rsplit("-", 1)[0])
+    assert len(seen) >= sum(len(r) for r in rooms.values())  # at least one choice per fold
+    for choice in seen:  # one demonstrator's rooms but one: the held-out room's actions are never seen
+        (expert,) = {c.split("/")[0] for c in choice}
+        assert len(choice) == len(rooms[expert]) - 1
+
+
+@pytest.mark.skipif(not ROBOT_BAGS, reason="no committed robot bags")
+def test_lfo_experiment_robot_chooses_each_folds_bins_without_the_held_out_room(monkeypatch, capsys, tmp_path):
+    from lfo_learner.cli import main
+
+    seen = _watch_choices(monkeypatch)
+    assert main(["experiment", "robot", "--bags", str(ROBOT_BAGS[0].parent), "--no-gru", "--no-plots", "--json",
+                 "--workers", "1", "--out", str(tmp_path)]) == 0
+    _assert_leave_one_out(seen)
+    assert '"change_points"' in capsys.readouterr().out
+
+
+@pytest.mark.skipif(not ROBOT_BAGS, reason="no committed robot bags")
+def test_lfo_experiment_closed_loop_chooses_each_folds_bins_without_the_held_out_room(monkeypatch, tmp_path):
+    from lfo_learner.cli import main
+
+    seen = _watch_choices(monkeypatch)
+    assert main(["experiment", "closed-loop", "--world", "diffdrive", "--bags", str(ROBOT_BAGS[0].parent),
+                 "--steps", "50", "--workers", "1", "--json", "--out", str(tmp_path)]) == 0
+    _assert_leave_one_out(seen)
 
 
 @pytest.mark.skipif(not ROBOT_BAGS, reason="no committed robot bags")
@@ -145,7 +180,7 @@ def test_leave_one_out_tables_choose_the_bins_per_fold():
     from lfo_learner.learning.experiments import _fold_job, group_by_expert, run_table1
 
     spec = fit_spec(ROBOT_BAGS, supervised_spec())
-    by = {k: v for k, v in group_by_expert(load_traces(ROBOT_BAGS, spec, lenient=True, select=False)).items()
+    by = {k: v for k, v in group_by_expert(load_traces(ROBOT_BAGS, spec, lenient=True)).items()
           if k == "PATROL"}
     _tables, folds = run_table1(by, settings=("best",), columns=("BN",), workers=1, spec=spec)
     trs = by["PATROL"]
@@ -168,9 +203,30 @@ def test_a_trained_model_stores_the_chosen_edges(tmp_path):
     model, _meta = train_from_bags(bags, tmp_path / "m.npz", kind="bn", spec=spec)
     loaded, stored, _info = load_with_spec(tmp_path / "m.npz")
     assert not stored.needs_fit and not stored.needs_selection and stored.x_cards == (3,) * 8
-    assert [f.bins for f in stored.features] == [f.bins for f in select_bins(fit_spec(bags, spec), load_traces(
-        bags, fit_spec(bags, spec), lenient=False, select=False)).features]
+    candidates = fit_spec(bags, spec)
+    assert [f.bins for f in stored.features] == [f.bins for f in select_bins(candidates, load_traces(
+        bags, candidates)).features]
+    assert all(c is not None for c in stored.action.commands)  # control mode's commands: learned means
     traces = load_traces(bags, stored)  # what lfo eval reads with the file's spec
     assert evaluate(loaded, traces).accuracy == evaluate(model, traces).accuracy
     with pytest.raises(ValueError, match="supervised bins"):
         train_from_bags(bags, None, kind="lfodbn", spec=spec, cluster="tcp://127.0.0.1:1")
+
+
+@pytest.mark.skipif(not ROBOT_BAGS, reason="no committed robot bags")
+def test_training_learns_the_commands_of_a_spec_with_fixed_bins(tmp_path):
+    """Control mode sends an action's mean demonstrated command; with fixed bins nothing else is learned, and
+    the commands used to stay unlearned (forward was the bin edge, 0.01 m/s)."""
+    from lfo_learner.learning.training import load_with_spec, train_from_bags
+
+    d = FeatureSpec.load("turtlebot3").to_dict()
+    for f in d["features"]:
+        f["bins"] = [0.35, 1.0]
+    spec = FeatureSpec.from_dict(d)
+    assert not spec.needs_fit and spec.action.learns_commands
+    bags = [b for b in ROBOT_BAGS if b.name.startswith("patrol-")]
+    train_from_bags(bags, tmp_path / "m.npz", kind="bn", spec=spec)
+    _m, stored, _info = load_with_spec(tmp_path / "m.npz")
+    forward = stored.command_for(stored.action_names.index("forward"))
+    assert not stored.action.learns_commands and forward["linear.x"] > 0.05  # a real speed, not the edge
+    assert spec.command_for(spec.action_names.index("forward"))["linear.x"] == pytest.approx(0.01)

@@ -181,8 +181,9 @@ def test_ticked_control_answers_a_tick_that_came_before_its_episode(start, tmp_p
     world = DiffDriveWorld(plan.room, seed=0, episode_index=0)
     lidar, stamp = world.lidar.config, plan.stamp_ns(0)
     with Probe([C.TOPIC_ROBOT_CMD_VEL]) as probe:
-        start("learner", "learner", {"model_path": str(model), "mode": "control", "use_sim_time": True},
-              pkg="lfo_learner")
+        # feature_spec names the shipped spec, whose bins are learned: the node uses the model's fitted spec
+        start("learner", "learner", {"model_path": str(model), "mode": "control", "use_sim_time": True,
+                                     "feature_spec": "turtlebot3"}, pkg="lfo_learner")
         clock, episode, scan = (probe.publisher(t) for t in (C.TOPIC_CLOCK, C.TOPIC_EPISODE, C.TOPIC_ROBOT_SCAN))
         probe.wait_for(lambda: all(p.get_subscription_count() >= 1 for p in (clock, episode, scan)), 60,
                        "the learner's clock, episode and scan subscriptions")

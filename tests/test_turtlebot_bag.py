@@ -183,7 +183,8 @@ def test_turtlebot_bag_loads_with_only_the_spec_file(tb3):
     spec = FeatureSpec.load(spec_file)
     assert tr.feature_names == ("front", "front_left", "left", "back_left", "back", "back_right", "right",
                                 "front_right")
-    assert tr.x_cards == (3,) * 8 and tr.action_names == ("forward", "turn_left", "turn_right", "stop")
+    # the shipped spec's bins are learned: a read keeps the 95 candidate edges, training chooses 2 of them
+    assert tr.x_cards == (96,) * 8 and tr.action_names == ("forward", "turn_left", "turn_right", "stop")
     assert len(tr) == len(tb3.scan_stamps) == 60  # one step per scan, none dropped
     assert tr.stamps_ns.tolist() == tb3.scan_stamps
     assert tr.y.tolist() == expected_actions(tb3, spec)
@@ -198,7 +199,7 @@ def test_replay_through_the_aligner_equals_the_loader(tb3):
     from rosbags.highlevel import AnyReader
 
     traces = load_traces(tb3.path, "turtlebot3")
-    spec = spec_of(traces, FeatureSpec.load("turtlebot3"))  # the edges chosen on the bag, as a model stores them
+    spec = spec_of(traces, FeatureSpec.load("turtlebot3"))  # the quantile edges fitted on the bag
     (tr,) = traces
     for decoded in (False, True):
         al = StepAligner(spec)
@@ -215,7 +216,7 @@ def test_replay_through_the_aligner_equals_the_loader(tb3):
 
 
 def _multi_topic_spec(stale: str = "drop") -> dict:
-    d = FeatureSpec.load("turtlebot3").to_dict()
+    d = designed_spec().to_dict()
     d["perception"] = [d["perception"], {"topic": "/odom", "type": "nav_msgs/msg/Odometry", "max_age": 0.1}]
     d["features"] = d["features"][:2] + [
         {"name": "moving", "topic": "/odom", "field": "twist.twist.linear.x", "bins": [0.1]}]

@@ -33,7 +33,8 @@ from lfo_learner.bag.msgdefs import jazzy_typestore
 from lfo_learner.bag.reader import BagReader
 from lfo_learner.bag.writer import BagWriter
 from lfo_learner.data.align import StepAligner
-from lfo_learner.data.dataset import load_traces, spec_of
+from lfo_learner.data.binning import select_bins
+from lfo_learner.data.dataset import fit_spec, load_traces
 from lfo_learner.data.spec import FeatureSpec
 
 NS = 1_000_000_000
@@ -136,9 +137,12 @@ def main(argv: list[str] | None = None) -> int:
         bag = Path(tmp) / "tb3.mcap"
         make_bag(bag, args.steps, args.seed)
         size = bag.stat().st_size
-        # warm-up (typestore and code generation are once per process); the shipped spec chooses its bins from
-        # the data (supervised bins): the timed loads read with the fitted spec, as lfo eval and a model do
-        spec = spec_of(load_traces(bag, spec), spec)
+        # warm-up (typestore and code generation are once per process); the shipped spec learns its bins from
+        # the data (supervised bins): the timed loads read with the edges chosen on the bag, as lfo eval does
+        # with a model's stored spec
+        candidates = fit_spec(bag, spec)
+        spec = select_bins(candidates, load_traces(bag, candidates))
+        load_traces(bag, spec)
         bare_rosbags(bag)
         cases = {
             "limit": lambda: bare_rosbags(bag),

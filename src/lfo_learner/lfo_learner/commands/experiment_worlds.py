@@ -88,8 +88,8 @@ def robot(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         spec = FeatureSpec.load(args.feature_spec)
-        # supervised bins are chosen per fold, on the training rooms only (run_table1's spec)
-        traces = load_traces(files, spec, lenient=True, select=False)
+        # supervised bins stay on their candidates here and are chosen per fold, on the training rooms only
+        traces = load_traces(files, spec, lenient=True)
         spec = spec_of(traces, spec)
     except (LfoLearnerError, ValueError, OSError) as exc:
         print(f"lfo experiment robot: {exc}", file=sys.stderr)
@@ -154,7 +154,7 @@ def closed_loop(args: argparse.Namespace) -> int:
     try:
         cl.world_class(args.world)
         spec = FeatureSpec.load("turtlebot3") if robot else default_spec()
-        traces = load_traces(files, spec, lenient=robot, select=False)  # supervised bins: chosen per fold
+        traces = load_traces(files, spec, lenient=robot)  # supervised bins: candidates, chosen per fold
         spec = spec_of(traces, spec)
     except (LfoLearnerError, cl.WorldNotFoundError, ValueError, OSError) as exc:
         print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)

@@ -258,6 +258,14 @@ class ActionSpec:
     def needs_fit(self) -> bool:
         return self.rule == "kmeans" and not self.centers
 
+    @property
+    def learns_commands(self) -> bool:
+        """True if an action's command (control mode) is still to be learned from the data: a ``bins`` action
+        without an explicit ``command:`` gets the mean command of its demonstrations (:meth:`fit`). Not needed to
+        read a bag, so not part of :attr:`needs_fit`; training fits it (else control mode would command the
+        bins' edges, e.g. 0.01 m/s forward)."""
+        return self.rule == "bins" and any(c is None for c in self.commands)
+
     def planar_index(self, vx: float, vy: float) -> int:
         """:meth:`indices` of one planar command (``planar_twist``), without numpy (the per-message path)."""
         ax, ay, t = abs(vx), abs(vy), self.threshold

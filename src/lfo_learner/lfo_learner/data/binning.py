@@ -17,9 +17,11 @@ change points right than the memoryless BN). A spec asks for it with ``bins: {qu
    candidate bins, so this equals reading the raw values with the chosen edges, as a test checks).
 
 The result is a spec with plain ``bins: [...]`` edges, stored with the model like any fitted spec. Only
-training steps may choose the edges: :func:`~lfo_learner.data.dataset.load_traces` does it on the bags it is
-given (what ``lfo train`` learns from), and leave-one-out experiments do it per fold on the training traces
-(``load_traces(..., select=False)``, then :func:`fold_bins`). Pure numpy.
+training steps choose the edges: :func:`~lfo_learner.learning.training.train_from_bags` on the bags it learns
+from (``lfo train``), and leave-one-out experiments per fold on the training traces (:func:`fold_bins`);
+:func:`~lfo_learner.data.dataset.load_traces` leaves traces on the candidate edges. The candidates
+themselves are quantiles of the perception values of every bag the experiment reads, the held-out one's
+included: unsupervised, as for plain learned bins, and never its actions. Pure numpy.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from lfo_learner.data.errors import UnfittedSpecError
 from lfo_learner.data.spec import FeatureSpec
 from lfo_learner.data.traces import Trace
 
@@ -56,7 +59,7 @@ def _steps(traces: Sequence[Trace]) -> tuple[np.ndarray, np.ndarray, np.ndarray]
         ys.append(tr.y[1:])
         prev.append(tr.executed_actions()[:-1])
     if not xs:
-        raise ValueError("supervised bins need labelled traces of at least 2 steps")
+        raise UnfittedSpecError("supervised bins need labelled traces of at least 2 steps to choose their edges")
     return np.concatenate(xs), np.concatenate(ys), np.concatenate(prev)
 
 
@@ -99,7 +102,7 @@ def select_bins(spec: FeatureSpec, traces: Sequence[Trace]) -> FeatureSpec:
     if not spec.needs_selection:
         return spec
     if any(f.needs_fit for f in spec.features):
-        raise ValueError("supervised bins choose among fitted quantile edges: fit the spec first (fit_spec)")
+        raise UnfittedSpecError("supervised bins choose among fitted quantile edges: fit the spec first (fit_spec)")
     x, y, prev = _steps(traces)
     feats = list(spec.features)
     for i, f in enumerate(feats):

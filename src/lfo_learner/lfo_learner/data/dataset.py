@@ -105,14 +105,14 @@ def load_traces(
     split_episodes: bool = True,
     strict: bool = True,
     lenient: bool = False,
-    select: bool = True,
 ) -> list[Trace]:
     """Read bags into traces (see the module docstring). Raises BagError / DataError subclasses on bad data.
 
     A spec with bins or clusters learned from data is fitted on these bags first (:func:`fit_spec`); the
     fitted spec (what a model must store) is in each trace's ``meta["fitted_spec"]``. Supervised bins
-    (:mod:`lfo_learner.data.binning`) are then chosen on these traces' actions; ``select=False`` leaves the
-    traces on the candidate edges, for experiments that choose per fold on the training side only.
+    (:mod:`lfo_learner.data.binning`) stay on their candidate edges here: they are chosen from actions, so
+    only a training step may choose them (:func:`lfo_learner.learning.training.train_from_bags` on its bags,
+    the experiments per fold), never a read that might be of test data.
     """
     fs = _spec(spec)
     files = bag_paths(paths)
@@ -126,10 +126,6 @@ def load_traces(
     if fitted is not None:
         for tr in traces:
             tr.meta["fitted_spec"] = fitted
-    if select and fs.needs_selection and traces:
-        from lfo_learner.data.binning import recode, select_bins
-
-        traces = recode(traces, fs, select_bins(fs, traces))
     return traces
 
 
@@ -506,10 +502,11 @@ def _action_values(spec: FeatureSpec, store: Any, datas: list[bytes], logs: list
 
 # --- learned bins and clusters -------------------------------------------------------------------------------
 def fit_spec(paths: PathLike | Iterable[PathLike], spec: FeatureSpec | PathLike | None = None) -> FeatureSpec:
-    """The spec with its learned bins (quantiles over the topics' messages) and action clusters fitted on
-    these bags; the spec itself if it learns nothing. Store ``fitted.to_dict()`` with the model."""
+    """The spec with its learned bins (quantiles over the topics' messages), action clusters and actions'
+    mean commands fitted on these bags; the spec itself if it learns nothing. Store ``fitted.to_dict()`` with
+    the model."""
     fs = _spec(spec)
-    if not fs.needs_fit:
+    if not fs.needs_fit and not fs.action.learns_commands:
         return fs
     need = [i for i, f in enumerate(fs.features) if f.needs_fit]
     columns: dict[int, list] = {i: [] for i in need}

@@ -336,7 +336,7 @@ class ClusterSource:
         estimated share exceeds its memory limit, and on feature specs that still need fitting."""
         from lfo_learner.data.dataset import bag_paths
 
-        if spec.needs_fit:
+        if spec.needs_fit or spec.needs_selection:
             raise ClusterError("the feature spec learns bins or clusters from the data; fit it once first "
                                "(a spec with fixed values) so every worker reads the same features")
         files = sorted(str(Path(p).resolve()) for p in bag_paths(bags))

@@ -126,7 +126,7 @@ def run_table1(by_expert: Mapping[str, Sequence[Trace]], *, settings: Sequence[s
     a local process pool (the folds' traces are small; each fold is an independent fit and evaluation).
 
     ``spec``: the feature spec the traces were read with. If it has supervised bins (read with their candidate
-    edges, ``load_traces(..., select=False)``), each fold chooses them on its training traces only and every
+    edges, as ``load_traces`` leaves them), each fold chooses them on its training traces only and every
     column of the fold learns and is scored on the same chosen bins (:func:`lfo_learner.data.binning.fold_bins`).
 
     TABLE maps each row (experts present, then ``Avg``) to {column: accuracy %} pooled over that row's folds.

@@ -214,8 +214,14 @@ class LearnerNode(Node):
                 raise ParameterError("set model_path (a model file) or train_bags + model_path")
             model, spec, info = load_with_spec(path)
             if self.p["feature_spec"]:
-                spec = FeatureSpec.load(self.p["feature_spec"])
-                check_spec(model, spec, path)
+                given = FeatureSpec.load(self.p["feature_spec"])
+                if given.needs_fit or given.needs_selection:
+                    # it learns bins from data: the model file holds what was learned (its fitted spec)
+                    self.get_logger().info(f"feature_spec {self.p['feature_spec']!r} learns its bins from the "
+                                           "data; using the model's fitted spec")
+                else:
+                    spec = given
+                    check_spec(model, spec, path)
             return model, spec, info
         except ParameterError:
             raise
