@@ -142,7 +142,6 @@ def main(argv: list[str] | None = None) -> int:
         # with a model's stored spec
         candidates = fit_spec(bag, spec)
         spec = select_bins(candidates, load_traces(bag, candidates))
-        load_traces(bag, spec)
         bare_rosbags(bag)
         cases = {
             "limit": lambda: bare_rosbags(bag),

@@ -43,10 +43,7 @@ def conditional_entropy(keys: np.ndarray, y: np.ndarray, n_actions: int) -> floa
     _, k = np.unique(keys, return_inverse=True)
     counts = np.zeros((int(k.max()) + 1 if len(k) else 0, int(n_actions)))
     np.add.at(counts, (k, y), 1.0)
-    n = counts.sum(axis=1, keepdims=True)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        logp = np.where(counts > 0, np.log(counts / np.maximum(n, 1.0)), 0.0)
-    return float(-(counts * logp).sum())
+    return _entropy_of_counts(counts)
 
 
 def _steps(traces: Sequence[Trace]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -113,9 +110,7 @@ def select_bins(spec: FeatureSpec, traces: Sequence[Trace]) -> FeatureSpec:
         cands = [c for c in range(1, len(edges) + 1) if c == 1 or edges[c - 1] > edges[c - 2]]
         cuts = _choose_cuts(x[:, i], len(edges) + 1, cands, y, prev, spec.n_actions, f.supervised - 1)
         feats[i] = dataclasses.replace(f, bins=tuple(float(edges[c - 1]) for c in cuts), quantiles=0, supervised=0)
-    out = dataclasses.replace(spec, features=tuple(feats))
-    object.__setattr__(out, "_getters", spec._getters)  # the same fields: the compiled getters carry over
-    return out
+    return spec.learned(features=tuple(feats))
 
 
 def recode(traces: Sequence[Trace], candidate: FeatureSpec, chosen: FeatureSpec) -> list[Trace]:
@@ -130,19 +125,19 @@ def recode(traces: Sequence[Trace], candidate: FeatureSpec, chosen: FeatureSpec)
             maps.append(None)
     if all(m is None for m in maps):
         return list(traces)
+    fitted = chosen.to_dict()
     out = []
     for tr in traces:
         x = tr.x.copy()
         for i, cuts in enumerate(maps):
             if cuts is not None:
                 x[:, i] = np.searchsorted(cuts, tr.x[:, i], side="right")
-        out.append(dataclasses.replace(tr, x=x, x_cards=chosen.x_cards, meta={**tr.meta,
-                                                                              "fitted_spec": chosen.to_dict()}))
+        out.append(dataclasses.replace(tr, x=x, x_cards=chosen.x_cards, meta={**tr.meta, "fitted_spec": fitted}))
     return out
 
 
 def fold_bins(spec: FeatureSpec, train: Sequence[Trace], test: Sequence[Trace]) -> tuple[FeatureSpec, list[Trace],
                                                                                         list[Trace]]:
-    """One leave-one-out fold: edges chosen on ``train`` only, both sides recoded with them."""
+    """One fold (or, with no ``test``, one training set): edges chosen on ``train`` only, both sides recoded."""
     chosen = select_bins(spec, train)
     return chosen, recode(train, spec, chosen), recode(test, spec, chosen)

@@ -430,12 +430,17 @@ class FeatureSpec:
         return f.field.sibling_numbers(t, _LIMIT_FIELDS)
 
     # learning
+    def learned(self, **changes: Any) -> FeatureSpec:
+        """A copy with what was learned (``features`` with new bins, a fitted ``action``): the same fields, so the
+        compiled field getters carry over."""
+        spec = replace(self, **changes)
+        object.__setattr__(spec, "_getters", self._getters)
+        return spec
+
     def fit(self, columns: Mapping[int, np.ndarray], action_raws: Sequence[Any]) -> FeatureSpec:
         """A copy with learned bins (raw values of feature i in ``columns[i]``) and action clusters/commands."""
         feats = tuple(f.fit(columns[i]) if f.needs_fit else f for i, f in enumerate(self.features))
-        spec = replace(self, features=feats, action=self.action.fit(action_raws))
-        object.__setattr__(spec, "_getters", self._getters)
-        return spec
+        return self.learned(features=feats, action=self.action.fit(action_raws))
 
     def command_for(self, action_index: int) -> dict[str, Any]:
         """The command message fields of an action (control mode): field path -> value."""

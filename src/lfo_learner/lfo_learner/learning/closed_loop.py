@@ -383,15 +383,14 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
     import os
     from concurrent.futures import ProcessPoolExecutor
 
-    from lfo_learner.data.binning import recode, select_bins
+    from lfo_learner.data.binning import fold_bins
 
     jobs = []
     for expert, traces in traces_by_expert.items():
         maps = [str(t.meta.get("map")) for t in traces]
         for test_map in maps:
             train_tr = [t for t, m in zip(traces, maps) if m != test_map]
-            fold_spec = select_bins(spec, train_tr)
-            train_tr = recode(train_tr, spec, fold_spec)
+            fold_spec, train_tr, _ = fold_bins(spec, train_tr, [])
             jobs.append((world, expert, test_map, train_tr, fold_spec.to_dict(), steps, tuple(policies), kind,
                          config, seed, temperature, int(teach_rounds), int(episodes)))
     n_workers = workers or min(len(jobs), os.cpu_count() or 1) or 1

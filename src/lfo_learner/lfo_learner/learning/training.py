@@ -99,7 +99,7 @@ def train_from_bags(bags: Iterable[str | os.PathLike], out: str | os.PathLike | 
     ``lenient``: drop (and count, in the metadata) the steps strict loading refuses. A spec that learns its
     bins or action clusters from the data is fitted on these bags first (supervised bins on their steps), and
     the fitted spec is saved."""
-    from lfo_learner.data.binning import recode, select_bins
+    from lfo_learner.data.binning import fold_bins
     from lfo_learner.data.dataset import bag_paths, fit_spec, load_traces
 
     fs = spec if isinstance(spec, FeatureSpec) else (FeatureSpec.load(spec) if spec else default_spec())
@@ -111,14 +111,11 @@ def train_from_bags(bags: Iterable[str | os.PathLike], out: str | os.PathLike | 
                              "train it without --cluster, or give its chosen edges as plain bins")
         return _train_on_cluster(bag_list, out, kind, config, fs, progress, cluster, cluster_timeout,
                                  bags_per_shard, t0)
-    if fs.needs_fit or fs.action.learns_commands:  # bins, clusters, and the commands control mode sends
-        fs = fit_spec(bag_list, fs)
+    fs = fit_spec(bag_list, fs)  # bins, clusters, and the commands control mode sends (itself if none)
     traces = load_traces(bag_list, fs, lenient=lenient)
     if not traces:
         raise ValueError(f"no traces in {', '.join(bag_list)}")
-    if fs.needs_selection:  # supervised bins: chosen on the training traces' actions
-        chosen = select_bins(fs, traces)
-        traces, fs = recode(traces, fs, chosen), chosen
+    fs, traces, _ = fold_bins(fs, traces, [])  # supervised bins: chosen on the training traces' actions
     model = train(traces, kind, config, progress)
     meta = {
         "bags": [os.path.basename(b) for b in bag_list],
