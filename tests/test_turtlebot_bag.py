@@ -170,8 +170,11 @@ def tb3(tmp_path_factory) -> Bag:
 def designed_spec() -> FeatureSpec:
     """The shipped spec with fixed bins at this bag's designed levels (nearest 0.2 / 0.6 / 2.0 m, or none):
     near < 0.35 m <= mid < 1.0 m <= far. The shipped spec chooses its edges from the demonstrations
-    (supervised bins, tests/test_binning.py); these tests check the reading of the scans themselves."""
+    (supervised bins, tests/test_binning.py); these tests check the reading of the scans themselves. Its first
+    feature is the front sector's minimum, as this bag's scans were designed (the shipped spec's corridor ahead
+    is checked in tests/test_corridor.py)."""
     d = FeatureSpec.load("turtlebot3").to_dict()
+    d["features"][0] = {"name": "front", "field": "ranges[338:23]", "reduce": "min"}
     for f in d["features"]:
         f["bins"] = [0.35, 1.0]
     return FeatureSpec.from_dict(d)
@@ -181,7 +184,7 @@ def test_turtlebot_bag_loads_with_only_the_spec_file(tb3):
     spec_file = SPEC_DIR / "turtlebot3.yaml"
     (tr,) = load_traces(tb3.path, spec_file)
     spec = FeatureSpec.load(spec_file)
-    assert tr.feature_names == ("front", "front_left", "left", "back_left", "back", "back_right", "right",
+    assert tr.feature_names == ("ahead", "front_left", "left", "back_left", "back", "back_right", "right",
                                 "front_right")
     # the shipped spec's bins are learned: a read keeps the 95 candidate edges, training chooses 2 of them
     assert tr.x_cards == (96,) * 8 and tr.action_names == ("forward", "turn_left", "turn_right", "stop")

@@ -7,7 +7,7 @@ The file is a synthetic TurtleBot3-style recording (written with :class:`~lfo_le
 * ``limit``: rosbags' AnyReader over the /scan and /cmd_vel connections + ``deserialize`` of each message,
   the decoding any loader needs at least (no features, no alignment);
 * ``lfo``: ``load_traces(bag, spec)`` with the shipped ``turtlebot3`` spec as fitted on the bag (once, before
-  timing): 8 sector minima with range limits, bins, actions from
+  timing): the corridor ahead and 7 sector minima with range limits, bins, actions from
   command bins, steps aligned in time by :class:`~lfo_learner.data.align.StepAligner`;
 * ``lfo_incremental``: the same steps by feeding every message to ``StepAligner.push`` one at a time (what
   the learner node does), for comparison.

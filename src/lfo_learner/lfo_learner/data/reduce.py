@@ -15,6 +15,13 @@ Special values, when range limits are known (``limits: auto`` on a type with sib
 
 Without limits (``limits: none``, or a type without range fields) values are taken as they are, NaN is
 ignored and an all-NaN slice reduces to NaN.
+
+``corridor`` (``half_width: w``) is the distance ahead to the nearest return inside the strip ``|y| < w`` that
+driving straight sweeps: over the slice's beams at bearing ``angle_min + i * angle_increment`` (the message's
+own geometry, as ``sensor_msgs/LaserScan`` has it), the smallest ``r cos(a)`` of the returns with ``r cos(a) > 0``
+and ``|r sin(a)| < w``. Why: what a robot will hit is a corridor, not a sector (a sector is too narrow near and too
+wide far), and controllers decide on it. A no-return beam (``hi`` after cleaning, or not finite without limits)
+hits nothing; a clear corridor reduces to ``hi`` (``inf`` without limits).
 """
 
 from __future__ import annotations
@@ -26,7 +33,9 @@ import numpy as np
 
 from lfo_learner.data.errors import FeatureSpecError, UnknownFeatureError
 
-REDUCTIONS = ("min", "max", "mean", "median", "percentile")
+REDUCTIONS = ("min", "max", "mean", "median", "percentile", "corridor")
+#: The fields a ``corridor`` reduction reads beside the array: the bearing of beam i is angle_min + i * angle_increment.
+ANGLE_FIELDS = ("angle_min", "angle_increment")
 
 
 def slice_indices(start: int | None, stop: int | None, n: int, text: str = "") -> np.ndarray:
@@ -48,14 +57,17 @@ def slice_indices(start: int | None, stop: int | None, n: int, text: str = "") -
 
 @dataclass(frozen=True)
 class Reduction:
-    """How a slice becomes one number: ``how`` of :data:`REDUCTIONS`, ``q`` for ``percentile``, ``limits``."""
+    """How a slice becomes one number: ``how`` of :data:`REDUCTIONS`, ``q`` for ``percentile``, ``limits``,
+    ``half_width`` (m) for ``corridor``."""
 
     how: str
     q: float = 50.0
     limits: str | tuple[float, float] = "auto"  # "auto" | "none" | (lo, hi)
+    half_width: float = 0.0
 
     @classmethod
-    def from_dict(cls, name: str, how: object, q: object = None, limits: object = "auto") -> Reduction:
+    def from_dict(cls, name: str, how: object, q: object = None, limits: object = "auto",
+                  half_width: object = None) -> Reduction:
         how = str(how)
         if how not in REDUCTIONS:
             raise FeatureSpecError(f"feature {name!r}: unknown reduce {how!r} (use {', '.join(REDUCTIONS)})")
@@ -67,6 +79,16 @@ class Reduction:
                 raise FeatureSpecError(f"feature {name!r}: reduce percentile needs 'percentile: 0..100'") from None
             if not 0.0 <= qv <= 100.0:
                 raise FeatureSpecError(f"feature {name!r}: percentile {qv} is not in 0..100")
+        hw = 0.0
+        if how == "corridor":
+            try:
+                hw = float(half_width)  # type: ignore[arg-type]
+            except (TypeError, ValueError):
+                raise FeatureSpecError(f"feature {name!r}: reduce corridor needs 'half_width: metres > 0'") from None
+            if not 0.0 < hw < float("inf"):
+                raise FeatureSpecError(f"feature {name!r}: half_width must be a positive number, got {hw}")
+        elif half_width is not None:
+            raise FeatureSpecError(f"feature {name!r}: half_width is for reduce corridor only")
         lim: str | tuple[float, float]
         if limits in (None, "none", "auto"):
             lim = "none" if limits in (None, "none") else "auto"
@@ -78,12 +100,14 @@ class Reduction:
             if not lo < hi:
                 raise FeatureSpecError(f"feature {name!r}: limits [lo, hi] need lo < hi")
             lim = (lo, hi)
-        return cls(how, qv, lim)
+        return cls(how, qv, lim, hw)
 
     def to_dict(self) -> dict[str, object]:
         d: dict[str, object] = {"reduce": self.how}
         if self.how == "percentile":
             d["percentile"] = self.q
+        if self.how == "corridor":
+            d["half_width"] = self.half_width
         if self.limits != "auto":
             d["limits"] = self.limits if isinstance(self.limits, str) else list(self.limits)
         return d
@@ -130,15 +154,49 @@ def reduce_clean(v: np.ndarray, idx: np.ndarray, red: Reduction, empty_value: np
     return np.where(empty, empty_value, out)
 
 
+def corridor_clean(v: np.ndarray, idx: np.ndarray, angle_min: np.ndarray, angle_increment: np.ndarray,
+                   half_width: float, hi: np.ndarray | None) -> np.ndarray:
+    """The corridor distance (module docstring) per row of cleaned ``v[:, idx]``; per-row beam geometry.
+
+    A beam at bearing a hits the strip when ``0 < r`` and ``r |sin a| < w`` with ``cos a > 0``, i.e. when
+    ``0 < r < w / |sin a|``: one threshold per beam, computed once per distinct (angle_min, angle_increment)
+    (a sensor's geometry rarely changes), so a matrix of scans costs two comparisons and a product per beam.
+    """
+    geometry = np.stack([np.asarray(angle_min, dtype=np.float64), np.asarray(angle_increment, dtype=np.float64)], 1)
+    if len(geometry) and (geometry == geometry[0]).all():
+        distinct, which = geometry[:1], None
+    else:
+        distinct, which = np.unique(geometry, axis=0, return_inverse=True)
+    a = distinct[:, :1] + distinct[:, 1:] * idx
+    cos = np.cos(a)
+    with np.errstate(divide="ignore"):
+        reach = np.where(cos > 0, half_width / np.abs(np.sin(a)), 0.0)  # r below it is inside the strip
+    if which is None:  # one geometry: the beams behind the robot never hit, leave them out
+        ahead = reach[0] > 0
+        idx, cos, reach = idx[ahead], cos[:, ahead], reach[:, ahead]
+    else:
+        which = which.reshape(-1)
+        cos, reach = cos[which], reach[which]
+    r = v[:, idx]
+    clear = np.full(len(v), np.inf) if hi is None else np.asarray(hi, dtype=np.float64)
+    # a return inside the strip; NaN and no-return beams (>= clear: hi after cleaning, inf without limits) never
+    with np.errstate(invalid="ignore"):
+        hit = (r > 0) & (r < reach) & (r < clear[:, None])
+        out = np.min(r * cos, axis=1, where=hit, initial=np.inf)
+    return np.minimum(out, clear)
+
+
 def reduce_rows(
     mat: np.ndarray, idx: np.ndarray, red: Reduction, lo: np.ndarray | None, hi: np.ndarray | None
 ) -> np.ndarray:
     """One value per row of ``mat[:, idx]`` (float64), special values handled as the module says.
 
-    ``lo``/``hi`` are per-row range limits (None: no limits).
+    ``lo``/``hi`` are per-row range limits (None: no limits). Not for ``corridor``, which needs the geometry
+    (:func:`corridor_clean`).
     """
     empty_value = np.asarray(hi, dtype=np.float64) if lo is not None and hi is not None else np.full(len(mat), np.nan)
     return reduce_clean(clean_rows(mat, lo, hi), idx, red, empty_value)
 
 
-__all__ = ["REDUCTIONS", "Reduction", "clean_rows", "reduce_clean", "reduce_rows", "slice_indices"]
+__all__ = ["ANGLE_FIELDS", "REDUCTIONS", "Reduction", "clean_rows", "corridor_clean", "reduce_clean", "reduce_rows",
+           "slice_indices"]

@@ -33,7 +33,7 @@ from lfo_learner.data.actions import V2_RULES, ActionSpec, planar_actions
 from lfo_learner.data.errors import FeatureSpecError, SpecVersionError, UnfittedSpecError, UnknownFeatureError
 from lfo_learner.data.fieldpath import FieldPath, stamp_value_ns
 from lfo_learner.data.pairing import Pairing, Source
-from lfo_learner.data.reduce import Reduction, clean_rows, reduce_clean, slice_indices
+from lfo_learner.data.reduce import ANGLE_FIELDS, Reduction, clean_rows, corridor_clean, reduce_clean, slice_indices
 
 SPEC_DIR = Path(__file__).resolve().parent / "feature_specs"
 VERSIONS = (1, 2)
@@ -98,7 +98,8 @@ class Feature:
         if "reduce" in d:
             if not path.is_slice:
                 raise FeatureSpecError(f"feature {name!r}: reduce needs a slice field such as ranges[0:45]")
-            red = Reduction.from_dict(name, d["reduce"], d.get("percentile"), d.get("limits", "auto"))
+            red = Reduction.from_dict(name, d["reduce"], d.get("percentile"), d.get("limits", "auto"),
+                                     d.get("half_width"))
         elif path.is_slice:
             raise FeatureSpecError(f"feature {name!r}: a slice field {path.text!r} needs reduce (min, mean, ...)")
         if rule == "values" and red is not None:
@@ -413,6 +414,10 @@ class FeatureSpec:
             if kind != "BASE" or desc[0] in ("string", "wstring"):
                 if f.rule != "values":
                     raise UnknownFeatureError(f"feature {f.name!r}: field {f.field.text!r} of {t} is not a number")
+            if f.reduction is not None and f.reduction.how == "corridor" and not f.field.sibling_numbers(
+                    t, ANGLE_FIELDS, store):
+                raise UnknownFeatureError(f"feature {f.name!r}: reduce corridor needs the beam geometry "
+                                          f"({' and '.join(ANGLE_FIELDS)}) beside {f.field.text!r}, which {t} lacks")
         for s in self.sources:
             if s.stamp is not None:
                 _check_stamp(s.stamp, s.type, store, f"perception {s.topic} stamp")
@@ -463,6 +468,7 @@ class FeatureSpec:
         out: list[Any] = []
         arrays: dict[tuple, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
         cleaned: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        geometry: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # beam angle_min, angle_increment per row
         for i in self.features_of(topic):
             f = self.features[i]
             get = self._getters[i]
@@ -484,6 +490,11 @@ class FeatureSpec:
                     hi = np.array([p.range_max for p in parents], dtype=np.float64)
                 arrays[key] = (mat, lo, hi)
             mat, lo, hi = arrays[key]
+            if f.reduction.how == "corridor" and key not in geometry:
+                pget = f.field.parent_getter()
+                parents = [pget(m) for m in msgs]
+                geometry[key] = (np.array([p.angle_min for p in parents], dtype=np.float64),
+                                 np.array([p.angle_increment for p in parents], dtype=np.float64))
             lim = f.reduction.limits
             if isinstance(lim, tuple):
                 lo, hi = np.full(len(mat), lim[0]), np.full(len(mat), lim[1])
@@ -499,7 +510,11 @@ class FeatureSpec:
             v, empty_value = cleaned[ck]
             assert f.field.slice is not None
             idx = slice_indices(f.field.slice[0], f.field.slice[1], mat.shape[1], f.field.text)
-            out.append(reduce_clean(v, idx, f.reduction, empty_value))
+            if f.reduction.how == "corridor":
+                a0, da = geometry[key]
+                out.append(corridor_clean(v, idx, a0, da, f.reduction.half_width, None if lo is None else hi))
+            else:
+                out.append(reduce_clean(v, idx, f.reduction, empty_value))
         return out
 
     def discretize_topic(self, topic: str, columns: Sequence[Any]) -> np.ndarray:
