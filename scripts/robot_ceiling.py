@@ -8,9 +8,11 @@ p(Y_t | memory_t, x_t) by counts with back-off (to memory and the first feature,
 level adding 2 pseudo-counts of the coarser one) and predicts the held-out room's steps with the true memory.
 It is not a learner (it is handed what LfODBN must infer); it bounds what a model of this perception can do.
 
-The memory is the bag's expert-state records, read generically: the fields with at most ``--max-values``
-distinct values that are not counters (a field that never decreases within an episode, as a number of laps,
-is left out: it fragments the table and decides nothing). Continuous fields (angles, poses) are left out.
+The memory is the bag's expert-state records, read generically on each fold's training traces: the fields
+with at most ``--max-values`` distinct values that are not counters (a field that never decreases within an
+episode, as a number of laps, is left out: it fragments the table and decides nothing). Continuous fields
+(angles, poses) are left out. Folds leave one trace out per demonstrator, as `lfo experiment robot` does
+(one room per trace in a recorded set).
 
     .venv/bin/python scripts/robot_ceiling.py --bags bags/diffdrive [--feature-spec turtlebot3] [--json]
 """
@@ -29,6 +31,7 @@ from lfo_learner.data.binning import fold_bins
 from lfo_learner.data.dataset import load_traces, spec_of
 from lfo_learner.data.spec import FeatureSpec
 from lfo_learner.data.traces import Trace
+from lfo_learner.errors import LfoLearnerError
 from lfo_learner.learning.experiments import change_points, group_by_expert
 
 
@@ -89,24 +92,14 @@ def main(argv: list[str] | None = None) -> int:
     if not files:
         print(f"robot_ceiling: no .mcap bags in {args.bags}", file=sys.stderr)
         return 2
-    spec = FeatureSpec.load(args.feature_spec)
-    traces = load_traces(files, spec, lenient=True)
-    spec = spec_of(traces, spec)
-    out: dict[str, dict] = {}
-    for expert, trs in group_by_expert(traces).items():
-        if len(trs) < 2 or any(tr.expert_state is None or tr.oracle_probs is None for tr in trs):
-            continue
-        fields = memory_fields(trs, args.max_values)
-        hits = n = cp_hits = cp_n = oracle_cp = 0
-        for i in range(len(trs)):
-            _chosen, train, (test,) = fold_bins(spec, [t for j, t in enumerate(trs) if j != i], [trs[i]])
-            ok, cp = fold_ceiling(train, test, fields), change_points(test.y)
-            oracle_ok = np.argmax(test.oracle_probs, axis=1) == test.y
-            hits, n = hits + int(ok.sum()), n + len(ok)
-            cp_hits, cp_n = cp_hits + int(ok[cp].sum()), cp_n + int(cp.sum())
-            oracle_cp += int(oracle_ok[cp].sum())
-        out[expert] = {"memory": fields, "all_steps": 100.0 * hits / n, "change_points": 100.0 * cp_hits / cp_n,
-                       "oracle_change_points": 100.0 * oracle_cp / cp_n}
+    try:
+        out = ceilings(files, FeatureSpec.load(args.feature_spec), args.max_values)
+    except LfoLearnerError as exc:
+        print(f"robot_ceiling: {exc}", file=sys.stderr)
+        return 2
+    if not out:
+        print("robot_ceiling: no demonstrator with two or more traces carrying expert-state records", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(out))
     else:
@@ -115,6 +108,32 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{expert:>14}: all steps {r['all_steps']:5.1f} %, change points {r['change_points']:5.1f} % "
                   f"(90 % of the Oracle's: {0.9 * r['oracle_change_points']:5.1f}); memory {memory}")
     return 0
+
+
+def ceilings(files: list[Path], spec: FeatureSpec, max_values: int) -> dict[str, dict]:
+    """Per demonstrator with >= 2 traces: the fields used as memory and the ceiling's figures (%)."""
+    traces = load_traces(files, spec, lenient=True)
+    spec = spec_of(traces, spec)
+    out: dict[str, dict] = {}
+    for expert, trs in group_by_expert(traces).items():
+        if len(trs) < 2 or any(tr.expert_state is None or tr.oracle_probs is None for tr in trs):
+            continue
+        fields: set[str] = set()
+        hits = n = cp_hits = cp_n = oracle_cp = 0
+        for i in range(len(trs)):
+            _chosen, train, (test,) = fold_bins(spec, [t for j, t in enumerate(trs) if j != i], [trs[i]])
+            memory = memory_fields(train, max_values)
+            fields.update(memory)
+            ok, cp = fold_ceiling(train, test, memory), change_points(test.y)
+            oracle_ok = np.argmax(test.oracle_probs, axis=1) == test.y
+            hits, n = hits + int(ok.sum()), n + len(ok)
+            cp_hits, cp_n = cp_hits + int(ok[cp].sum()), cp_n + int(cp.sum())
+            oracle_cp += int(oracle_ok[cp].sum())
+        if not cp_n:
+            continue
+        out[expert] = {"memory": sorted(fields), "all_steps": 100.0 * hits / n,
+                       "change_points": 100.0 * cp_hits / cp_n, "oracle_change_points": 100.0 * oracle_cp / cp_n}
+    return out
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ def _spec(field: str = "ranges[270:90]", half_width: object = 0.135, limits: obj
 
 
 def _loop(ranges, angle_min, inc, lo, hi, idx, half_width) -> float:
-    """The module docstring's rule, one beam at a time (lo/hi None: no limits)."""
+    """The module docstring's rule, one beam at a time (lo/hi None: no limits), written from REP 117 directly."""
     best = math.inf if hi is None else hi
     for i in idx:
         r = float(ranges[i])
@@ -44,47 +44,58 @@ def _loop(ranges, angle_min, inc, lo, hi, idx, half_width) -> float:
             continue
         if hi is not None:
             if r == -math.inf:
-                r = lo
+                r = lo  # closer than the sensor can measure: an object at the minimum
             elif r < lo or r >= hi:
-                continue  # no return (0, below range, +inf, beyond range): nothing to hit
-        elif not math.isfinite(r):
+                continue  # no return (0 below range, +inf, beyond range): nothing to hit
+        elif not math.isfinite(r) or r < 0:
             continue
         a = angle_min + inc * i
-        x, y = r * math.cos(a), r * math.sin(a)
-        if x > 0 and abs(y) < half_width:
-            best = min(best, x)
+        if math.cos(a) > 0 and abs(r * math.sin(a)) < half_width:
+            best = min(best, r * math.cos(a))
     return best
 
 
-@pytest.mark.parametrize("limits", ["auto", "none"])
-def test_corridor_equals_a_beam_by_beam_loop(limits):
-    rng = np.random.default_rng(7)
+def _scans(rng, n_msgs: int, n: int, geometry: str) -> list:
     msgs = []
-    for k in range(200):
-        n = int(rng.choice([360, 230]))
-        r = rng.uniform(0.05, 4.5, n).astype(np.float32)
+    shared = (float(np.float32(rng.uniform(-0.1, 0.1))), float(np.float32(2 * math.pi / n)))
+    for k in range(n_msgs):
+        r = rng.uniform(-0.2, 4.5, n).astype(np.float32)
         specials = rng.random(n)
         r[specials < 0.05] = np.inf
         r[(specials >= 0.05) & (specials < 0.1)] = np.nan
         r[(specials >= 0.1) & (specials < 0.13)] = 0.0
-        r[(specials >= 0.13) & (specials < 0.14)] = -np.inf
+        r[(specials >= 0.13) & (specials < 0.15)] = -np.inf
         if k % 17 == 0:
             r[:] = np.inf  # nothing seen at all
-        inc = float(np.float32(2 * math.pi / n))
-        msgs.append(SimpleNamespace(ranges=r, angle_min=float(np.float32(rng.uniform(-0.1, 0.1))),
-                                    angle_increment=inc, range_min=0.12, range_max=3.5,
+        if geometry == "shared":
+            a0, inc = shared
+        else:  # every scan its own geometry, some counting clockwise
+            a0 = float(np.float32(rng.uniform(-0.1, 0.1)))
+            inc = float(np.float32(2 * math.pi / n)) * (-1.0 if k % 3 == 0 else 1.0)
+        msgs.append(SimpleNamespace(ranges=r, angle_min=a0, angle_increment=inc, range_min=0.12, range_max=3.5,
                                     header=SimpleNamespace(stamp=0)))
+    return msgs
+
+
+@pytest.mark.parametrize("geometry", ["shared", "per_scan"])
+@pytest.mark.parametrize("limits", ["auto", "none", (0.0, 3.0)])
+def test_corridor_equals_a_beam_by_beam_loop(limits, geometry):
+    rng = np.random.default_rng(7)
     for n in (360, 230):
-        group = [m for m in msgs if len(m.ranges) == n]
-        spec = _spec(field=f"ranges[{3 * n // 4}:{n // 4}]", limits=limits)
-        (col,) = spec.topic_columns("/scan", group)
+        msgs = _scans(rng, 120, n, geometry)
+        as_spec = list(limits) if isinstance(limits, tuple) else limits
+        spec = _spec(field=f"ranges[{3 * n // 4}:{n // 4}]", limits=as_spec)
+        (col,) = spec.topic_columns("/scan", msgs)
         idx = [*range(3 * n // 4, n), *range(0, n // 4)]
-        lo, hi = (0.12, 3.5) if limits == "auto" else (None, None)
-        want = [_loop(m.ranges, m.angle_min, m.angle_increment, lo, hi, idx, 0.135) for m in group]
+        lo, hi = {"auto": (0.12, 3.5), "none": (None, None)}[limits] if isinstance(limits, str) else limits
+        want = [_loop(m.ranges, m.angle_min, m.angle_increment, lo, hi, idx, 0.135) for m in msgs]
         np.testing.assert_allclose(col, want, rtol=1e-12, atol=0)
         # the node's one-message path gives the same numbers bit for bit
-        assert [spec.topic_columns("/scan", [m])[0][0] for m in group] == list(col)
-    assert any(v == 3.5 for v in col) if limits == "auto" else any(math.isinf(v) for v in col)
+        assert [spec.topic_columns("/scan", [m])[0][0] for m in msgs] == list(col)
+        clear = math.inf if hi is None else hi
+        assert any(v == clear for v in col) and any(v < 1.0 for v in col)
+        if lo == 0.0:  # -inf (too close) is an object at 0, never a clear corridor
+            assert any(v == 0.0 for v in col)
 
 
 @pytest.mark.parametrize("bag", ROBOT_BAGS, ids=lambda p: p.name)
@@ -137,9 +148,13 @@ def test_corridor_spec_errors_are_one_line():
         with pytest.raises(exc, match=text) as info:
             _spec(**kw)
         assert "\n" not in str(info.value)
-    with pytest.raises(FeatureSpecError, match="corridor only"):
-        FeatureSpec.from_dict({**_spec().to_dict(), "features": [
-            {"name": "m", "field": "ranges[0:10]", "reduce": "min", "half_width": 0.1, "bins": [1.0]}]})
+    for bad in (True, "0.2", [0.1]):
+        with pytest.raises(FeatureSpecError, match="needs 'half_width"):
+            _spec(half_width=bad)
+    for feat in ({"name": "m", "field": "ranges[0:10]", "reduce": "min", "half_width": 0.1, "bins": [1.0]},
+                 {"name": "m", "field": "range_max", "half_width": 0.1, "bins": [1.0]}):
+        with pytest.raises(FeatureSpecError, match="corridor only"):
+            FeatureSpec.from_dict({**_spec().to_dict(), "features": [feat]})
     # a type without the beam geometry beside the array is refused when checked against the types
     spec = _spec(field="data[0:3]", msg_type="std_msgs/msg/Float32MultiArray", limits="none")
     with pytest.raises(UnknownFeatureError, match="angle_min and angle_increment") as info:

@@ -2,8 +2,9 @@
 
 Why a module of its own: a 360-beam scan is useless as 360 features, and the way a sector of beams becomes
 one number has to treat a real sensor's special values the same way everywhere (offline loading works on a
-matrix of many scans at once, the learner node on one scan: both call :func:`reduce_rows`, the single-scan
-path with a one-row matrix, so they agree bit for bit).
+matrix of many scans at once, the learner node on one scan: both clean with :func:`clean_rows` and reduce
+with :func:`reduce_clean` or :func:`corridor_clean`, the single-scan path with a one-row matrix, so they agree
+bit for bit).
 
 Special values, when range limits are known (``limits: auto`` on a type with sibling ``range_min`` and
 ``range_max`` fields such as ``sensor_msgs/LaserScan``, or ``limits: [lo, hi]``), following REP 117:
@@ -17,11 +18,12 @@ Without limits (``limits: none``, or a type without range fields) values are tak
 ignored and an all-NaN slice reduces to NaN.
 
 ``corridor`` (``half_width: w``) is the distance ahead to the nearest return inside the strip ``|y| < w`` that
-driving straight sweeps: over the slice's beams at bearing ``angle_min + i * angle_increment`` (the message's
-own geometry, as ``sensor_msgs/LaserScan`` has it), the smallest ``r cos(a)`` of the returns with ``r cos(a) > 0``
-and ``|r sin(a)| < w``. Why: what a robot will hit is a corridor, not a sector (a sector is too narrow near and too
-wide far), and controllers decide on it. A no-return beam (``hi`` after cleaning, or not finite without limits)
-hits nothing; a clear corridor reduces to ``hi`` (``inf`` without limits).
+driving straight sweeps: over the slice's beams at bearing ``a = angle_min + i * angle_increment`` (the
+message's own geometry, as ``sensor_msgs/LaserScan`` has it), the smallest ``r cos(a)`` of the returns with
+``cos(a) > 0``, ``r >= 0`` and ``|r sin(a)| < w``. Why: what a robot will hit is a corridor, not a sector (a
+sector is too narrow near and too wide far), and controllers decide on it. A no-return beam (``hi`` after
+cleaning, or not finite without limits), a negative value and NaN hit nothing; ``-inf`` (too close to measure)
+is ``lo`` after cleaning, a hit; a clear corridor reduces to ``hi`` (``inf`` without limits).
 """
 
 from __future__ import annotations
@@ -81,10 +83,10 @@ class Reduction:
                 raise FeatureSpecError(f"feature {name!r}: percentile {qv} is not in 0..100")
         hw = 0.0
         if how == "corridor":
-            try:
-                hw = float(half_width)  # type: ignore[arg-type]
-            except (TypeError, ValueError):
-                raise FeatureSpecError(f"feature {name!r}: reduce corridor needs 'half_width: metres > 0'") from None
+            if isinstance(half_width, bool) or not isinstance(half_width, (int, float)):
+                raise FeatureSpecError(f"feature {name!r}: reduce corridor needs 'half_width: metres > 0', "
+                                       f"got {half_width!r}")
+            hw = float(half_width)
             if not 0.0 < hw < float("inf"):
                 raise FeatureSpecError(f"feature {name!r}: half_width must be a positive number, got {hw}")
         elif half_width is not None:
@@ -158,8 +160,8 @@ def corridor_clean(v: np.ndarray, idx: np.ndarray, angle_min: np.ndarray, angle_
                    half_width: float, hi: np.ndarray | None) -> np.ndarray:
     """The corridor distance (module docstring) per row of cleaned ``v[:, idx]``; per-row beam geometry.
 
-    A beam at bearing a hits the strip when ``0 < r`` and ``r |sin a| < w`` with ``cos a > 0``, i.e. when
-    ``0 < r < w / |sin a|``: one threshold per beam, computed once per distinct (angle_min, angle_increment)
+    A beam at bearing a hits the strip when ``r >= 0`` and ``r |sin a| < w`` with ``cos a > 0``, i.e. when
+    ``0 <= r < w / |sin a|``: one threshold per beam, computed once per distinct (angle_min, angle_increment)
     (a sensor's geometry rarely changes), so a matrix of scans costs two comparisons and a product per beam.
     """
     geometry = np.stack([np.asarray(angle_min, dtype=np.float64), np.asarray(angle_increment, dtype=np.float64)], 1)
@@ -181,7 +183,7 @@ def corridor_clean(v: np.ndarray, idx: np.ndarray, angle_min: np.ndarray, angle_
     clear = np.full(len(v), np.inf) if hi is None else np.asarray(hi, dtype=np.float64)
     # a return inside the strip; NaN and no-return beams (>= clear: hi after cleaning, inf without limits) never
     with np.errstate(invalid="ignore"):
-        hit = (r > 0) & (r < reach) & (r < clear[:, None])
+        hit = (r >= 0) & (r < reach) & (r < clear[:, None])
         out = np.min(r * cos, axis=1, where=hit, initial=np.inf)
     return np.minimum(out, clear)
 

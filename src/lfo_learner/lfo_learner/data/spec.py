@@ -102,6 +102,8 @@ class Feature:
                                      d.get("half_width"))
         elif path.is_slice:
             raise FeatureSpecError(f"feature {name!r}: a slice field {path.text!r} needs reduce (min, mean, ...)")
+        elif "half_width" in d:
+            raise FeatureSpecError(f"feature {name!r}: half_width is for reduce corridor only")
         if rule == "values" and red is not None:
             raise FeatureSpecError(f"feature {name!r}: a reduced slice needs a threshold or bins rule")
         common = {"topic": topic, "reduction": red}
