@@ -33,8 +33,12 @@ from lfo_learner.models.registry import make_model
 #: sets 87.4 -> 89.4 % (ZZ 85.7 -> 88.5, EXP 73.2 -> 78.3), and on four sparse-obstacle sets, where the vacuum's
 #: size is the memory that matters, ZZ 95.1 -> 96.3 and EXP 75.6 -> 78.9; a controller drives without them
 #: (DBNModel.control_filter), since they drove worse (docs/feature_cpts.md, "Components fitted on clusters").
+#: A component with tabular CPTs joins the online mixture too (tabular_component): on eight development sets
+#: 89.5 -> 90.0 %, from two folds where the log-linear rows failed and the tabular ones did not (EXP 5.9 ->
+#: 95.4 %, ZZ 59.9 -> 79.8 %), every other fold within 0.4 (docs/feature_cpts.md, "A tabular component").
 RECOMMENDED_LFODBN: dict[str, Any] = {"cpt": "emission", "cpt_l2": 1.0, "cpt_context_l2": 2.0,
-                                      "cpt_shared": True, "history_depths": (-3, 2, 3), "trace_clusters": 2}
+                                      "cpt_shared": True, "history_depths": (-3, 2, 3), "trace_clusters": 2,
+                                      "tabular_component": True}
 DEFAULTS: dict[str, dict[str, Any]] = {
     "lfodbn": dict(RECOMMENDED_LFODBN),
     "iohmm": {},
@@ -76,12 +80,15 @@ def train(traces: Sequence[Trace], kind: str = "lfodbn", config: dict[str, Any] 
 
 def drive_config(kind: str, config: dict[str, Any] | None = None) -> dict[str, Any]:
     """``config`` for a model that will only drive (closed loop, the controller choice, teach rounds): an EM
-    model's trace-cluster components are left out, since its control filter never uses them
+    model's trace-cluster and tabular components are left out, since its control filter never uses them
     (:meth:`lfo_learner.models.dbn.DBNModel.control_filter`); the model's own block is fitted the same way,
-    so it drives the same steps, in about half the fitting time."""
+    so it drives the same steps, in less than half the fitting time."""
     cfg = dict(config or {})
-    if model_config(kind, cfg).get("trace_clusters"):
+    full = model_config(kind, cfg)
+    if full.get("trace_clusters"):
         cfg["trace_clusters"] = 0
+    if full.get("tabular_component"):
+        cfg["tabular_component"] = False
     return cfg
 
 

@@ -570,6 +570,17 @@ class DBNModel(TraceModelMixin, Model):
         feature CPTs only: every row also gets weights shared by all the rows of its group (all hidden
         states), so a rule of the perception learned in some states applies in the others
         (:mod:`lfo_learner.models.feature_cpt`).
+    tabular_component:
+        ``cpt="emission"`` only (ignored otherwise, as the feature options are by tabular CPTs): a component
+        with tabular CPTs (this configuration's |C| per restart; its
+        emission rows for unseen perceptions are its back-off rows, carried as log weights; transitions of
+        unseen contexts follow this model's ``unseen`` rule, as for every block), fitted on every training
+        trace, joins the online mixture with an equal share of the start, as trace-cluster components do (and,
+        like them, it takes no part in :meth:`control_filter`). Why: the two parameterisations fail in different places. On a development
+        map the log-linear rows could not say "stand" at the resting perception of a map explored to the
+        end (the expert stood there 900 of 1000 steps: 6 % accuracy), which the tabular rows learned from
+        the steps at that perception; the filter's posterior over components moves to the one that explains
+        the trace so far.
 
     Fitted: ``n_states_``, ``start_`` (K,), ``trans_keys_`` / ``trans_table_`` (n_ctx, K, K) with
     ``trans_table_[n, i, j] = p(C_t=j | C_{t-1}=i, ctx n)``, ``trans_backoff_`` (A', K, K), ``emit_keys_`` /
@@ -585,7 +596,7 @@ class DBNModel(TraceModelMixin, Model):
     _fitted_attributes = ("x_cards_", "n_actions_", "emit_table_")
     #: Hyper-parameters added after model format 1, with the value a file written before them meant.
     _legacy_params: dict[str, Any] = {"cpt": "tabular", "cpt_shared": False, "trace_clusters": 0,
-                                     "trace_cluster_init": "kmeans"}
+                                     "trace_cluster_init": "kmeans", "tabular_component": False}
 
     def __init__(
         self,
@@ -611,6 +622,7 @@ class DBNModel(TraceModelMixin, Model):
         cpt_shared: bool = False,
         trace_clusters: int = 0,
         trace_cluster_init: str = "kmeans",
+        tabular_component: bool = False,
     ) -> None:
         self.n_states = n_states
         self.action_feedback = action_feedback
@@ -634,6 +646,7 @@ class DBNModel(TraceModelMixin, Model):
         self.cpt_shared = cpt_shared
         self.trace_clusters = trace_clusters
         self.trace_cluster_init = trace_cluster_init
+        self.tabular_component = tabular_component
 
     # --- config --------------------------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -676,6 +689,8 @@ class DBNModel(TraceModelMixin, Model):
         if (isinstance(self.trace_clusters, (bool, np.bool_)) or not isinstance(self.trace_clusters, (int, np.integer))
                 or self.trace_clusters < 0 or self.trace_clusters == 1):
             raise ModelConfigError(f"trace_clusters must be 0 (off) or an integer >= 2, got {self.trace_clusters!r}")
+        if not isinstance(self.tabular_component, (bool, np.bool_)):
+            raise ModelConfigError(f"tabular_component must be a bool, got {self.tabular_component!r}")
         if self.trace_cluster_init not in TRACE_CLUSTER_INITS:
             raise ModelConfigError(f"trace_cluster_init must be one of {', '.join(TRACE_CLUSTER_INITS)}, "
                                    f"got {self.trace_cluster_init!r}")
@@ -729,13 +744,25 @@ class DBNModel(TraceModelMixin, Model):
         else:
             K = int(self.n_states)
         k = int(self.trace_clusters)
+        clusters = k >= 2 and source.n_traces >= k
+        tabular = bool(self.tabular_component) and self.cpt == "emission"
+        # progress shares: the main fit, the trace clusters, the tabular component (its fit is about a quarter)
+        shares = np.cumsum([0.0, 1.0, 1.0 if clusters else 0.0, 0.25 if tabular else 0.0])
+        shares /= shares[-1]
         with _single_blas_thread(self._features):
-            if k >= 2 and source.n_traces >= k:
-                self._fit_em(source, K, _sub_progress(fit_progress, 0.0, 0.5))
-                self._add_trace_clusters(source, K, k, _sub_progress(fit_progress, 0.5, 1.0, "trace clusters: "))
+            self._fit_em(source, K, _sub_progress(fit_progress, shares[0], shares[1]))
+            comps: list[DBNModel] = []
+            if clusters:
+                comps += self._trace_clusters(source, K, k, _sub_progress(fit_progress, shares[1], shares[2],
+                                                                          "trace clusters: "))
             else:
-                self._fit_em(source, K, fit_progress)
                 self.trace_cluster_labels_ = np.zeros(0, dtype=np.int64)
+            if tabular:
+                if fit_progress is not None:
+                    fit_progress("tabular component", float(shares[2]))
+                comps.append(self._component(source, [(i, 0, None) for i in range(int(source.n_traces))], K,
+                                             cpt="tabular", unseen="backoff", tabular_component=False))
+            self._merge_components(comps)
         self.fit_stats_ = {
             "n_traces": source.n_traces,
             "n_steps": source.n_steps,
@@ -753,8 +780,9 @@ class DBNModel(TraceModelMixin, Model):
             progress(f"done: |C|={self.n_states_}, loglik/step {per_step:.4f}", 1.0)
         return self
 
-    def _add_trace_clusters(self, source: Any, K: int, k: int, progress: Progress | None, rounds: int = 3) -> None:
-        """Fit one component per cluster of the training traces and append their blocks (module docstring).
+    def _trace_clusters(self, source: Any, K: int, k: int, progress: Progress | None,
+                        rounds: int = 3) -> list[DBNModel]:
+        """Fit one component per cluster of the training traces, for :meth:`_merge_components` (module docstring).
 
         Clusters: k-means (seeded, :func:`_kmeans`) on each trace's normalised histogram of its depth -2
         history keys (its last two actions), or the split start (``trace_cluster_init``), then up to ``rounds``
@@ -798,11 +826,13 @@ class DBNModel(TraceModelMixin, Model):
                 break
             labels = new
         self.trace_cluster_labels_ = np.asarray(labels, dtype=np.int64)
-        self._merge_components([m for m in comps if m is not None])
+        return [m for m in comps if m is not None]
 
-    def _component(self, source: Any, rows: list[tuple[int, int, int | None]], K: int) -> DBNModel:
-        """This configuration (no clusters, |C| = K per restart) fitted on the trace pieces ``rows``."""
-        m = clone(self).set_params(n_states=int(K), trace_clusters=0)
+    def _component(self, source: Any, rows: list[tuple[int, int, int | None]], K: int, **changes: Any) -> DBNModel:
+        """This configuration (no clusters, no tabular component, |C| = K per restart, and ``changes``) fitted
+        on the trace pieces ``rows``."""
+        m = clone(self).set_params(**{"n_states": int(K), "trace_clusters": 0, "tabular_component": False,
+                                      **changes})
         m.x_cards_, m.n_actions_ = self.x_cards_, self.n_actions_
         m.feature_names_, m.action_names_ = self.feature_names_, self.action_names_
         sub = source.subset(rows)
@@ -829,7 +859,8 @@ class DBNModel(TraceModelMixin, Model):
         self.emit_backoff_ = np.ascontiguousarray(np.concatenate([m.emit_backoff_ for m in models], axis=1))
         self.start_ = np.concatenate([w * m.start_ for m in models])
         if self._features:
-            self.emit_weights_ = np.concatenate([m.emit_weights_ for m in models], axis=1)
+            D = self.emit_weights_.shape[-1]
+            self.emit_weights_ = np.concatenate([_emission_weights(m, D) for m in models], axis=1)
             if self.trans_weights_ is not None:
                 self.trans_weights_ = np.concatenate([m.trans_weights_ for m in models], axis=0)
         self.n_states_ = int(sum(m.n_states_ for m in models))
@@ -1455,6 +1486,16 @@ def _kmeans(X: np.ndarray, k: int, rng: np.random.Generator, n_init: int = 10, i
         if cost < best_cost - 1e-12:
             best, best_cost = lab.copy(), cost
     return best
+
+
+def _emission_weights(m: DBNModel, D: int) -> np.ndarray:
+    """A component's emission weights (1, K, A, D); a tabular one (unseen perceptions on its back-off rows)
+    as the constant column log(back-off), whose softmax is that row, so the merged unseen rows stay exact."""
+    if m._features:
+        return m.emit_weights_
+    W = np.zeros((1, m.n_states_, m.n_actions_, D))
+    W[0, :, :, 0] = np.log(np.maximum(m.emit_backoff_.T, 1e-300))
+    return W
 
 
 def _block_diag(mats: list[np.ndarray]) -> np.ndarray:
