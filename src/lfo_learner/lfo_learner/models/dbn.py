@@ -572,11 +572,11 @@ class DBNModel(TraceModelMixin, Model):
         (:mod:`lfo_learner.models.feature_cpt`).
     tabular_component:
         ``cpt="emission"`` only (ignored otherwise, as the feature options are by tabular CPTs): a component
-        with tabular CPTs (this configuration's |C| per restart; its
-        emission rows for unseen perceptions are its back-off rows, carried as log weights; transitions of
-        unseen contexts follow this model's ``unseen`` rule, as for every block), fitted on every training
-        trace, joins the online mixture with an equal share of the start, as trace-cluster components do (and,
-        like them, it takes no part in :meth:`control_filter`). Why: the two parameterisations fail in different places. On a development
+        with tabular CPTs (this configuration's |C| per restart; its emission rows for unseen perceptions are
+        its back-off rows, carried as log weights; transitions of unseen contexts follow this model's
+        ``unseen`` rule, as for every block), fitted on every training trace, joins the online mixture with
+        an equal share of the start, as trace-cluster components do (and, like them, it takes no part in
+        :meth:`control_filter`). Why: the two parameterisations fail in different places. On a development
         map the log-linear rows could not say "stand" at the resting perception of a map explored to the
         end (the expert stood there 900 of 1000 steps: 6 % accuracy), which the tabular rows learned from
         the steps at that perception; the filter's posterior over components moves to the one that explains
