@@ -2,9 +2,9 @@
 
 Without model options it trains LfODBN with the recommended **best** setting (|C| = 16, 3 restarts as a
 mixture, an emission log-linear in the perception's features with a part shared by every hidden state, a
-tabular back-off transition, and two components fitted on clusters of the traces: |C| = 16 x 3 x 3 = 144, of
-which a controller drives with the model's own 48). ``--cpt``
-picks the CPTs of LfODBN / IOHMM: ``tabular``, ``features`` (both conditionals over the features) or
+tabular back-off transition, two components fitted on clusters of the traces and one with tabular CPTs:
+|C| = 16 x 3 x 4 = 192, of which a controller drives with the model's own 48). ``--cpt`` picks the CPTs of
+LfODBN / IOHMM: ``tabular``, ``features`` (both conditionals over the features) or
 ``emission``; ``--states auto`` chooses |C| by held-out likelihood within the training traces.
 """
 
