@@ -160,4 +160,8 @@ def test_corridor_spec_errors_are_one_line():
     with pytest.raises(UnknownFeatureError, match="angle_min and angle_increment") as info:
         spec.validate()
     assert "\n" not in str(info.value)
+    # nested: the message holding the array is the one named
+    nested = _spec(field="pose.covariance[0:3]", msg_type="nav_msgs/msg/Odometry", limits="none")
+    with pytest.raises(UnknownFeatureError, match="which geometry_msgs/msg/PoseWithCovariance lacks"):
+        nested.validate()
     _spec().validate()  # LaserScan has them

@@ -418,8 +418,13 @@ class FeatureSpec:
                     raise UnknownFeatureError(f"feature {f.name!r}: field {f.field.text!r} of {t} is not a number")
             if f.reduction is not None and f.reduction.how == "corridor" and not f.field.sibling_numbers(
                     t, ANGLE_FIELDS, store):
+                holder = t
+                if len(f.field.steps) > 1:  # the array sits in a nested message: name that one
+                    kind_p, desc_p = FieldPath(f.field.text, f.field.steps[:-1], None).resolve(t, store)
+                    holder = desc_p if kind_p == "NAME" else f"{t}.{'.'.join(map(str, f.field.steps[:-1]))}"
                 raise UnknownFeatureError(f"feature {f.name!r}: reduce corridor needs the beam geometry "
-                                          f"({' and '.join(ANGLE_FIELDS)}) beside {f.field.text!r}, which {t} lacks")
+                                          f"({' and '.join(ANGLE_FIELDS)}) beside {f.field.text!r}, which "
+                                          f"{holder} lacks")
         for s in self.sources:
             if s.stamp is not None:
                 _check_stamp(s.stamp, s.type, store, f"perception {s.topic} stamp")
