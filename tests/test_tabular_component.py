@@ -6,34 +6,20 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_trace_clusters import X_CARDS, _mode
 
-from lfo_learner.data.synthetic import DBNParams, sample_traces
+from lfo_learner.data.synthetic import sample_traces
 from lfo_learner.data.traces import Trace
 from lfo_learner.errors import ModelConfigError
 from lfo_learner.models.dbn import DBNModel
 from lfo_learner.models.io import load_model, save_model
 
-X_CARDS = (2, 2)
 CONFIG = {"n_states": 2, "n_iter": 15, "n_restarts": 2, "random_state": 0, "cpt": "emission", "unseen": "backoff"}
-
-
-def _params() -> DBNParams:
-    """Two states over 4 perceptions and 3 actions: state 0 acts by x, state 1 does action 2."""
-    K, n_x, A = 2, 4, 3
-    emit = np.full((K, n_x, A), 0.02)
-    for x in range(n_x):
-        emit[0, x, x % 2] = 0.96
-    emit[1, :, 2] = 0.96
-    emit /= emit.sum(axis=-1, keepdims=True)
-    trans = np.zeros((K, n_x, A, K))
-    trans[0, :, :, 0], trans[0, :, :, 1] = 0.9, 0.1
-    trans[1, :, :, 1], trans[1, :, :, 0] = 0.8, 0.2
-    return DBNParams(np.array([0.5, 0.5]), trans, emit)
 
 
 def _traces(seed: int, n: int, T: int, hide_x: bool) -> list[Trace]:
     """Sampled traces; with ``hide_x`` the first feature is always 0 (half the perceptions never occur)."""
-    out = sample_traces(_params(), n, T, np.random.default_rng(seed), x_cards=X_CARDS)
+    out = sample_traces(_mode(False), n, T, np.random.default_rng(seed), x_cards=X_CARDS)
     if hide_x:
         for tr in out:
             tr.x[:, 0] = 0
