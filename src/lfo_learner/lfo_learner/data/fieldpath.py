@@ -121,21 +121,25 @@ class FieldPath:
                 raise UnknownFeatureError(f"field {self.text!r}: {where} is not an array of numbers")
         return _kind(desc), desc[1]
 
+    def holder_type(self, type_name: str, store: Any = None) -> str | None:
+        """The type of the message holding the path's last field (``type_name`` itself for a top-level
+        field); None if that is not a message or the path does not resolve."""
+        store = store if store is not None else jazzy_typestore()
+        if len(self.steps) <= 1:
+            return normalize_type(type_name)
+        try:
+            kind, desc = FieldPath(self.text, self.steps[:-1], None).resolve(type_name, store)
+        except UnknownFeatureError:
+            return None
+        return desc if kind == "NAME" else None
+
     def sibling_numbers(self, type_name: str, names: tuple[str, ...], store: Any = None) -> bool:
         """True if the message holding the path's last field has numeric fields ``names`` (range limits)."""
         store = store if store is not None else jazzy_typestore()
-        parent = FieldPath(self.text, self.steps[:-1], None)
-        try:
-            if len(self.steps) > 1:
-                kind, desc = parent.resolve(type_name, store)
-                if kind != "NAME":
-                    return False
-                t = desc
-            else:
-                t = normalize_type(type_name)
-            fields = dict(store.fielddefs[t][1])
-        except (UnknownFeatureError, KeyError):
+        t = self.holder_type(type_name, store)
+        if t is None or t not in store.fielddefs:
             return False
+        fields = dict(store.fielddefs[t][1])
         return all(n in fields and _kind(fields[n]) == "BASE" and fields[n][1][0].startswith("float") for n in names)
 
 

@@ -418,10 +418,7 @@ class FeatureSpec:
                     raise UnknownFeatureError(f"feature {f.name!r}: field {f.field.text!r} of {t} is not a number")
             if f.reduction is not None and f.reduction.how == "corridor" and not f.field.sibling_numbers(
                     t, ANGLE_FIELDS, store):
-                holder = t
-                if len(f.field.steps) > 1:  # the array sits in a nested message: name that one
-                    kind_p, desc_p = FieldPath(f.field.text, f.field.steps[:-1], None).resolve(t, store)
-                    holder = desc_p if kind_p == "NAME" else f"{t}.{'.'.join(map(str, f.field.steps[:-1]))}"
+                holder = f.field.holder_type(t, store) or t  # a nested array: the message holding it
                 raise UnknownFeatureError(f"feature {f.name!r}: reduce corridor needs the beam geometry "
                                           f"({' and '.join(ANGLE_FIELDS)}) beside {f.field.text!r}, which "
                                           f"{holder} lacks")
@@ -475,7 +472,15 @@ class FeatureSpec:
         out: list[Any] = []
         arrays: dict[tuple, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
         cleaned: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
-        geometry: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # beam angle_min, angle_increment per row
+        geometry: dict[tuple, tuple[np.ndarray, ...]] = {}  # beam angle_min, angle_increment per row
+        held: dict[tuple, list[Any]] = {}  # the messages holding each array (range limits, beam geometry)
+
+        def parents_of(f: Feature, key: tuple) -> list[Any]:
+            if key not in held:
+                pget = f.field.parent_getter()
+                held[key] = [pget(m) for m in msgs]
+            return held[key]
+
         for i in self.features_of(topic):
             f = self.features[i]
             get = self._getters[i]
@@ -491,17 +496,13 @@ class FeatureSpec:
                 mat = np.stack(rows) if rows else np.zeros((0, 0))
                 lo = hi = None
                 if self.limits_from_message(f):
-                    pget = f.field.parent_getter()
-                    parents = [pget(m) for m in msgs]
-                    lo = np.array([p.range_min for p in parents], dtype=np.float64)
-                    hi = np.array([p.range_max for p in parents], dtype=np.float64)
+                    lo, hi = (np.array([getattr(p, n) for p in parents_of(f, key)], dtype=np.float64)
+                              for n in _LIMIT_FIELDS)
                 arrays[key] = (mat, lo, hi)
             mat, lo, hi = arrays[key]
             if f.reduction.how == "corridor" and key not in geometry:
-                pget = f.field.parent_getter()
-                parents = [pget(m) for m in msgs]
-                geometry[key] = (np.array([p.angle_min for p in parents], dtype=np.float64),
-                                 np.array([p.angle_increment for p in parents], dtype=np.float64))
+                geometry[key] = tuple(np.array([getattr(p, n) for p in parents_of(f, key)], dtype=np.float64)
+                                      for n in ANGLE_FIELDS)
             lim = f.reduction.limits
             if isinstance(lim, tuple):
                 lo, hi = np.full(len(mat), lim[0]), np.full(len(mat), lim[1])
