@@ -173,6 +173,37 @@ def test_trace_clusters_configuration() -> None:
             DBNModel(trace_clusters=bad)._validate()
     with pytest.raises(ModelConfigError, match="trace_cluster_init"):
         DBNModel(trace_clusters=2, trace_cluster_init="random")._validate()
-    traces, _ = _traces(6, 1, 80)  # 2 traces: fewer than 3 clusters, so none are added
+    traces, _ = _traces(6, 1, 80)  # 2 traces, 3 clusters: one component per trace
     m = DBNModel(**CONFIG, trace_clusters=3).fit(traces)
+    assert m.n_states_ == 3 * 4 and m.trace_cluster_labels_.tolist() == [0, 1]
+    m = DBNModel(**CONFIG, trace_clusters=3).fit(traces[:1])  # one trace: nothing to tell apart
     assert m.n_states_ == 4 and len(m.trace_cluster_labels_) == 0
+
+
+def test_one_component_per_trace_when_there_are_no_more_traces_than_clusters() -> None:
+    """k >= the number of traces: each trace gets a component of its own (no k-means, no reassignment), so a
+    mode that a single trace shows (the 2x2 vacuum's trace among 1x1 ones) keeps one even where k-means with
+    k = 2 puts it with the others; the merged model is the Bayesian average of the model fitted on every
+    trace and one model fitted on each trace alone."""
+    rng = np.random.default_rng(7)
+    major = sample_traces(_mode(False), 4, 200, rng, x_cards=X_CARDS)
+    (minor,) = sample_traces(_mode(True), 1, 200, rng, x_cards=X_CARDS)
+    traces = major[:2] + [minor] + major[2:]
+    m = DBNModel(**CONFIG, trace_clusters=len(traces)).fit(traces)
+    assert m.trace_cluster_labels_.tolist() == list(range(len(traces)))
+    parts = [DBNModel(**CONFIG).fit(traces)] + [DBNModel(**CONFIG).fit([t]) for t in traces]
+    assert m.n_states_ == sum(p.n_states_ for p in parts)
+    (test,) = sample_traces(_mode(True), 1, 300, np.random.default_rng(8), x_cards=X_CARDS)
+    outs = [p.predict_proba_trace(test) for p in parts]
+    got = m.predict_proba_trace(test)
+    logw = np.full(len(parts), -np.log(len(parts)))
+    for t in range(60):
+        w = np.exp(logw - logw.max())
+        w /= w.sum()
+        np.testing.assert_allclose(got[t], sum(w[k] * outs[k][t] for k in range(len(parts))), rtol=1e-7,
+                                   atol=1e-10)
+        logw += np.log([o[t, test.y[t]] for o in outs])
+    # the minor mode's held-out trace: better than the model without components
+    acc = (got.argmax(1) == test.y).mean()
+    acc_plain = (outs[0].argmax(1) == test.y).mean()
+    assert acc > acc_plain + 0.05, (acc, acc_plain)

@@ -33,11 +33,16 @@ from lfo_learner.models.registry import make_model
 #: sets 87.4 -> 89.4 % (ZZ 85.7 -> 88.5, EXP 73.2 -> 78.3), and on four sparse-obstacle sets, where the vacuum's
 #: size is the memory that matters, ZZ 95.1 -> 96.3 and EXP 75.6 -> 78.9; a controller drives without them
 #: (DBNModel.control_filter), since they drove worse (docs/feature_cpts.md, "Components fitted on clusters").
+#: Since then the clusters are six, so with six training traces or fewer (Table 1's folds, the robot's) every
+#: trace has a component of its own, fitted with 25 EM iterations: on the eight development sets 90.0 -> 90.5 %
+#: (ZZ 87.8 -> 89.7), on the sparse-obstacle sets ZZ 96.3 -> 97.0, Table 1's time unchanged
+#: (docs/feature_cpts.md, "A component per training trace").
 #: A component with tabular CPTs joins the online mixture too (tabular_component): on eight development sets
 #: 89.5 -> 90.0 %, from two folds where the log-linear rows failed and the tabular ones did not (EXP 5.9 ->
 #: 95.4 %, ZZ 59.9 -> 79.8 %), every other fold within 0.4 (docs/feature_cpts.md, "A tabular component").
 RECOMMENDED_LFODBN: dict[str, Any] = {"cpt": "emission", "cpt_l2": 1.0, "cpt_context_l2": 2.0,
-                                      "cpt_shared": True, "history_depths": (-3, 2, 3), "trace_clusters": 2,
+                                      "cpt_shared": True, "history_depths": (-3, 2, 3), "trace_clusters": 6,
+                                      "trace_cluster_iter": 25,
                                       "tabular_component": True}
 DEFAULTS: dict[str, dict[str, Any]] = {
     "lfodbn": dict(RECOMMENDED_LFODBN),

@@ -83,10 +83,12 @@ so a test trace "chooses" the restart that explains it, online. Same arrays, sam
 ``score`` is the mixture's. ``combine="best"`` keeps the single best restart (IOHMM default).
 ``init_modes`` > 1 (off by default) gives each trace a random block of states in the history init.
 
-Trace clusters (``trace_clusters`` = k >= 2; the class default is off, the recommended setting uses 2): after the
+Trace clusters (``trace_clusters`` = k >= 2; the class default is off, the recommended setting uses 6): after the
 restarts, the training traces are clustered (k-means on each trace's histogram of its last two actions, then
 rounds of reassigning every trace to the cluster model that explains it best), one more model is fitted per
-cluster, and their blocks join the mixture: the model and its k components each get start weight 1 / (k + 1). A
+cluster, and their blocks join the mixture: the model and its k components each get start weight 1 / (k + 1).
+With no more traces than k, every trace is a cluster of its own (no k-means): k-means with k = 2 put the one
+2x2-vacuum trace of a development fold with the five 1x1 ones, and a component of its own kept its memory. A
 test trace then finds, online, the component of the traces it behaves like (an 8x8 map where EXP stops after ~50
 steps, or a 32x32 map it explores all run; a vacuum that shifts one row or two). Still the same arrays and filter
 arithmetic; a component's row for a context it never saw is its own unseen row. ``trace_cluster_init="split"``
@@ -556,7 +558,12 @@ class DBNModel(TraceModelMixin, Model):
         k >= 2: add k components fitted on clusters of the training traces (module docstring); 0 = off.
     trace_cluster_init:
         how the clusters start: ``"kmeans"`` (on each trace's histogram of its last two actions) or ``"split"``
-        (every trace in one cluster, the k - 1 traces this model explains worst per step one each).
+        (every trace in one cluster, the k - 1 traces this model explains worst per step one each). With as
+        many clusters as traces or more, every trace gets a component of its own (no clustering).
+    trace_cluster_iter:
+        EM iterations of each trace-cluster component (None: ``n_iter``). A component fitted on one trace
+        costs about as much per iteration as one fitted on all of them (the M-step's cost is per context,
+        not per step), and on development maps 25 iterations predicted as well as 50.
     cpt:
         ``"tabular"`` (one row per observed context, back-off priors) or ``"features"`` (log-linear rows over
         the perception's features, :mod:`lfo_learner.models.feature_cpt`; the priors ``emit_prior`` /
@@ -596,7 +603,8 @@ class DBNModel(TraceModelMixin, Model):
     _fitted_attributes = ("x_cards_", "n_actions_", "emit_table_")
     #: Hyper-parameters added after model format 1, with the value a file written before them meant.
     _legacy_params: dict[str, Any] = {"cpt": "tabular", "cpt_shared": False, "trace_clusters": 0,
-                                     "trace_cluster_init": "kmeans", "tabular_component": False}
+                                     "trace_cluster_init": "kmeans", "trace_cluster_iter": None,
+                                     "tabular_component": False}
 
     def __init__(
         self,
@@ -622,6 +630,7 @@ class DBNModel(TraceModelMixin, Model):
         cpt_shared: bool = False,
         trace_clusters: int = 0,
         trace_cluster_init: str = "kmeans",
+        trace_cluster_iter: int | None = None,
         tabular_component: bool = False,
     ) -> None:
         self.n_states = n_states
@@ -646,6 +655,7 @@ class DBNModel(TraceModelMixin, Model):
         self.cpt_shared = cpt_shared
         self.trace_clusters = trace_clusters
         self.trace_cluster_init = trace_cluster_init
+        self.trace_cluster_iter = trace_cluster_iter
         self.tabular_component = tabular_component
 
     # --- config --------------------------------------------------------------------------------------------
@@ -689,6 +699,8 @@ class DBNModel(TraceModelMixin, Model):
         if (isinstance(self.trace_clusters, (bool, np.bool_)) or not isinstance(self.trace_clusters, (int, np.integer))
                 or self.trace_clusters < 0 or self.trace_clusters == 1):
             raise ModelConfigError(f"trace_clusters must be 0 (off) or an integer >= 2, got {self.trace_clusters!r}")
+        if self.trace_cluster_iter is not None:
+            check_positive_int("trace_cluster_iter", self.trace_cluster_iter)
         if not isinstance(self.tabular_component, (bool, np.bool_)):
             raise ModelConfigError(f"tabular_component must be a bool, got {self.tabular_component!r}")
         if self.trace_cluster_init not in TRACE_CLUSTER_INITS:
@@ -744,7 +756,7 @@ class DBNModel(TraceModelMixin, Model):
         else:
             K = int(self.n_states)
         k = int(self.trace_clusters)
-        clusters = k >= 2 and source.n_traces >= k
+        clusters = k >= 2 and source.n_traces >= 2
         tabular = bool(self.tabular_component) and self.cpt == "emission"
         # progress shares: the main fit, the trace clusters, the tabular component (its fit is about a quarter)
         shares = np.cumsum([0.0, 1.0, 1.0 if clusters else 0.0, 0.25 if tabular else 0.0])
@@ -791,6 +803,17 @@ class DBNModel(TraceModelMixin, Model):
         same |C| per restart."""
         n = int(source.n_traces)
         A = int(self.n_actions_)
+        if k >= n:
+            # as many clusters as traces: one component per trace, nothing to cluster or reassign (a trace's
+            # own component explains it best). The online mixture then asks "which demonstration is this one
+            # like", which keeps a mode that a single trace shows (ZZ's 2x2 vacuum among 1x1 ones)
+            self.trace_cluster_labels_ = np.arange(n, dtype=np.int64)
+            comps = []
+            for i in range(n):
+                if progress is not None:
+                    progress(f"trace {i + 1}/{n}", i / n)
+                comps.append(self._component(source, [(i, 0, None)], K, **self._cluster_changes()))
+            return comps
         if self.trace_cluster_init == "split":
             # every trace in cluster 0, and the k - 1 traces this model explains worst (per step) seed one
             # cluster each: a mode that few traces show is what the pooled fit gets wrong
@@ -818,7 +841,7 @@ class DBNModel(TraceModelMixin, Model):
                 rows = [(i, 0, None) for i in range(n) if labels[i] == c]
                 if progress is not None:
                     progress(f"round {rnd + 1}, cluster {c + 1}/{k} ({len(rows)} traces)", (rnd * k + c) / (rounds * k))
-                comps.append(self._component(source, rows, K) if rows else None)
+                comps.append(self._component(source, rows, K, **self._cluster_changes()) if rows else None)
             # one scoring round per component over every trace (not one per trace: a round trip on a cluster)
             ll = np.stack([source.trace_scores(m)[0] if m is not None else np.full(n, -np.inf) for m in comps], axis=1)
             new = ll.argmax(axis=1)
@@ -827,6 +850,10 @@ class DBNModel(TraceModelMixin, Model):
             labels = new
         self.trace_cluster_labels_ = np.asarray(labels, dtype=np.int64)
         return [m for m in comps if m is not None]
+
+    def _cluster_changes(self) -> dict[str, Any]:
+        """What a trace-cluster component changes in this configuration besides :meth:`_component`'s."""
+        return {} if self.trace_cluster_iter is None else {"n_iter": int(self.trace_cluster_iter)}
 
     def _component(self, source: Any, rows: list[tuple[int, int, int | None]], K: int, **changes: Any) -> DBNModel:
         """This configuration (no clusters, no tabular component, |C| = K per restart, and ``changes``) fitted
