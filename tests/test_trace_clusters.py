@@ -173,6 +173,9 @@ def test_trace_clusters_configuration() -> None:
             DBNModel(trace_clusters=bad)._validate()
     with pytest.raises(ModelConfigError, match="trace_cluster_init"):
         DBNModel(trace_clusters=2, trace_cluster_init="random")._validate()
+    for bad in (0, -3, True, 2.5, "25"):
+        with pytest.raises(ModelConfigError, match="trace_cluster_iter"):
+            DBNModel(trace_clusters=2, trace_cluster_iter=bad)._validate()
     traces, _ = _traces(6, 1, 80)  # 2 traces, 3 clusters: one component per trace
     m = DBNModel(**CONFIG, trace_clusters=3).fit(traces)
     assert m.n_states_ == 3 * 4 and m.trace_cluster_labels_.tolist() == [0, 1]
@@ -207,3 +210,18 @@ def test_one_component_per_trace_when_there_are_no_more_traces_than_clusters() -
     acc = (got.argmax(1) == test.y).mean()
     acc_plain = (outs[0].argmax(1) == test.y).mean()
     assert acc > acc_plain + 0.05, (acc, acc_plain)
+
+
+def test_trace_cluster_iter_sets_the_components_em_iterations() -> None:
+    """The components' iterations, not the model's own: as many as ``n_iter`` gives the same model as None;
+    one iteration changes only the components' blocks (the model's own block, which drives, is the same)."""
+    traces, _ = _traces(9, 2, 120)
+    ref = DBNModel(**CONFIG, trace_clusters=2).fit(traces)
+    same = DBNModel(**CONFIG, trace_clusters=2, trace_cluster_iter=CONFIG["n_iter"]).fit(traces)
+    short = DBNModel(**CONFIG, trace_clusters=2, trace_cluster_iter=1).fit(traces)
+    test = _traces(10, 1, 100)[0][0]
+    np.testing.assert_array_equal(same.predict_proba_trace(test), ref.predict_proba_trace(test))
+    assert np.abs(short.predict_proba_trace(test) - ref.predict_proba_trace(test)).max() > 1e-3
+    n = ref.control_states_
+    np.testing.assert_array_equal(short.emit_table_[..., :n], ref.emit_table_[..., :n])
+    assert np.abs(short.emit_table_[..., n:] - ref.emit_table_[..., n:]).max() > 1e-3
