@@ -225,3 +225,27 @@ def test_trace_cluster_iter_sets_the_components_em_iterations() -> None:
     n = ref.control_states_
     np.testing.assert_array_equal(short.emit_table_[..., :n], ref.emit_table_[..., :n])
     assert np.abs(short.emit_table_[..., n:] - ref.emit_table_[..., n:]).max() > 1e-3
+
+
+def test_max_table_mb_caps_the_components_by_the_merged_tables_size() -> None:
+    """The merged transition tables are dense (contexts x |C|^2): the clusters are reduced until they fit, and
+    the fit says how many it fitted; a cap below two components leaves the model without any."""
+    traces, _ = _traces(11, 4, 120)  # 8 traces
+    plain = DBNModel(**CONFIG).fit(traces)
+    ctx, Kb = len(plain.trans_keys_), plain.n_states_
+
+    def mb(c: int) -> float:
+        return ctx * float(Kb * (1 + c)) ** 2 * 8 / 1e6
+
+    full = DBNModel(**CONFIG, trace_clusters=8).fit(traces)
+    assert full.fit_stats_["trace_clusters"] == 8 and full.n_states_ == 9 * Kb
+    assert full.trans_table_.nbytes / 1e6 == pytest.approx(mb(8))
+    capped = DBNModel(**CONFIG, trace_clusters=8, max_table_mb=mb(3) * 1.001).fit(traces)
+    assert 2 <= capped.fit_stats_["trace_clusters"] <= 3
+    assert capped.trans_table_.nbytes / 1e6 <= mb(3) * 1.001
+    none = DBNModel(**CONFIG, trace_clusters=8, max_table_mb=mb(2) * 0.99).fit(traces)
+    assert none.fit_stats_["trace_clusters"] == 0 and none.n_states_ == Kb
+    np.testing.assert_array_equal(none.predict_proba_trace(traces[0]), plain.predict_proba_trace(traces[0]))
+    for bad in (0, -1.0, True, "1"):
+        with pytest.raises(ModelConfigError, match="max_table_mb"):
+            DBNModel(max_table_mb=bad)._validate()

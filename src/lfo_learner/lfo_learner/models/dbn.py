@@ -564,6 +564,12 @@ class DBNModel(TraceModelMixin, Model):
         EM iterations of each trace-cluster component (None: ``n_iter``). A component fitted on one trace
         costs about as much per iteration as one fitted on all of them (the M-step's cost is per context,
         not per step), and on development maps 25 iterations predicted as well as 50.
+    max_table_mb:
+        a cap on the merged model's transition tables (dense, block-diagonal: n_contexts x |C|^2 x 8 bytes, so
+        each component adds to every context's table). After the model's own fit, the trace clusters are
+        reduced (fewer k-means clusters, or none) until the tables fit; ``fit_stats_["trace_clusters"]`` says
+        how many were fitted. Why: six components take a ZZ fold's tables from 22 to 88 MB and a robot fold's
+        (665 contexts) from 196 to 441 MB; a robot with many long bags would otherwise need gigabytes.
     cpt:
         ``"tabular"`` (one row per observed context, back-off priors) or ``"features"`` (log-linear rows over
         the perception's features, :mod:`lfo_learner.models.feature_cpt`; the priors ``emit_prior`` /
@@ -632,6 +638,7 @@ class DBNModel(TraceModelMixin, Model):
         trace_cluster_init: str = "kmeans",
         trace_cluster_iter: int | None = None,
         tabular_component: bool = False,
+        max_table_mb: float = 1024.0,
     ) -> None:
         self.n_states = n_states
         self.action_feedback = action_feedback
@@ -657,6 +664,7 @@ class DBNModel(TraceModelMixin, Model):
         self.trace_cluster_init = trace_cluster_init
         self.trace_cluster_iter = trace_cluster_iter
         self.tabular_component = tabular_component
+        self.max_table_mb = max_table_mb
 
     # --- config --------------------------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -701,6 +709,7 @@ class DBNModel(TraceModelMixin, Model):
             raise ModelConfigError(f"trace_clusters must be 0 (off) or an integer >= 2, got {self.trace_clusters!r}")
         if self.trace_cluster_iter is not None:
             check_positive_int("trace_cluster_iter", self.trace_cluster_iter)
+        check_positive_float("max_table_mb", self.max_table_mb)
         if not isinstance(self.tabular_component, (bool, np.bool_)):
             raise ModelConfigError(f"tabular_component must be a bool, got {self.tabular_component!r}")
         if self.trace_cluster_init not in TRACE_CLUSTER_INITS:
@@ -765,8 +774,16 @@ class DBNModel(TraceModelMixin, Model):
             self._fit_em(source, K, _sub_progress(fit_progress, shares[0], shares[1]))
             comps: list[DBNModel] = []
             if clusters:
+                k = self._affordable_clusters(k, int(source.n_traces), tabular)
+                clusters = k >= 2
+                if k < min(int(self.trace_clusters), int(source.n_traces)) and fit_progress is not None:
+                    fit_progress(f"trace clusters: {k} of {self.trace_clusters} fit in max_table_mb="
+                                 f"{self.max_table_mb:g}", float(shares[1]))
+            n_clusters = 0
+            if clusters:
                 comps += self._trace_clusters(source, K, k, _sub_progress(fit_progress, shares[1], shares[2],
                                                                           "trace clusters: "))
+                n_clusters = len(comps)
             else:
                 self.trace_cluster_labels_ = np.zeros(0, dtype=np.int64)
             if tabular:
@@ -781,6 +798,7 @@ class DBNModel(TraceModelMixin, Model):
             "n_states": int(self.n_states_),
             "n_trans_contexts": int(len(self.trans_keys_)),
             "n_emit_contexts": int(len(self.emit_keys_)),
+            "trace_clusters": int(n_clusters),
             "iterations": int(len(self.loglik_history_) - 1),
             "penalised_loglik": float(self.loglik_history_[-1]),
             "loglik": float(self.data_loglik_history_[-1]),
@@ -791,6 +809,19 @@ class DBNModel(TraceModelMixin, Model):
             per_step = self.data_loglik_history_[-1] / source.n_steps
             progress(f"done: |C|={self.n_states_}, loglik/step {per_step:.4f}", 1.0)
         return self
+
+    def _affordable_clusters(self, k: int, n: int, tabular: bool) -> int:
+        """The most trace-cluster components, at most min(k, n), whose merged transition tables (this model's
+        contexts, |C| = its own states x the blocks, dense) take at most ``max_table_mb``; 0 if fewer than 2."""
+        Kb, ctx = int(self.n_states_), int(len(self.trans_keys_))
+
+        def mb(c: int) -> float:
+            return ctx * float(Kb * (1 + c + int(tabular))) ** 2 * 8 / 1e6
+
+        c = min(int(k), int(n))
+        while c >= 2 and mb(c) > float(self.max_table_mb):
+            c -= 1
+        return c if c >= 2 else 0
 
     def _trace_clusters(self, source: Any, K: int, k: int, progress: Progress | None,
                         rounds: int = 3) -> list[DBNModel]:
