@@ -773,19 +773,16 @@ class DBNModel(TraceModelMixin, Model):
         with _single_blas_thread(self._features):
             self._fit_em(source, K, _sub_progress(fit_progress, shares[0], shares[1]))
             comps: list[DBNModel] = []
-            if clusters:
-                k = self._affordable_clusters(k, int(source.n_traces), tabular)
-                clusters = k >= 2
-                if k < min(int(self.trace_clusters), int(source.n_traces)) and fit_progress is not None:
-                    fit_progress(f"trace clusters: {k} of {self.trace_clusters} fit in max_table_mb="
-                                 f"{self.max_table_mb:g}", float(shares[1]))
-            n_clusters = 0
-            if clusters:
-                comps += self._trace_clusters(source, K, k, _sub_progress(fit_progress, shares[1], shares[2],
-                                                                          "trace clusters: "))
-                n_clusters = len(comps)
+            fits = self._affordable_clusters(k, int(source.n_traces), tabular) if clusters else 0
+            if clusters and fits < min(k, int(source.n_traces)) and fit_progress is not None:
+                fit_progress(f"trace clusters: {fits} of {k} fit in max_table_mb={self.max_table_mb:g}",
+                             float(shares[1]))
+            if fits:
+                comps += self._trace_clusters(source, K, fits, _sub_progress(fit_progress, shares[1], shares[2],
+                                                                             "trace clusters: "))
             else:
                 self.trace_cluster_labels_ = np.zeros(0, dtype=np.int64)
+            n_clusters = len(comps)
             if tabular:
                 if fit_progress is not None:
                     fit_progress("tabular component", float(shares[2]))
