@@ -15,6 +15,7 @@ import os
 import random
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import pytest
@@ -66,6 +67,13 @@ def _shm_per_test(request):
     before = shm_segments()
     yield
     left = shm_orphans(before)
+    # a participant still tearing down (a node's re-executed interpreter can outlive the process the test
+    # waited for) may have unmapped its files a moment before it unlinks them: give it up to 3 s. An orphan
+    # of a process that died without tearing down stays, and fails here as before
+    deadline = time.monotonic() + 3.0
+    while left and time.monotonic() < deadline:
+        time.sleep(0.1)
+        left = shm_orphans(before)
     assert not left, f"{request.node.name} left orphaned Fast DDS shm files: {sorted(left)[:10]}"
 
 
