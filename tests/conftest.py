@@ -67,9 +67,9 @@ def _shm_per_test(request):
     before = shm_segments()
     yield
     left = shm_orphans(before)
-    # a participant still tearing down (a node's re-executed interpreter can outlive the process the test
-    # waited for) may have unmapped its files a moment before it unlinks them: give it up to 3 s. An orphan
-    # of a process that died without tearing down stays, and fails here as before
+    # give files that are on their way out up to 3 s: one CI run under heavy load (three suites' worth of
+    # work on 2 cores) reported files of the latency bench's nodes here, and whether they were still being
+    # removed is not known. An orphan of a process that died without tearing down stays, and fails as before
     deadline = time.monotonic() + 3.0
     while left and time.monotonic() < deadline:
         time.sleep(0.1)
