@@ -249,3 +249,22 @@ def test_max_table_mb_caps_the_components_by_the_merged_tables_size() -> None:
     for bad in (0, -1.0, True, "1"):
         with pytest.raises(ModelConfigError, match="max_table_mb"):
             DBNModel(max_table_mb=bad)._validate()
+
+
+def test_the_filter_moves_the_belief_block_by_block_as_the_dense_product_does() -> None:
+    """The mixture's transitions are block-diagonal (restarts, components); the filter multiplies per block,
+    and every step equals the dense K x K product (a filter told there are no blocks)."""
+    traces, _ = _traces(12)
+    m = DBNModel(**CONFIG, trace_clusters=2).fit(traces)
+    blocked, dense = m.make_filter(), m.make_filter()
+    assert 0 < blocked._block < m.n_states_ and m.n_states_ % blocked._block == 0
+    dense._block = 0
+    test = _traces(13, 1, 150)[0][0]
+    for f in (blocked, dense):
+        f.reset()
+    for t in range(len(test)):
+        np.testing.assert_allclose(blocked.predict(test.x[t]), dense.predict(test.x[t]), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(blocked.belief, dense.belief, rtol=1e-12, atol=1e-15)
+        blocked.update(int(test.y[t]))
+        dense.update(int(test.y[t]))
+    assert any(v is not None for v in blocked._tblocks.values()) and all(v is None for v in dense._tblocks.values())

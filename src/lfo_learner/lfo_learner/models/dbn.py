@@ -440,8 +440,10 @@ def _sub_progress(progress: Progress | None, lo: float, hi: float, prefix: str =
 class DBNFilter(Filter):
     """Online belief over C_t: ``predict(x_t)`` -> p(Y_t | x_t, o_<t), ``update(y_t)`` conditions on y_t.
 
-    Per step: one context lookup (dict), one K x K vector-matrix product, one A x K product: a few µs of
-    numpy, the same arithmetic as the forward pass (:meth:`DBNModel.predict_proba_trace` equals it).
+    Per step: one context lookup (dict), the belief times the transition (block by block where the mixture's
+    transitions are block-diagonal, as with restarts and components: 11 µs a step at |C| = 384 against 67 µs
+    for the dense K x K product), one A x K product: the same arithmetic as the forward pass
+    (:meth:`DBNModel.predict_proba_trace` equals it).
     Contexts absent from training get the model's unseen-context tables, computed once and cached.
     ``belief`` is p(C_t | x_t, o_<t) after :meth:`predict` and p(C_t | o_<=t) after :meth:`update`.
     """
@@ -459,6 +461,9 @@ class DBNFilter(Filter):
             self._start = model.start_
         self._n_fb = int(model.trans_backoff_.shape[0])
         self._trans = {int(k): model.trans_table_[i] for i, k in enumerate(model.trans_keys_)}
+        # the mixture's transitions are block-diagonal (restarts, components): the belief moves block by block
+        self._block = _diagonal_block_size(model.trans_backoff_)
+        self._tblocks: dict[int, np.ndarray | None] = {}
         self._emit = {int(k): model.emit_table_[i] for i, k in enumerate(model.emit_keys_)}
         self._cards = tuple(int(c) for c in model.x_cards_)
         self.reset()
@@ -490,10 +495,16 @@ class DBNFilter(Filter):
             prior = self._start
         else:
             key = xi * self._n_fb + (self._yprev if self._n_fb > 1 else 0)
-            T = self._trans.get(key)
-            if T is None:
-                T = self._trans[key] = m.unseen_trans(key)
-            prior = self._post @ T
+            if key not in self._tblocks:
+                T = self._trans.get(key)
+                if T is None:
+                    T = self._trans[key] = m.unseen_trans(key)
+                self._tblocks[key] = _diagonal_blocks(T, self._block)  # None: one dense block
+            TB = self._tblocks[key]
+            if TB is None:
+                prior = self._post @ self._trans[key]
+            else:
+                prior = np.matmul(self._post.reshape(-1, 1, self._block), TB).reshape(-1)
         E = self._emit.get(xi)
         if E is None:
             E = self._emit[xi] = m.unseen_emit(xi)
@@ -1551,6 +1562,31 @@ def _emission_weights(m: DBNModel, D: int) -> np.ndarray:
     W = np.zeros((1, m.n_states_, m.n_actions_, D))
     W[0, :, :, 0] = np.log(np.maximum(m.emit_backoff_.T, 1e-300))
     return W
+
+
+def _diagonal_block_size(mats: np.ndarray) -> int:
+    """The smallest b (a proper divisor of K) for which every (K, K) matrix of ``mats`` (..., K, K) is zero
+    outside its b x b diagonal blocks, or 0 if there is none (one dense block)."""
+    K = int(mats.shape[-1])
+    for b in range(1, K):
+        if K % b == 0 and _diagonal_blocks(mats, b) is not None:
+            return b
+    return 0
+
+
+def _diagonal_blocks(T: np.ndarray, b: int) -> np.ndarray | None:
+    """The diagonal b x b blocks of T (..., K, K) as (..., K / b, b, b), or None when b is 0 or T has a
+    nonzero entry outside them (then the product with the blocks would not be the product with T)."""
+    if not b:
+        return None
+    K = int(T.shape[-1])
+    B = K // b
+    block_of = np.arange(K) // b
+    if np.count_nonzero(T[..., block_of[:, None] != block_of[None, :]]):
+        return None
+    idx = np.arange(B)
+    blocks = T.reshape(T.shape[:-2] + (B, b, B, b))[..., idx, :, idx, :]  # (B, ..., b, b): advanced indices lead
+    return np.ascontiguousarray(np.moveaxis(blocks, 0, -3))
 
 
 def _block_diag(mats: list[np.ndarray]) -> np.ndarray:
