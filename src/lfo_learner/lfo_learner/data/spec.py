@@ -475,11 +475,12 @@ class FeatureSpec:
         geometry: dict[tuple, tuple[np.ndarray, ...]] = {}  # beam angle_min, angle_increment per row
         held: dict[tuple, list[Any]] = {}  # the messages holding each array (range limits, beam geometry)
 
-        def parents_of(f: Feature, key: tuple) -> list[Any]:
+        def held_numbers(f: Feature, key: tuple, names: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+            """Per message, the numbers ``names`` of the message holding the array (one walk per array)."""
             if key not in held:
                 pget = f.field.parent_getter()
                 held[key] = [pget(m) for m in msgs]
-            return held[key]
+            return tuple(np.array([getattr(p, n) for p in held[key]], dtype=np.float64) for n in names)
 
         for i in self.features_of(topic):
             f = self.features[i]
@@ -496,13 +497,11 @@ class FeatureSpec:
                 mat = np.stack(rows) if rows else np.zeros((0, 0))
                 lo = hi = None
                 if self.limits_from_message(f):
-                    lo, hi = (np.array([getattr(p, n) for p in parents_of(f, key)], dtype=np.float64)
-                              for n in _LIMIT_FIELDS)
+                    lo, hi = held_numbers(f, key, _LIMIT_FIELDS)
                 arrays[key] = (mat, lo, hi)
             mat, lo, hi = arrays[key]
             if f.reduction.how == "corridor" and key not in geometry:
-                geometry[key] = tuple(np.array([getattr(p, n) for p in parents_of(f, key)], dtype=np.float64)
-                                      for n in ANGLE_FIELDS)
+                geometry[key] = held_numbers(f, key, ANGLE_FIELDS)
             lim = f.reduction.limits
             if isinstance(lim, tuple):
                 lo, hi = np.full(len(mat), lim[0]), np.full(len(mat), lim[1])
