@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_trace_clusters import X_CARDS, _mode
+from test_trace_clusters import X_CARDS, _mode, assert_bayesian_average
 
 from lfo_learner.data.synthetic import sample_traces
 from lfo_learner.data.traces import Trace
@@ -38,12 +38,7 @@ def test_the_merged_model_is_the_bayesian_average_of_the_feature_and_tabular_mod
     assert (test.x[:, 0] == 1).any()
     outs = [p.predict_proba_trace(test) for p in parts]
     got = m.predict_proba_trace(test)
-    logw = np.full(2, -np.log(2.0))
-    for t in range(len(test)):
-        w = np.exp(logw - logw.max())
-        w /= w.sum()
-        np.testing.assert_allclose(got[t], w[0] * outs[0][t] + w[1] * outs[1][t], rtol=1e-7, atol=1e-10)
-        logw += np.log([outs[k][t, test.y[t]] for k in range(2)])
+    assert_bayesian_average(got, outs, test.y)
     assert np.abs(outs[0] - outs[1]).max() > 1e-2  # the parts differ: the average is not trivially either
 
 

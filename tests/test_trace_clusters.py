@@ -40,6 +40,17 @@ def _traces(seed: int, n_per_mode: int = 4, T: int = 200) -> tuple[list[Trace], 
     return traces, (order >= n_per_mode).astype(int)
 
 
+def assert_bayesian_average(got: np.ndarray, outs: list[np.ndarray], y: np.ndarray, steps: int | None = None) -> None:
+    """``got[t]`` = sum_m w_m(t) outs[m][t] for the first ``steps`` steps, with w_m(t) proportional to
+    p_m(y_<t) and equal at the start: a merged mixture is the Bayesian average of its parts."""
+    logw = np.full(len(outs), -np.log(len(outs)))
+    for t in range(len(y) if steps is None else steps):
+        w = np.exp(logw - logw.max())
+        w /= w.sum()
+        np.testing.assert_allclose(got[t], sum(w[k] * outs[k][t] for k in range(len(outs))), rtol=1e-7, atol=1e-10)
+        logw += np.log([o[t, y[t]] for o in outs])
+
+
 def test_kmeans_is_seeded_and_finds_separated_groups() -> None:
     rng = np.random.default_rng(0)
     X = np.concatenate([rng.normal(0, 0.1, (6, 3)), rng.normal(3, 0.1, (5, 3))])
@@ -141,16 +152,7 @@ def test_the_merged_model_is_the_bayesian_average_of_the_model_and_its_component
     for c in range(2):
         parts.append(DBNModel(**CONFIG).fit([t for t, lab in zip(traces, m.trace_cluster_labels_) if lab == c]))
     test = _traces(4, 1)[0][0]
-    outs = [p.predict_proba_trace(test) for p in parts]
-    logw = np.full(3, -np.log(3.0))
-    for t in range(len(test)):
-        w = np.exp(logw - logw.max())
-        w /= w.sum()
-        expect = sum(w[k] * outs[k][t] for k in range(3))
-        np.testing.assert_allclose(m.predict_proba_trace(test)[t], expect, rtol=1e-7, atol=1e-10)
-        logw += np.log([outs[k][t, test.y[t]] for k in range(3)])
-        if t > 40:
-            break
+    assert_bayesian_average(m.predict_proba_trace(test), [p.predict_proba_trace(test) for p in parts], test.y, 42)
 
 
 @pytest.mark.parametrize("cpt", ["emission", "features"])
@@ -199,13 +201,7 @@ def test_one_component_per_trace_when_there_are_no_more_traces_than_clusters() -
     (test,) = sample_traces(_mode(True), 1, 300, np.random.default_rng(8), x_cards=X_CARDS)
     outs = [p.predict_proba_trace(test) for p in parts]
     got = m.predict_proba_trace(test)
-    logw = np.full(len(parts), -np.log(len(parts)))
-    for t in range(60):
-        w = np.exp(logw - logw.max())
-        w /= w.sum()
-        np.testing.assert_allclose(got[t], sum(w[k] * outs[k][t] for k in range(len(parts))), rtol=1e-7,
-                                   atol=1e-10)
-        logw += np.log([o[t, test.y[t]] for o in outs])
+    assert_bayesian_average(got, outs, test.y, 60)
     # the minor mode's held-out trace: better than the model without components
     acc = (got.argmax(1) == test.y).mean()
     acc_plain = (outs[0].argmax(1) == test.y).mean()
