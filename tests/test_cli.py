@@ -74,6 +74,12 @@ def test_experiment_table1_json_shape(tmp_path):
     assert (tmp_path / "table1.md").is_file()
 
 
+def test_experiment_table1_refuses_an_unknown_feature_spec_with_exit_2(tmp_path):
+    res = lfo("experiment", "table1", "--bags", str(BAGS / "s*-8x8*.mcap"), "--feature-spec", "no-such-spec",
+              "--out", str(tmp_path))
+    assert res.returncode == 2 and "no-such-spec" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
 def test_bench_em_json_shape():
     res = lfo("bench", "em", "--json", "--repeats", "1")
     assert res.returncode == 0, res.stderr

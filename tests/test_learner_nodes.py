@@ -35,19 +35,40 @@ def zz_model(tmp_path_factory):
 PRED_TOPICS = [C.TOPIC_PREDICTED_CMD_VEL, C.TOPIC_PREDICTED_ACTION_PROBS, C.TOPIC_PREDICTED_BELIEF]
 
 
+@pytest.fixture(scope="module")
+def zz_size_model(tmp_path_factory):
+    """A model whose spec reads the vacuum's size from /lfo/episode (an episode feature)."""
+    from lfo_learner.learning.training import train_from_bags
+
+    out = tmp_path_factory.mktemp("model") / "zz-size.npz"
+    train_from_bags([BAGS / "zz-8x8-0.mcap", BAGS / "zz-32x32-0.mcap"], out, kind="lfodbn", config=FAST,
+                    spec="vacuum_size")
+    return out
+
+
 def test_replayed_bag_gives_the_same_predictions_as_offline_eval(start, zz_model):
+    _replay_equals_offline(start, zz_model, BAGS / "zz-8x8-3-0.mcap")
+
+
+def test_a_spec_with_the_vacuums_size_from_the_episode_gives_offline_eval_live(start, zz_size_model):
+    """The node takes the episode feature from /lfo/episode, as the loader takes it from the bag's."""
+    _replay_equals_offline(start, zz_size_model, BAGS / "zz-32x32-2-0.mcap", size=2)
+
+
+def _replay_equals_offline(start, model_path: Path, bag: Path, size: int | None = None) -> None:
     from lfo_learner.data.dataset import load_traces
     from lfo_learner.learning.training import load_with_spec
 
-    bag = BAGS / "zz-8x8-3-0.mcap"
-    model, spec, _ = load_with_spec(zz_model)
+    model, spec, _ = load_with_spec(model_path)
     trace = load_traces([bag], spec)[0]
+    if size is not None:
+        assert spec.episode_features and (trace.x[:, -1] == int(size >= 2)).all()
     offline = model.predict_proba_trace(trace)
     n = len(trace)
     with Probe(PRED_TOPICS) as probe:
         # a long action_timeout: a replay at full speed on a loaded machine may stall for seconds, and this test
         # is about equality (the timeout has a test of its own)
-        learner = start("learner", "lfo_learner", "learner", {"model_path": str(zz_model), "action_timeout": 60.0})
+        learner = start("learner", "lfo_learner", "learner", {"model_path": str(model_path), "action_timeout": 60.0})
         probe.wait_matched(PRED_TOPICS)
         player = start("player", "lfo_learner", "player",
                        {"rate": 0.0, "wait_topics": [C.TOPIC_SCAN, C.TOPIC_CMD_VEL, C.TOPIC_EPISODE]}, extra=[str(bag)])

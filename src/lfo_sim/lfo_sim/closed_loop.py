@@ -74,6 +74,13 @@ class GridEnv:
 
         return development_maps(count, seed, sizes=(8,) * 5 + (32, 32))
 
+    def episode(self) -> dict[str, Any]:
+        """The episode's description, as the simulator announces it on /lfo/episode (without its stamps): what
+        a spec's episode features read (e.g. ``vacuum_size``)."""
+        return {"id": f"{self.expert_name}-{self.spec.name}-{self.seed}-{self.episode_index}",
+                "index": self.episode_index, "map": self.spec.name, "expert": self.expert_name, "seed": self.seed,
+                "start": list(self.spec.start), "vacuum_size": self.spec.vacuum_size}
+
     # --- one step --------------------------------------------------------------------------------------------
     def observe(self) -> dict[str, Any]:
         """The messages of the current step, by contract topic (what the learner node would receive)."""

@@ -22,6 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     t = esub.add_parser("table1", help="leave-one-map-out accuracy of every model on the 35 traces",
                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     t.add_argument("--bags", default="bags", help="directory (or glob) of the recorded bags (default bags/)")
+    t.add_argument("--feature-spec", default="default",
+                   help="feature spec every column reads the bags with (default: the paper's; vacuum_size adds "
+                   "the vacuum's size from the episode description)")
     t.add_argument("--out", default="runs/table1", help="output directory (default runs/table1)")
     t.add_argument("--settings", default="paper,best", help="comma-separated: paper, best")
     t.add_argument("--no-gru", action="store_true", help="leave the GRU column out")
@@ -48,6 +51,7 @@ def _bag_files(spec: str) -> list[Path]:
 
 def table1(args: argparse.Namespace) -> int:
     from lfo_learner.data.dataset import load_traces
+    from lfo_learner.data.spec import FeatureSpec
     from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning.experiments import (
         COLUMNS,
@@ -73,8 +77,8 @@ def table1(args: argparse.Namespace) -> int:
         return 2
     t0 = time.monotonic()
     try:
-        traces = load_traces(files)
-    except LfoLearnerError as exc:  # unreadable bags, and streams that do not make steps
+        traces = load_traces(files, FeatureSpec.load(args.feature_spec))
+    except LfoLearnerError as exc:  # a bad spec, unreadable bags, and streams that do not make steps
         print(f"lfo experiment table1: {exc}", file=sys.stderr)
         return 2
     by_expert = group_by_expert(traces)

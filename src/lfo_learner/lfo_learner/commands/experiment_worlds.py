@@ -44,6 +44,9 @@ def register(esub: argparse._SubParsersAction) -> None:
                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("--world", default="grid", choices=("grid", "diffdrive"))
     c.add_argument("--bags", default=None, help="bags to learn from (default bags/ or bags/diffdrive)")
+    c.add_argument("--feature-spec", default=None,
+                   help="feature spec (default: the paper's vacuum spec on the grid, the shipped turtlebot3 on "
+                   "diffdrive; e.g. vacuum_size adds the vacuum's size from the episode description)")
     c.add_argument("--experts", default=None, help="comma-separated (default: every expert with structure: "
                    "str,zz,seq,exp on the grid; all demonstrators on diffdrive)")
     c.add_argument("--policies", default=DEFAULT_POLICY[0],
@@ -153,7 +156,8 @@ def closed_loop(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         cl.world_class(args.world)
-        spec = FeatureSpec.load("turtlebot3") if robot else default_spec()
+        spec = (FeatureSpec.load(args.feature_spec) if args.feature_spec
+                else FeatureSpec.load("turtlebot3") if robot else default_spec())
         traces = load_traces(files, spec, lenient=robot)  # supervised bins: candidates, chosen per fold
         spec = spec_of(traces, spec)
     except (LfoLearnerError, cl.WorldNotFoundError, ValueError, OSError) as exc:

@@ -56,6 +56,7 @@ from lfo_learner.data.align import StepAligner
 from lfo_learner.data.errors import (
     CommandOutOfBinsError,
     DataError,
+    FeatureSpecError,
     NoActionStepsError,
     NoCommandsError,
     SpecTopicMissingError,
@@ -698,9 +699,17 @@ def _split(
                 m["dropped"] = counts
         if any(r is None for r in recs) and any(r is not None for r in recs):
             m["expert_state_missing"] = int(sum(r is None for r in recs))
+        x = xs[idx]
+        if spec.episode_features:
+            if group_ep[g] is None and len(episodes) > 1:
+                raise FeatureSpecError(f"{meta_base['bag']}: episode features need the steps split by episode")
+            try:
+                x = spec.with_episode(x, meta)
+            except FeatureSpecError as exc:
+                raise FeatureSpecError(f"{meta_base['bag']}: {exc}") from None
         traces.append(
             Trace(
-                x=xs[idx],
+                x=x,
                 y=ys[idx],
                 x_cards=spec.x_cards,
                 n_actions=spec.n_actions,
@@ -796,6 +805,7 @@ def write_bag(
                 map=str(tr.meta.get("map", "synthetic")),
                 expert=str(tr.meta.get("expert", "synthetic")),
                 seed=int(tr.meta.get("seed", 0)),
+                vacuum_size=int(tr.meta.get("vacuum_size", 1)),
                 steps=len(tr),
                 step_period=step_period,
                 start_stamp_ns=start,

@@ -66,6 +66,11 @@ class Feature:
     #: > 0: supervised bins. The quantile edges are candidates, of which the fit keeps the ``supervised`` - 1
     #: that best predict the action (:mod:`lfo_learner.data.binning`); the feature then has plain bins.
     supervised: int = 0
+    #: Not empty: an *episode feature*. Its raw value is the key ``episode`` (a dotted path) of the episode's
+    #: description on the spec's episodes topic, the same for every step of the episode (e.g. the vacuum's
+    #: size); ``default`` stands in where a description lacks the key (None: that is an error).
+    episode: str = ""
+    default: Any = None
 
     @property
     def card(self) -> int:
@@ -86,8 +91,12 @@ class Feature:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Feature:
+        if isinstance(d, Mapping) and "name" in d and "episode" in d:
+            return cls._episode_from_dict(d)
         if not isinstance(d, Mapping) or "name" not in d or "field" not in d:
-            raise FeatureSpecError(f"a feature needs 'name' and 'field': {d!r}")
+            raise FeatureSpecError(f"a feature needs 'name' and 'field' (or 'episode'): {d!r}")
+        if "default" in d:
+            raise FeatureSpecError(f"feature {d['name']!r}: default is for episode features only")
         name, path = str(d["name"]), FieldPath.parse(d["field"])
         rules = [k for k in ("threshold", "bins", "values") if k in d]
         if len(rules) != 1:
@@ -143,8 +152,53 @@ class Feature:
         except (KeyError, TypeError, ValueError) as exc:
             raise FeatureSpecError(f"feature {name!r}: bad {rule} rule ({exc})") from None
 
+    @classmethod
+    def _episode_from_dict(cls, d: Mapping[str, Any]) -> Feature:
+        """An episode feature: ``{name, episode: key, threshold|bins|values, default?}`` (no topic, no slice)."""
+        name, key = str(d["name"]), d["episode"]
+        if not isinstance(key, str) or not key or not all(p.isidentifier() for p in key.split(".")):
+            raise FeatureSpecError(f"feature {name!r}: episode must be a key of the episode description such as "
+                                   f"vacuum_size or robot.size, not {key!r}")
+        extra = sorted(set(d) & {"field", "topic", "reduce", "half_width", "percentile", "limits"})
+        if extra:
+            raise FeatureSpecError(f"feature {name!r}: an episode feature takes no {', '.join(extra)}")
+        if isinstance(d.get("bins"), Mapping):
+            raise FeatureSpecError(f"feature {name!r}: an episode feature's bins are a list of edges (none learned)")
+        plain = cls.from_dict({k: v for k, v in d.items() if k not in ("episode", "default")} | {"field": key})
+        feat = replace(plain, episode=key, default=d.get("default"))
+        if feat.default is not None:
+            try:
+                feat.scalar_discretizer()(feat.default)
+            except (TypeError, ValueError, FeatureSpecError) as exc:
+                raise FeatureSpecError(f"feature {name!r}: bad default {feat.default!r} "
+                                       f"({' '.join(str(exc).split())})") from None
+        return feat
+
+    def episode_value(self, description: Mapping[str, Any]) -> int:
+        """The discrete value of an episode feature for an episode description (a mapping: its JSON form)."""
+        v: Any = description
+        for part in self.episode.split("."):
+            if not isinstance(v, Mapping) or part not in v:
+                v = None
+                break
+            v = v[part]
+        if v is None:
+            if self.default is None:
+                raise FeatureSpecError(f"feature {self.name!r}: the episode description has no {self.episode!r} "
+                                       "(give the feature a default)")
+            v = self.default
+        try:
+            return int(self.scalar_discretizer()(v))
+        except (TypeError, ValueError) as exc:
+            raise FeatureSpecError(f"feature {self.name!r}: episode value {v!r} of {self.episode!r} is not usable "
+                                   f"({' '.join(str(exc).split())})") from None
+
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"name": self.name, "field": self.field.text}
+        if self.episode:
+            d = {"name": self.name, "episode": self.episode}
+            if self.default is not None:
+                d["default"] = self.default
         if self.topic:
             d["topic"] = self.topic
         if self.reduction is not None:
@@ -226,6 +280,8 @@ class FeatureSpec:
     expert_state_topic: str | None = None
     episode_topic: str | None = None
     label_topic: str | None = None  # teacher mode: the expert's labels (the action topic's type), if recorded
+    #: Features read from the episode description (:attr:`Feature.episode`), after the message features in x_t.
+    episode_features: tuple[Feature, ...] = ()
     description: str = ""
     version: int = 1
     source: str = ""
@@ -271,7 +327,7 @@ class FeatureSpec:
         try:
             perc = d["perception"]
             sources = tuple(Source.from_dict(p) for p in (perc if isinstance(perc, list) else [perc]))
-            feats = tuple(Feature.from_dict(f) for f in d["features"])
+            all_feats = tuple(Feature.from_dict(f) for f in d["features"])
             action = ActionSpec.from_dict(d["action"])
         except FeatureSpecError as exc:
             raise type(exc)(f"{where}: {exc}" if source else str(exc)) from None
@@ -279,9 +335,14 @@ class FeatureSpec:
             raise FeatureSpecError(f"{where}: missing or bad key {exc}") from None
         if not sources:
             raise FeatureSpecError(f"{where}: perception lists no topic")
+        n_msg = sum(1 for f in all_feats if not f.episode)
+        feats, ep_feats = all_feats[:n_msg], all_feats[n_msg:]
+        if any(not f.episode for f in ep_feats):
+            raise FeatureSpecError(f"{where}: episode features come after the message features (x_t lists them "
+                                   "last)")
         if not feats:
-            raise FeatureSpecError(f"{where}: no features")
-        names = [f.name for f in feats]
+            raise FeatureSpecError(f"{where}: no features read from a message")
+        names = [f.name for f in all_feats]
         if len(set(names)) != len(names):
             raise FeatureSpecError(f"{where}: feature names repeat: {names}")
         topics = [s.topic for s in sources]
@@ -303,12 +364,15 @@ class FeatureSpec:
                 )
         elif pairing.clock_topic is not None and pairing.clock_topic not in topics:
             raise FeatureSpecError(f"{where}: pairing.clock.topic {pairing.clock_topic} is not a perception topic")
-        used = _v2_keys(d, sources, feats, action, pairing)
+        used = _v2_keys(d, sources, all_feats, action, pairing)
         if version == 1 and used:
             raise SpecVersionError(f"{where}: {', '.join(used)} need 'version: 2' (the spec says version 1)")
         es = d.get("expert_state")
         ep = d.get("episodes")
         lb = d.get("label")
+        if ep_feats and not (isinstance(ep, Mapping) and ep.get("topic")):
+            raise FeatureSpecError(f"{where}: episode features {[f.name for f in ep_feats]} need the episodes "
+                                   "topic (episodes: {topic: ...})")
         spec = cls(
             name=str(d.get("name", Path(source).stem if source else "spec")),
             sources=sources,
@@ -318,6 +382,7 @@ class FeatureSpec:
             expert_state_topic=str(es["topic"]) if isinstance(es, Mapping) and es.get("topic") else None,
             episode_topic=str(ep["topic"]) if isinstance(ep, Mapping) and ep.get("topic") else None,
             label_topic=str(lb["topic"]) if isinstance(lb, Mapping) and lb.get("topic") else None,
+            episode_features=ep_feats,
             description=str(d.get("description", "")),
             version=version,
             source=source,
@@ -333,7 +398,7 @@ class FeatureSpec:
             "description": self.description,
             "version": self.version,
             "perception": perc[0] if len(perc) == 1 else perc,
-            "features": [f.to_dict() for f in self.features],
+            "features": [f.to_dict() for f in (*self.features, *self.episode_features)],
             "action": self.action.to_dict(),
             "pairing": self.pairing.to_dict(),
         }
@@ -363,11 +428,31 @@ class FeatureSpec:
 
     @property
     def feature_names(self) -> tuple[str, ...]:
-        return tuple(f.name for f in self.features)
+        """Every feature of x_t: the message features, then the episode features."""
+        return tuple(f.name for f in (*self.features, *self.episode_features))
 
     @property
     def x_cards(self) -> tuple[int, ...]:
-        return tuple(f.card for f in self.features)
+        """The cardinalities of x_t's features (message features, then episode features)."""
+        return tuple(f.card for f in (*self.features, *self.episode_features))
+
+    def episode_row(self, description: Mapping[str, Any] | None) -> tuple[int, ...]:
+        """The episode features' values for an episode description (its JSON form); () without such features.
+
+        A missing description counts as one without keys (each feature's ``default``, else an error).
+        """
+        if not self.episode_features:
+            return ()
+        desc = description or {}
+        return tuple(f.episode_value(desc) for f in self.episode_features)
+
+    def with_episode(self, x: np.ndarray, description: Mapping[str, Any] | None) -> np.ndarray:
+        """(T, F_msg) message-feature rows with the episode features' columns appended: x_t as models see it."""
+        x = np.asarray(x, dtype=np.int64)
+        if not self.episode_features:
+            return x
+        row = np.asarray(self.episode_row(description), dtype=np.int64)
+        return np.hstack([x.reshape(len(x), -1), np.broadcast_to(row, (len(x), len(row)))])
 
     @property
     def action_names(self) -> tuple[str, ...]:
@@ -662,6 +747,8 @@ def _v2_keys(d: Mapping[str, Any], sources: Sequence[Source], feats: Sequence[Fe
         used.append("learned (quantile) bins")
     if any(f.topic is not None for f in feats):
         used.append("feature topics")
+    if any(f.episode for f in feats):
+        used.append("episode features")
     if action.rule in V2_RULES:
         used.append(f"action rule {action.rule!r}")
     if action.rule == "planar_twist" and "threshold" in d.get("action", {}):

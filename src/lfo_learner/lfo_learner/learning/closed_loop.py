@@ -102,9 +102,10 @@ def drive(model: Model, spec: FeatureSpec, env: Any, steps: int, controller: Con
     actions: list[int] = []
     probs_l: list[np.ndarray] = []
     agree: list[float] = []
+    ep_row = spec.episode_row(env.episode())  # the episode features (e.g. the vacuum's size), if the spec has any
     for t in range(int(steps)):
         msgs = env.observe()
-        x = np.asarray(spec.features_from_msg(msgs[spec.perception_topic]), dtype=np.int64)
+        x = np.asarray((*spec.features_from_msg(msgs[spec.perception_topic]), *ep_row), dtype=np.int64)
         probs = np.asarray(filt.predict(x), dtype=float)
         a = controller.choose(probs)
         expert_p = env.expert_probs()
@@ -172,9 +173,10 @@ def demonstration_traces(env_cls: Any, maps: Sequence[Any], expert: str, spec: F
         names = list(env.action_names)
         from_env = [spec.action_names.index(n) for n in names]
         cols = [names.index(n) for n in spec.action_names]
+        ep_row = spec.episode_row(env.episode())
         for _t in range(int(steps)):
             msgs = env.observe()
-            xs.append(spec.features_from_msg(msgs[spec.perception_topic]))
+            xs.append((*spec.features_from_msg(msgs[spec.perception_topic]), *ep_row))
             a, p = env.expert_step()
             ys.append(from_env[a])
             ps.append(p[cols])
@@ -349,9 +351,10 @@ def corrections(model: Model, spec: FeatureSpec, env_cls: Any, map_name: Any, ex
     labels: list[int] = []
     done: list[int] = []
     xs: list[tuple[int, ...]] = []
+    ep_row = spec.episode_row(env.episode())
 
     def record(_t: int, msgs: dict, _probs: np.ndarray, a: int) -> None:
-        xs.append(tuple(spec.features_from_msg(msgs[spec.perception_topic])))
+        xs.append((*spec.features_from_msg(msgs[spec.perception_topic]), *ep_row))
         p = env.expert_probs()
         labels.append(spec.action_names.index(names[int(rng.choice(len(p), p=p / p.sum()))]))
         done.append(int(a))

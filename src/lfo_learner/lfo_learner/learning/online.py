@@ -28,6 +28,9 @@ Policy for imperfect streams (every case is counted in :attr:`OnlineStepper.coun
   from its latched description and starts at the first step that begins after joining, from the model's
   start belief; ``"wait"`` predicts nothing until the next episode starts (``late_join_skipped`` counts
   the steps passed over). Accuracy is None until a step with a real action has closed ("no steps yet").
+* **episode features** (the spec reads x_t's last features from the episode description, e.g. the vacuum's
+  size): each step gets its episode's values, as offline. A step with no known episode whose features have
+  no ``default`` is not predicted (``no_episode``): offline, a bag without the description is refused.
 """
 
 from __future__ import annotations
@@ -83,7 +86,7 @@ class OnlineStepper:
         if self.late_join not in ("adopt", "wait"):
             raise ValueError(f"late_join must be 'adopt' or 'wait', not {self.late_join!r}")
         for k in ("steps", "correct", "missing_actions", "unannounced_episodes", "episodes", "out_of_order",
-                  "late_join_skipped", *(f"dropped_{r}" for r in REASONS)):
+                  "late_join_skipped", "no_episode", *(f"dropped_{r}" for r in REASONS)):
             self.counts.setdefault(k, 0)
         self.aligner = StepAligner(self.spec, self.store, max_pending=max(self.max_queue or 50, 1) * 4)
         self._perception_topic = self.spec.perception_topic
@@ -98,6 +101,7 @@ class OnlineStepper:
         self._join_t: int | None = None  # time of the first step seen
         self._segment: tuple[int, str] | None = None
         self._open_x: tuple[int, ...] | None = None  # the x the open step was predicted from
+        self._episode_row: tuple[Episode | None, tuple[int, ...] | None] = (None, None)  # cache per episode
 
     # --- input -------------------------------------------------------------------------------------------
     def message(self, topic: str, time_ns: int, msg: Any) -> tuple[list[Prediction], list[Outcome]]:
@@ -220,13 +224,35 @@ class OnlineStepper:
             return None
         # the per-step path does as few numpy calls as it can: live, each costs several times what it costs in a
         # warm loop (the CPU idles between messages), and this path is the learner's added latency
-        self._open_x = x if type(x) is tuple else tuple(int(v) for v in np.asarray(x).ravel())
-        probs = np.asarray(self.filter.predict(np.asarray(self._open_x, dtype=np.int64)), dtype=float)
+        x_msg = x if type(x) is tuple else tuple(int(v) for v in np.asarray(x).ravel())
+        if self.spec.episode_features:
+            row = self._episode_values()
+            if row is None:
+                self.counts["no_episode"] += 1
+                return None
+            x_model = (*x_msg, *row)
+        else:
+            x_model = x_msg
+        self._open_x = x_msg
+        probs = np.asarray(self.filter.predict(np.asarray(x_model, dtype=np.int64)), dtype=float)
         # Filter.belief is a copy already (or None); only taken where someone reads it (``beliefs``)
         p = Prediction(t, probs, int(probs.argmax()), self.filter.belief if self.beliefs else None,
                        self._current.id if self._current else None)
         self._open = p
         return p
+
+    def _episode_values(self) -> tuple[int, ...] | None:
+        """The episode features of the current episode (None: unknown and without defaults), cached per episode."""
+        cur = self._current
+        if self._episode_row[0] is not cur or self._episode_row[1] is None:
+            from lfo_learner.data.errors import FeatureSpecError
+
+            try:
+                row = self.spec.episode_row(cur.to_dict() if cur is not None else None)
+            except FeatureSpecError:
+                row = None
+            self._episode_row = (cur, row)
+        return self._episode_row[1]
 
     def _close(self, p: Prediction, y: int, guessed: bool) -> Outcome:
         self.filter.update(int(y))

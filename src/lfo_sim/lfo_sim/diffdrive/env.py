@@ -128,6 +128,12 @@ class DiffDriveEnv:
                 self._reached += 1
                 self._next_wp = (self._next_wp + 1) % len(wps)
 
+    def episode(self) -> dict[str, Any]:
+        """The episode's description, as the simulator announces it on /lfo/episode (without its stamps)."""
+        return {"id": f"{self.expert_name}-{self.room.name}-{self.seed}-{self.episode_index}",
+                "index": self.episode_index, "map": self.room.name, "expert": self.expert_name, "seed": self.seed,
+                "world": "diffdrive", "room": self.room.name, "demonstrator": self.expert_name}
+
     # --- one control tick ------------------------------------------------------------------------------
     def observe(self) -> dict[str, Any]:
         """The messages the decision of this control tick sees, by topic (latest scan and odometry)."""
