@@ -74,9 +74,10 @@ def test_experiment_table1_json_shape(tmp_path):
     assert (tmp_path / "table1.md").is_file()
 
 
-def test_experiment_table1_refuses_an_unknown_feature_spec_with_exit_2(tmp_path):
-    res = lfo("experiment", "table1", "--bags", str(BAGS / "s*-8x8*.mcap"), "--feature-spec", "no-such-spec",
-              "--out", str(tmp_path))
+@pytest.mark.parametrize("command", ["table1", "closed-loop", "controller"])
+def test_experiments_refuse_an_unknown_feature_spec_with_exit_2(tmp_path, command):
+    bags = [] if command == "controller" else ["--bags", str(BAGS / "s*-8x8*.mcap")]
+    res = lfo("experiment", command, *bags, "--feature-spec", "no-such-spec")
     assert res.returncode == 2 and "no-such-spec" in res.stderr and len(res.stderr.strip().splitlines()) == 1
 
 

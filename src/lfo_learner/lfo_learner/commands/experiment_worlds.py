@@ -70,6 +70,8 @@ def register(esub: argparse._SubParsersAction) -> None:
     k.add_argument("--test-maps", type=int, default=6, help="development maps it then drives (default 6)")
     k.add_argument("--steps", type=int, default=1000, help="steps of each demonstration and closed-loop run")
     k.add_argument("--seed", type=int, default=0, help="seed of the development maps and the controllers")
+    k.add_argument("--feature-spec", default="default",
+                   help="feature spec of the demonstrations and the driving model (default: the paper's)")
     k.add_argument("--workers", type=int, default=0, help="parallel processes (default: up to 2)")
     k.add_argument("--json", action="store_true", help="print one JSON object")
     k.set_defaults(func=controller)
@@ -194,7 +196,8 @@ def closed_loop(args: argparse.Namespace) -> int:
 
 def controller(args: argparse.Namespace) -> int:
     """``lfo experiment controller``: every candidate controller on development maps, and the best."""
-    from lfo_learner.data.spec import default_spec
+    from lfo_learner.data.spec import FeatureSpec
+    from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning.closed_loop import choose_policy
 
     experts = [e.strip().lower() for e in args.experts.split(",") if e.strip()]
@@ -204,9 +207,10 @@ def controller(args: argparse.Namespace) -> int:
         return 2
     t0 = time.monotonic()
     try:
-        res = choose_policy(experts, default_spec(), n_train=args.train_maps, n_test=args.test_maps,
+        spec = FeatureSpec.load(args.feature_spec)
+        res = choose_policy(experts, spec, n_train=args.train_maps, n_test=args.test_maps,
                             steps=args.steps, seed=args.seed, workers=args.workers or None)
-    except ValueError as exc:
+    except (LfoLearnerError, ValueError) as exc:
         print(f"lfo experiment controller: {exc}", file=sys.stderr)
         return 2
     res["seconds"] = round(time.monotonic() - t0, 2)
