@@ -36,6 +36,7 @@ def test_the_shipped_spec_is_the_paper_spec_plus_the_size_and_round_trips():
     again = FeatureSpec.from_dict(SIZE.to_dict())
     assert again.to_dict() == SIZE.to_dict() and again.episode_features == SIZE.episode_features
     assert default_spec().episode_row({"vacuum_size": 2}) == ()
+    assert SIZE.with_episode(np.zeros((0, 8), dtype=np.int64), {"vacuum_size": 2}).shape == (0, 9)
 
 
 def test_episode_keys_are_dotted_paths_and_values_follow_the_rule():
@@ -56,6 +57,7 @@ def test_episode_keys_are_dotted_paths_and_values_follow_the_rule():
     ({"name": "s", "episode": "vacuum_size", "bins": {"quantiles": 3}}, "bins are a list"),
     ({"name": "s", "episode": "vacuum_size", "threshold": {"op": ">=", "value": 2}, "default": "big"}, "bad default"),
     ({"name": "s", "field": "ranges[0]", "threshold": {"op": ">=", "value": 2}, "default": 1}, "episode features only"),
+    ({"name": "s", "episode": "vacuum_size", "threshold": {"op": ">=", "value": 2}, "defualt": 1}, "takes no defualt"),
 ])
 def test_bad_episode_features_are_one_line_errors(feature, match):
     with pytest.raises(FeatureSpecError, match=match) as err:
@@ -144,11 +146,13 @@ def test_a_step_without_its_episode_waits_for_it_when_the_feature_has_no_default
     f = XFilter()
     s = OnlineStepper(f, spec)
     x = (0,) * 8
-    preds, _ = s.scan(100, np.array(x))
-    assert preds == [] and f.xs == []  # Episode() has vacuum_size: only a stream without one waits
-    assert s.counts["no_episode"] == 1
+    assert s.scan(100, np.array(x))[0] == [] and s.scan(110, np.array(x))[0] == []
+    assert f.xs == [] and s.counts["no_episode"] == 1  # step 100 waits (110 waits behind it, not asked yet)
+    s.action(100, 3)  # its action came first: step 100 is passed over for good, and 110 waits
+    assert f.xs == [] and s.counts["no_episode"] == 2
     preds, _ = s.episode(_ep(100, 3, 2, "late"))
-    assert [p.stamp_ns for p in preds] == [100] and f.xs == [(*x, 1)]
+    assert [p.stamp_ns for p in preds] == [110] and f.xs == [(*x, 1)]
+    assert s.counts["no_episode"] == 1  # 110 was predicted after all; 100 stays counted
 
 
 def test_the_stepper_gives_the_offline_predictions_of_a_model_that_reads_the_size(tmp_path):
@@ -185,3 +189,49 @@ def test_the_closed_loop_sees_the_maps_vacuum_size():
     assert GridEnv("32x32", "zz").episode()["vacuum_size"] == 2
     plain = demonstration_traces(GridEnv, ["32x32"], "zz", default_spec(), 30)[0]
     np.testing.assert_array_equal(trs[1].x[:, :-1], plain.x)
+
+
+def test_drive_and_teacher_corrections_read_the_maps_size():
+    """The learned model drives a 2x2-vacuum map with the size the simulator would announce (not a default)."""
+    from lfo_learner.learning.closed_loop import Controller, corrections, demonstration_traces, drive
+    from lfo_learner.learning.training import train
+    from lfo_sim.closed_loop import GridEnv
+
+    trs = demonstration_traces(GridEnv, ["8x8", "32x32-2"], "zz", SIZE, 200)
+    model = train(trs, "lfodbn", {"n_states": 6, "n_iter": 5, "n_restarts": 1, "trace_clusters": 0})
+    seen: list[tuple] = []
+    run = drive(model, SIZE, GridEnv("32x32", "zz"), 40, Controller("argmax", 0.5, 0),
+                on_step=lambda _t, msgs, probs, _a: seen.append((msgs, probs)))
+    replay = model.control_filter()
+    replay.reset()
+    for (msgs, probs), a in zip(seen, run.actions):  # the same filter fed the message features plus big = 1
+        x = (*SIZE.features_from_msg(msgs[SIZE.perception_topic]), 1)
+        np.testing.assert_allclose(replay.predict(np.array(x)), probs, atol=1e-12)
+        replay.update(a)
+    small = model.control_filter()
+    small.reset()
+    first = (*SIZE.features_from_msg(seen[0][0][SIZE.perception_topic]), 0)
+    assert np.abs(small.predict(np.array(first)) - seen[0][1]).max() > 1e-6  # the size reaches the model
+    taught = corrections(model, SIZE, GridEnv, "32x32", "zz", 30, "argmax", 0.5, 0)
+    assert taught.x.shape == (30, 9) and (taught.x[:, -1] == 1).all()
+
+
+def test_supervised_bins_keep_the_episode_columns():
+    from lfo_learner.data.binning import fold_bins
+    from lfo_learner.data.traces import Trace
+
+    d = _spec_with({"name": "big", "episode": "vacuum_size", "threshold": {"op": ">=", "value": 2}}).to_dict()
+    d["features"][1] = {"name": "right_near", "field": "ranges[0]", "bins": {"quantiles": 4, "supervised": 2,
+                                                                             "edges": [1.0, 2.0, 3.0]}}
+    spec = FeatureSpec.from_dict(d)
+    rng = np.random.default_rng(0)
+    x = rng.integers(0, 2, (300, 9))
+    x[:, 1] = rng.integers(0, 4, 300)
+    y = np.where(x[:, 1] >= 2, 3, 0)  # the action changes at the second candidate edge
+    x[:150, -1], x[150:, -1] = 0, 1
+    tr = Trace(x, y, spec.x_cards, 5)
+    chosen, (train_tr,), _ = fold_bins(spec, [tr], [])
+    assert chosen.features[1].bins == (2.0,) and chosen.x_cards == (2, 2, 2, 2, 2, 2, 2, 2, 2)
+    np.testing.assert_array_equal(train_tr.x[:, -1], x[:, -1])
+    np.testing.assert_array_equal(train_tr.x[:, 1], (x[:, 1] >= 2).astype(int))
+

@@ -74,12 +74,13 @@ class GridEnv:
 
         return development_maps(count, seed, sizes=(8,) * 5 + (32, 32))
 
-    def episode(self) -> dict[str, Any]:
-        """The episode's description, as the simulator announces it on /lfo/episode (without its stamps): what
-        a spec's episode features read (e.g. ``vacuum_size``)."""
-        return {"id": f"{self.expert_name}-{self.spec.name}-{self.seed}-{self.episode_index}",
-                "index": self.episode_index, "map": self.spec.name, "expert": self.expert_name, "seed": self.seed,
-                "start": list(self.spec.start), "vacuum_size": self.spec.vacuum_size}
+    def episode(self, steps: int = 0) -> dict[str, Any]:
+        """The episode's description as the simulator would announce it on /lfo/episode for a run of ``steps``
+        (the JSON form): what a spec's episode features read (e.g. ``vacuum_size``)."""
+        from lfo_sim.session import episode_description
+
+        return episode_description(self.spec, self.expert_name, self.seed, self.episode_index, int(steps),
+                                   0.1).to_dict()
 
     # --- one step --------------------------------------------------------------------------------------------
     def observe(self) -> dict[str, Any]:

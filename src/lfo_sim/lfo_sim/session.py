@@ -63,18 +63,25 @@ def plan_session(
             free = sorted(World(spec).reachable_positions())
             spec = dataclasses.replace(spec, start=tuple(free[int(rng.integers(len(free)))]))
         first = 1 + i * steps
-        desc = Episode(
-            id=f"{expert}-{spec.name}-{seed}-{i}",
-            index=i,
-            map=spec.name,
-            map_text=format_map(spec),
-            expert=expert,
-            seed=seed,
-            steps=steps,
-            step_period=step_period,
-            start=tuple(spec.start),
-            vacuum_size=spec.vacuum_size,
-            start_stamp_ns=step_stamp_ns(first, step_period),
-        )
+        desc = episode_description(spec, expert, seed, i, steps, step_period, first)
         plans.append(EpisodePlan(i, spec, steps, first, step_period, desc))
     return plans
+
+
+def episode_description(spec: MapSpec, expert: str, seed: int, index: int, steps: int, step_period: float,
+                        first_step: int = 1) -> Episode:
+    """What the simulator announces on /lfo/episode for an episode on ``spec`` (one definition: the session
+    plans and the closed loop's :meth:`lfo_sim.closed_loop.GridEnv.episode` both build it here)."""
+    return Episode(
+        id=f"{expert}-{spec.name}-{seed}-{index}",
+        index=index,
+        map=spec.name,
+        map_text=format_map(spec),
+        expert=expert,
+        seed=seed,
+        steps=steps,
+        step_period=step_period,
+        start=tuple(spec.start),
+        vacuum_size=spec.vacuum_size,
+        start_stamp_ns=step_stamp_ns(first_step, step_period),
+    )

@@ -134,6 +134,7 @@ def robot(args: argparse.Namespace) -> int:
 
 def closed_loop(args: argparse.Namespace) -> int:
     from lfo_learner.data.dataset import load_traces, spec_of
+    from lfo_learner.data.errors import FeatureSpecError
     from lfo_learner.data.spec import FeatureSpec, default_spec
     from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning import closed_loop as cl
@@ -174,10 +175,14 @@ def closed_loop(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     chosen = {e.lower(): by_expert[e] for e in wanted}
-    with progress_bar("closed loop", enabled=not args.json) as bar:
-        rows = cl.run_closed_loop(chosen, spec, world=args.world, steps=args.steps, policies=policies,
-                                  temperature=args.temperature, workers=args.workers or None,
-                                  teach_rounds=args.teach_rounds, episodes=args.episodes, progress=bar)
+    try:
+        with progress_bar("closed loop", enabled=not args.json) as bar:
+            rows = cl.run_closed_loop(chosen, spec, world=args.world, steps=args.steps, policies=policies,
+                                      temperature=args.temperature, workers=args.workers or None,
+                                      teach_rounds=args.teach_rounds, episodes=args.episodes, progress=bar)
+    except FeatureSpecError as exc:  # a spec the world cannot drive with (checked before any fold runs)
+        print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
+        return 2
     seconds = time.monotonic() - t0
     summary = cl.summarise(rows, args.steps)
     result = {"rows": rows, "summary": summary, "seconds": round(seconds, 2)}

@@ -704,7 +704,9 @@ def _split(
             if group_ep[g] is None and len(episodes) > 1:
                 raise FeatureSpecError(f"{meta_base['bag']}: episode features need the steps split by episode")
             try:
-                x = spec.with_episode(x, meta)
+                # the description as the learner node reads it (Episode's own defaults for its known keys)
+                desc = Episode.from_dict(meta).to_dict() if group_ep[g] is not None and group_ep[g] >= 0 else meta
+                x = spec.with_episode(x, desc)
             except FeatureSpecError as exc:
                 raise FeatureSpecError(f"{meta_base['bag']}: {exc}") from None
         traces.append(

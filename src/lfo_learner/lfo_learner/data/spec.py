@@ -159,9 +159,10 @@ class Feature:
         if not isinstance(key, str) or not key or not all(p.isidentifier() for p in key.split(".")):
             raise FeatureSpecError(f"feature {name!r}: episode must be a key of the episode description such as "
                                    f"vacuum_size or robot.size, not {key!r}")
-        extra = sorted(set(d) & {"field", "topic", "reduce", "half_width", "percentile", "limits"})
+        extra = sorted(set(d) - {"name", "episode", "threshold", "bins", "values", "default"})
         if extra:
-            raise FeatureSpecError(f"feature {name!r}: an episode feature takes no {', '.join(extra)}")
+            raise FeatureSpecError(f"feature {name!r}: an episode feature takes no {', '.join(map(str, extra))} "
+                                   "(its keys: name, episode, threshold|bins|values, default)")
         if isinstance(d.get("bins"), Mapping):
             raise FeatureSpecError(f"feature {name!r}: an episode feature's bins are a list of edges (none learned)")
         plain = cls.from_dict({k: v for k, v in d.items() if k not in ("episode", "default")} | {"field": key})
@@ -452,7 +453,9 @@ class FeatureSpec:
         if not self.episode_features:
             return x
         row = np.asarray(self.episode_row(description), dtype=np.int64)
-        return np.hstack([x.reshape(len(x), -1), np.broadcast_to(row, (len(x), len(row)))])
+        if x.ndim != 2:
+            x = x.reshape(-1, len(self.features))
+        return np.hstack([x, np.broadcast_to(row, (len(x), len(row)))])
 
     @property
     def action_names(self) -> tuple[str, ...]:

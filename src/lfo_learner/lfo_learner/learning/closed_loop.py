@@ -38,6 +38,31 @@ class WorldNotFoundError(LookupError):
     """No installed package provides a closed-loop world of that name."""
 
 
+def check_spec(spec: FeatureSpec, env: Any) -> None:
+    """Refuse (one line, :class:`~lfo_learner.data.errors.FeatureSpecError`) a spec the world's closed loop
+    cannot drive with: its perception topic, its actions and its episode features must be the world's.
+
+    Why: the closed loop reads the world's own messages through the spec; a spec for another robot would fail
+    steps into a run, with a message about a dictionary key."""
+    from lfo_learner.data.errors import FeatureSpecError
+
+    world = getattr(env, "world_name", type(env).__name__)
+    msgs = env.observe()
+    if len(spec.sources) != 1 or spec.perception_topic not in msgs:
+        raise FeatureSpecError(f"feature spec {spec.name!r}: the {world} closed loop perceives "
+                               f"{', '.join(msgs)}, the spec reads {', '.join(s.topic for s in spec.sources)}")
+    missing = [a for a in spec.action_names if a not in env.action_names]
+    if missing:
+        raise FeatureSpecError(f"feature spec {spec.name!r}: actions {missing} are not the {world} world's "
+                               f"({', '.join(env.action_names)})")
+    try:
+        spec.features_from_msg(msgs[spec.perception_topic])
+    except (AttributeError, TypeError, ValueError, IndexError, KeyError) as exc:
+        raise FeatureSpecError(f"feature spec {spec.name!r} cannot read the {world} world's "
+                               f"{spec.perception_topic}: {' '.join(str(exc).split())}") from None
+    spec.episode_row(env.episode())
+
+
 def world_class(name: str) -> Any:
     """The closed-loop environment class of a world (entry-point group ``lfo.worlds``)."""
     from importlib.metadata import entry_points
@@ -102,7 +127,7 @@ def drive(model: Model, spec: FeatureSpec, env: Any, steps: int, controller: Con
     actions: list[int] = []
     probs_l: list[np.ndarray] = []
     agree: list[float] = []
-    ep_row = spec.episode_row(env.episode())  # the episode features (e.g. the vacuum's size), if the spec has any
+    ep_row = spec.episode_row(env.episode(steps))  # the episode features (e.g. the vacuum's size), if any
     for t in range(int(steps)):
         msgs = env.observe()
         x = np.asarray((*spec.features_from_msg(msgs[spec.perception_topic]), *ep_row), dtype=np.int64)
@@ -173,7 +198,7 @@ def demonstration_traces(env_cls: Any, maps: Sequence[Any], expert: str, spec: F
         names = list(env.action_names)
         from_env = [spec.action_names.index(n) for n in names]
         cols = [names.index(n) for n in spec.action_names]
-        ep_row = spec.episode_row(env.episode())
+        ep_row = spec.episode_row(env.episode(steps))
         for _t in range(int(steps)):
             msgs = env.observe()
             xs.append((*spec.features_from_msg(msgs[spec.perception_topic]), *ep_row))
@@ -257,6 +282,9 @@ def choose_policy(experts: Sequence[str], spec: FeatureSpec, *, world: str = "gr
     import os
     from concurrent.futures import ProcessPoolExecutor
 
+    env_cls = world_class(world)
+    if experts:
+        check_spec(spec, env_cls(env_cls.development_maps(1, seed)[0], experts[0], seed=seed))
     jobs = [(world, e, spec.to_dict(), n_train, n_test, steps, seed, kind, config, tuple(candidates))
             for e in experts]
     n = workers or min(len(jobs), os.cpu_count() or 1) or 1
@@ -351,7 +379,7 @@ def corrections(model: Model, spec: FeatureSpec, env_cls: Any, map_name: Any, ex
     labels: list[int] = []
     done: list[int] = []
     xs: list[tuple[int, ...]] = []
-    ep_row = spec.episode_row(env.episode())
+    ep_row = spec.episode_row(env.episode(steps))
 
     def record(_t: int, msgs: dict, _probs: np.ndarray, a: int) -> None:
         xs.append((*spec.features_from_msg(msgs[spec.perception_topic]), *ep_row))
@@ -389,8 +417,11 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
     from lfo_learner.data.binning import fold_bins
 
     jobs = []
+    env_cls = world_class(world)
     for expert, traces in traces_by_expert.items():
         maps = [str(t.meta.get("map")) for t in traces]
+        if maps:
+            check_spec(spec, env_cls(maps[0], expert, seed=seed))
         for test_map in maps:
             train_tr = [t for t, m in zip(traces, maps) if m != test_map]
             fold_spec, train_tr, _ = fold_bins(spec, train_tr, [])

@@ -30,7 +30,8 @@ Policy for imperfect streams (every case is counted in :attr:`OnlineStepper.coun
   the steps passed over). Accuracy is None until a step with a real action has closed ("no steps yet").
 * **episode features** (the spec reads x_t's last features from the episode description, e.g. the vacuum's
   size): each step gets its episode's values, as offline. A step with no known episode whose features have
-  no ``default`` is not predicted (``no_episode``): offline, a bag without the description is refused.
+  no ``default`` waits for its description; ``no_episode`` counts the steps waiting and those passed over
+  for good (their action came first). Offline, a bag without the description is refused.
 """
 
 from __future__ import annotations
@@ -102,6 +103,7 @@ class OnlineStepper:
         self._segment: tuple[int, str] | None = None
         self._open_x: tuple[int, ...] | None = None  # the x the open step was predicted from
         self._episode_row: tuple[Episode | None, tuple[int, ...] | None] = (None, None)  # cache per episode
+        self._no_episode: set[int] = set()  # steps not predicted for want of their episode's description
 
     # --- input -------------------------------------------------------------------------------------------
     def message(self, topic: str, time_ns: int, msg: Any) -> tuple[list[Prediction], list[Outcome]]:
@@ -186,6 +188,7 @@ class OnlineStepper:
             p = self._predict(t, step.x)
             if p is None:
                 self._resolved_upto = t
+                self._no_episode.discard(t)  # passed over for good (still counted)
                 return []
             preds.append(p)
         elif self._open_x != tuple(step.x):
@@ -228,8 +231,13 @@ class OnlineStepper:
         if self.spec.episode_features:
             row = self._episode_values()
             if row is None:
-                self.counts["no_episode"] += 1
+                if t not in self._no_episode:  # counted once: it is asked again when its episode comes
+                    self._no_episode.add(t)
+                    self.counts["no_episode"] += 1
                 return None
+            if t in self._no_episode:  # it waited, and is predicted after all
+                self._no_episode.discard(t)
+                self.counts["no_episode"] -= 1
             x_model = (*x_msg, *row)
         else:
             x_model = x_msg

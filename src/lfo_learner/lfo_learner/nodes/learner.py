@@ -247,7 +247,9 @@ class LearnerNode(Node):
         from std_msgs.msg import String
 
         action = self.spec.action.topic
-        self.create_subscription(String, C.node_topic(C.TOPIC_EPISODE), self._on_episode, qos_profile(C.TOPIC_EPISODE))
+        # the spec's episodes topic (its episode features are read from these descriptions), else the contract's
+        episodes = self.spec.episode_topic or C.TOPIC_EPISODE
+        self.create_subscription(String, C.node_topic(episodes), self._on_episode, qos_profile(C.TOPIC_EPISODE))
         if self.control:
             self._subscribe_perception()
             return

@@ -128,11 +128,14 @@ class DiffDriveEnv:
                 self._reached += 1
                 self._next_wp = (self._next_wp + 1) % len(wps)
 
-    def episode(self) -> dict[str, Any]:
-        """The episode's description, as the simulator announces it on /lfo/episode (without its stamps)."""
-        return {"id": f"{self.expert_name}-{self.room.name}-{self.seed}-{self.episode_index}",
-                "index": self.episode_index, "map": self.room.name, "expert": self.expert_name, "seed": self.seed,
-                "world": "diffdrive", "room": self.room.name, "demonstrator": self.expert_name}
+    def episode(self, steps: int = 0) -> dict[str, Any]:
+        """The episode's description as the simulator would announce it on /lfo/episode for a run of ``steps``
+        control ticks (the JSON form): what a spec's episode features read."""
+        from lfo_sim.diffdrive.session import robot_episode_description
+
+        ticks = int(steps) * max(int(round(self.rates.tick_hz / self.rates.cmd_hz)), 1)
+        return robot_episode_description(self.room, self.expert_name, self.seed, self.episode_index, ticks,
+                                         self.rates).to_dict()
 
     # --- one control tick ------------------------------------------------------------------------------
     def observe(self) -> dict[str, Any]:

@@ -63,18 +63,25 @@ def plan_robot_session(rooms: list[str], *, episodes: int, seconds: float, seed:
     for i in range(int(episodes)):
         spec = specs[i % len(specs)]
         first = 1 + i * (ticks + 1)  # one spare tick: the closing /clock of an episode is not the next one's
-        n_cmd = command_ticks(ticks, rates)
-        extra: dict[str, Any] = {
-            "world": WORLD, "room": spec.name, "demonstrator": demonstrator, "seconds": ticks * rates.dt,
-            "rates": {"tick_hz": rates.tick_hz, "scan_hz": rates.scan_hz, "odom_hz": rates.odom_hz,
-                      "cmd_hz": rates.cmd_hz},
-            "commands": n_cmd, "counts": {cmd_topic: n_cmd},
-        }
-        desc = Episode(id=f"{demonstrator}-{spec.name}-{seed}-{i}", index=i, map=spec.name,
-                       map_text=format_room(spec), expert=demonstrator, seed=seed, steps=ticks,
-                       step_period=rates.dt, start_stamp_ns=step_stamp_ns(first, rates.dt), extra=extra)
+        desc = robot_episode_description(spec, demonstrator, seed, i, ticks, rates, first, cmd_topic)
         plans.append(RobotEpisodePlan(i, spec, ticks, first, rates, desc))
     return plans
+
+
+def robot_episode_description(spec: RoomSpec, demonstrator: str, seed: int, index: int, ticks: int, rates: Rates,
+                              first_tick: int = 1, cmd_topic: str = "/cmd_vel") -> Episode:
+    """What the robot simulator announces on /lfo/episode (one definition: the session plans and the closed
+    loop's :meth:`lfo_sim.diffdrive.env.DiffDriveEnv.episode` both build it here)."""
+    n_cmd = command_ticks(ticks, rates)
+    extra: dict[str, Any] = {
+        "world": WORLD, "room": spec.name, "demonstrator": demonstrator, "seconds": ticks * rates.dt,
+        "rates": {"tick_hz": rates.tick_hz, "scan_hz": rates.scan_hz, "odom_hz": rates.odom_hz,
+                  "cmd_hz": rates.cmd_hz},
+        "commands": n_cmd, "counts": {cmd_topic: n_cmd},
+    }
+    return Episode(id=f"{demonstrator}-{spec.name}-{seed}-{index}", index=index, map=spec.name,
+                   map_text=format_room(spec), expert=demonstrator, seed=seed, steps=ticks,
+                   step_period=rates.dt, start_stamp_ns=step_stamp_ns(first_tick, rates.dt), extra=extra)
 
 
 def episode_room(desc: Episode) -> RoomSpec:
