@@ -39,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=1000, help="steps per demonstration and per test run")
     p.add_argument("--control-steps", type=int, default=1000, help="steps of the closed-loop run")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--feature-spec", default=None,
+                   help="grid: the spec the model learns and predicts with (default: the paper's; vacuum_size adds "
+                   "the vacuum's size, which the live learner reads from /lfo/episode)")
     p.add_argument("--out", default="runs/demo", help="directory for logs, bags, model and plots")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: random 100..232)")
     p.set_defaults(func=run)
@@ -60,6 +63,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"lfo demo: --test-map must be one of {', '.join(maps)}", file=sys.stderr)
         return 2
     expert = (args.expert or "zz").lower()
+    spec = None
+    if args.feature_spec:
+        from lfo_learner.data.errors import FeatureSpecError
+        from lfo_learner.data.spec import FeatureSpec
+
+        try:
+            spec = FeatureSpec.load(args.feature_spec)
+        except FeatureSpecError as exc:
+            print(f"lfo demo: {exc}", file=sys.stderr)
+            return 2
     out, domain, env, shm_before = _prepare(args)
     train_maps = [m for m in maps if m != args.test_map]
     t_start = time.monotonic()
@@ -82,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     model_path = out / "model.npz"
     with progress_bar("train LfODBN") as bar:
-        model, meta = train_from_bags(rec.files, model_path, kind="lfodbn", progress=bar)
+        model, meta = train_from_bags(rec.files, model_path, kind="lfodbn", spec=spec, progress=bar)
     _say(f"2/4 trained LfODBN (|C| = {getattr(model, 'n_states_', '?')}) on {meta['steps']} steps in "
          f"{time.monotonic() - t0:.1f} s -> {model_path}")
 
@@ -103,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     from lfo_learner.models.base import evaluate
     from lfo_learner.models.registry import make_model
 
-    test_traces = load_traces(pred.files)
+    test_traces = load_traces(pred.files, spec)
     offline = evaluate(model, test_traces)
     oracle = evaluate(make_model("oracle"), test_traces)
     _say(f"3/4 predicted {expert} on the held-out map {args.test_map}: live accuracy {live['accuracy']:.1f}% "
