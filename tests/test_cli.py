@@ -81,6 +81,11 @@ def test_experiments_refuse_an_unknown_feature_spec_with_exit_2(tmp_path, comman
     assert res.returncode == 2 and "no-such-spec" in res.stderr and len(res.stderr.strip().splitlines()) == 1
 
 
+def test_demo_refuses_an_unknown_feature_spec_before_starting_anything(tmp_path):
+    res = lfo("demo", "--feature-spec", "no-such-spec", "--out", str(tmp_path / "demo"))
+    assert res.returncode == 2 and "no-such-spec" in res.stderr and not (tmp_path / "demo").exists()
+
+
 def test_bench_em_json_shape():
     res = lfo("bench", "em", "--json", "--repeats", "1")
     assert res.returncode == 0, res.stderr
