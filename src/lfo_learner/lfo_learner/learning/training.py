@@ -40,10 +40,15 @@ from lfo_learner.models.registry import make_model
 #: A component with tabular CPTs joins the online mixture too (tabular_component): on eight development sets
 #: 89.5 -> 90.0 %, from two folds where the log-linear rows failed and the tabular ones did not (EXP 5.9 ->
 #: 95.4 %, ZZ 59.9 -> 79.8 %), every other fold within 0.4 (docs/feature_cpts.md, "A tabular component").
+#: The episode cache (episode_cache=2, episode_cache_order=8; models/dbn.py, EpisodeCache) corrects the
+#: prediction where the run has met the same perception after the same last 8 actions before: on eight
+#: development sets 90.28 -> 92.62 % (ZZ 89.62 -> 99.13, STR 90.59 -> 90.44, EXP and SEQ unchanged), on the
+#: sparse-obstacle sets ZZ 97.01 -> 99.17 (docs/feature_cpts.md, "The episode cache"). A controller drives
+#: without it.
 RECOMMENDED_LFODBN: dict[str, Any] = {"cpt": "emission", "cpt_l2": 1.0, "cpt_context_l2": 2.0,
                                       "cpt_shared": True, "history_depths": (-3, 2, 3), "trace_clusters": 6,
                                       "trace_cluster_iter": 25,
-                                      "tabular_component": True}
+                                      "tabular_component": True, "episode_cache": 2.0, "episode_cache_order": 8}
 DEFAULTS: dict[str, dict[str, Any]] = {
     "lfodbn": dict(RECOMMENDED_LFODBN),
     "iohmm": {},

@@ -437,6 +437,58 @@ def _sub_progress(progress: Progress | None, lo: float, hi: float, prefix: str =
     return lambda msg, frac: progress(prefix + msg, lo + (hi - lo) * float(min(max(frac, 0.0), 1.0)))
 
 
+class EpisodeCache:
+    """The episode's own record of what the expert did, as a correction of the model's prediction.
+
+    Key: the step's joint perception and the last ``order`` executed actions of the episode (fewer at its
+    start). Where the key has come before in this episode, with counts n(a) of the actions the expert then
+    took, the prediction is the posterior mean of a Dirichlet whose prior is the model's own prediction p with
+    weight ``beta``: (n(a) + beta p(a)) / (sum n + beta). Unseen keys keep p unchanged.
+
+    Why: a behaviour repeats its decisions within a run (ZZ's row changes, a loop the vacuum is caught in),
+    and a model fitted on other maps can be wrong at such a decision in the same way every time (ZZ after the
+    first of a 2x2 vacuum's two steps down; a map's own trap). The run itself then says what the expert does
+    there. It changes only the prediction, never the belief over C_t, and only where the expert's actions are
+    observed: a controller's filter has none (it would learn from its own actions).
+    """
+
+    def __init__(self, beta: float, order: int, n_actions: int) -> None:
+        self.beta, self.order, self.n_actions = float(beta), int(order), int(n_actions)
+        self.counts: dict[tuple, np.ndarray] = {}
+        self._hist: tuple[int, ...] = ()
+        self._key: tuple | None = None
+
+    def predict(self, xi: int, p: np.ndarray) -> np.ndarray:
+        self._key = (int(xi), self._hist)
+        n = self.counts.get(self._key)
+        if n is None:
+            return p
+        return (n + self.beta * p) / (n.sum() + self.beta)
+
+    def update(self, y: int, executed: int) -> None:
+        """The expert's action ``y`` at the predicted step (the label), and the action that was executed."""
+        if self._key is None:
+            raise RuntimeError("update() called before predict() for this step")
+        n = self.counts.get(self._key)
+        if n is None:
+            n = self.counts[self._key] = np.zeros(self.n_actions)
+        n[int(y)] += 1.0
+        self._hist = (self._hist + (int(executed),))[-self.order:] if self.order else ()
+        self._key = None
+
+
+def apply_episode_cache(p: np.ndarray, trace: Trace, beta: float, order: int) -> np.ndarray:
+    """:class:`EpisodeCache` over one trace's predictions ``p`` (T, A), step by step as the filter does it."""
+    cache = EpisodeCache(beta, order, p.shape[1])
+    out = np.empty_like(p)
+    xi = trace.x_index().tolist()
+    ys, done = trace.y.tolist(), trace.executed_actions().tolist()
+    for t in range(len(p)):
+        out[t] = cache.predict(xi[t], p[t])
+        cache.update(ys[t], done[t])
+    return out
+
+
 class DBNFilter(Filter):
     """Online belief over C_t: ``predict(x_t)`` -> p(Y_t | x_t, o_<t), ``update(y_t)`` conditions on y_t.
 
@@ -466,6 +518,8 @@ class DBNFilter(Filter):
         self._tblocks: dict[int, np.ndarray | None] = {}
         self._emit = {int(k): model.emit_table_[i] for i, k in enumerate(model.emit_keys_)}
         self._cards = tuple(int(c) for c in model.x_cards_)
+        # the episode cache (prediction only; a controller never learns from its own actions, see EpisodeCache)
+        self._cache_cfg = None if control else model._cache_config()
         self.reset()
 
     def _x_index(self, x) -> int:
@@ -487,6 +541,7 @@ class DBNFilter(Filter):
         self._E: np.ndarray | None = None
         self._yprev = 0
         self._belief: np.ndarray | None = None
+        self._cache = None if self._cache_cfg is None else EpisodeCache(*self._cache_cfg, self._m.n_actions_)
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         m = self._m
@@ -512,6 +567,8 @@ class DBNFilter(Filter):
         s = p.sum()
         p = p / s if s > 0 else np.full(len(p), 1.0 / len(p))
         self._prior, self._E, self._belief = prior, E, prior
+        if self._cache is not None:
+            p = self._cache.predict(xi, p)
         return p
 
     def update(self, y: int, executed: int | None = None) -> None:
@@ -526,6 +583,8 @@ class DBNFilter(Filter):
         s = post.sum()
         self._post = post / s if s > 0 else self._prior  # impossible action: keep the predicted belief
         self._yprev = y if executed is None else int(executed)
+        if self._cache is not None:
+            self._cache.update(y, self._yprev)
         self._E = None
         self._belief = self._post
 
@@ -621,7 +680,8 @@ class DBNModel(TraceModelMixin, Model):
     #: Hyper-parameters added after model format 1, with the value a file written before them meant.
     _legacy_params: dict[str, Any] = {"cpt": "tabular", "cpt_shared": False, "trace_clusters": 0,
                                      "trace_cluster_init": "kmeans", "trace_cluster_iter": None,
-                                     "tabular_component": False}
+                                     "tabular_component": False, "episode_cache": None,
+                                     "episode_cache_order": 3}
 
     def __init__(
         self,
@@ -650,6 +710,8 @@ class DBNModel(TraceModelMixin, Model):
         trace_cluster_iter: int | None = None,
         tabular_component: bool = False,
         max_table_mb: float = 1024.0,
+        episode_cache: float | None = None,
+        episode_cache_order: int = 3,
     ) -> None:
         self.n_states = n_states
         self.action_feedback = action_feedback
@@ -676,6 +738,8 @@ class DBNModel(TraceModelMixin, Model):
         self.trace_cluster_iter = trace_cluster_iter
         self.tabular_component = tabular_component
         self.max_table_mb = max_table_mb
+        self.episode_cache = episode_cache
+        self.episode_cache_order = episode_cache_order
 
     # --- config --------------------------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -721,6 +785,9 @@ class DBNModel(TraceModelMixin, Model):
         if self.trace_cluster_iter is not None:
             check_positive_int("trace_cluster_iter", self.trace_cluster_iter)
         check_positive_float("max_table_mb", self.max_table_mb)
+        if self.episode_cache is not None:
+            check_positive_float("episode_cache", self.episode_cache)
+        check_positive_int("episode_cache_order", self.episode_cache_order, minimum=0)
         if not isinstance(self.tabular_component, (bool, np.bool_)):
             raise ModelConfigError(f"tabular_component must be a bool, got {self.tabular_component!r}")
         if self.trace_cluster_init not in TRACE_CLUSTER_INITS:
@@ -1263,16 +1330,28 @@ class DBNModel(TraceModelMixin, Model):
         return data, (self.start_, trans, emit, tctx, ectx, data.y, data.offsets)
 
     def score(self, traces: Sequence[Trace]) -> float:
-        """Total log p(y | x) of the traces = sum_t log p(y_t | x_t, o_<t) (the filter's log-likelihood)."""
+        """Total log p(y | x) of the traces = sum_t log p(y_t | x_t, o_<t) (the filter's log-likelihood, with
+        the episode cache where it is on; EM's objective and its internal choices never include the cache)."""
         if not len(traces):
             return 0.0
+        if self._cache_config() is not None:
+            return float(sum(np.log(np.maximum(self.predict_proba_trace(t)[np.arange(len(t)), t.y], 1e-300)).sum()
+                             for t in traces))
         _, args = self._prepared(traces)
         return float(fb.batch_loglik(*args).sum())
 
     def predict_proba_trace(self, trace: Trace) -> np.ndarray:
-        """p(Y_t | x_t, o_<t) for every step, by the compiled forward pass (equals stepping the filter)."""
+        """p(Y_t | x_t, o_<t) for every step, by the compiled forward pass, then the episode cache where it is on
+        (equals stepping the filter)."""
         _, args = self._prepared([trace])
-        return fb.batch_predict(*args)
+        p = fb.batch_predict(*args)
+        cfg = self._cache_config()
+        return p if cfg is None else apply_episode_cache(p, trace, *cfg)
+
+    def _cache_config(self) -> tuple[float, int] | None:
+        """(beta, order) of the episode cache (:class:`EpisodeCache`), or None where it is off."""
+        beta = getattr(self, "episode_cache", None)
+        return None if beta is None else (float(beta), int(self.episode_cache_order))
 
     def step_matrices(self, trace: Trace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The input-dependent HMM of one trace: (start (K,), A (T, K, K), B (T, K)); A[0] is unused."""
@@ -1308,7 +1387,8 @@ class DBNModel(TraceModelMixin, Model):
         """The filter a controller drives with: this model's own block only, without its trace-cluster
         components (on development maps they predict the expert better from its actions, but when the
         learner's own actions weigh them, a component that explains its slips gains the belief and the
-        learner drives worse: docs/feature_cpts.md). Without components, the same as :meth:`make_filter`."""
+        learner drives worse: docs/feature_cpts.md), and without the episode cache (:class:`EpisodeCache`: it
+        would learn from the controller's own actions). Without either, the same as :meth:`make_filter`."""
         self._check_fitted()
         return DBNFilter(self, control=True)
 
