@@ -4,8 +4,10 @@ Without model options it trains LfODBN with the recommended **best** setting (|C
 mixture, an emission log-linear in the perception's features with a part shared by every hidden state, a
 tabular back-off transition, components fitted on clusters of the traces (one per trace for up to six
 traces, six k-means clusters beyond) and one with tabular CPTs: with six traces |C| = 16 x 3 x 8 = 384, of
-which a controller drives with the model's own 48). ``--cpt`` picks the CPTs of LfODBN / IOHMM:
-``tabular``, ``features`` (both conditionals over the features) or ``emission``; ``--states auto`` chooses
+which a controller drives with the model's own 48), and an episode cache on the prediction (where the run met
+the same perception after the same last 8 actions, what the expert did there; never in control). ``--cpt``
+picks the CPTs of LfODBN / IOHMM: ``tabular``, ``features`` (both conditionals over the features) or
+``emission``; ``--states auto`` chooses
 |C| by held-out likelihood within the training traces.
 """
 

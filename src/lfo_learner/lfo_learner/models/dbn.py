@@ -98,6 +98,12 @@ the learner's own actions weigh the components, one that explains its slips gain
 maps it drove worse. It needs the traces' pieces and scores as sources (:meth:`LocalSource.subset`,
 :meth:`LocalSource.trace_scores`), which a cluster source answers too.
 
+Episode cache (``episode_cache`` = beta > 0; off by default, the recommended setting uses beta 2 over the last
+``episode_cache_order`` = 8 actions): the prediction, not the model. Where the run has met the same perception
+after the same last executed actions before, the predicted distribution becomes the Dirichlet posterior of the
+expert's actions there in this run with the model's prediction as prior (:class:`EpisodeCache`). The filter and
+:meth:`DBNModel.predict_proba_trace` apply it alike; EM never sees it; a controller's filter has none.
+
 Defaults: chosen on leave-one-map-out runs over a *development* set of 28 random-rectangle maps (4 groups
 of 7: five 8..16-cell maps with a 1x1 vacuum and two 20..32-cell maps with a 2x2 vacuum, 1000 steps per
 expert, an expert seed per map), never on the evaluation maps: |C| = 16, 50 iterations, 3 restarts
