@@ -383,7 +383,8 @@ def test_save_load_round_trip(kind: str, tmp_path) -> None:
     loaded = MODELS[meta["kind"]](**meta["config"])
     loaded.set_arrays(arrays)
     tr = traces[-1]
-    np.testing.assert_array_equal(loaded.predict_proba_trace(tr), m.predict_proba_trace(tr))
+    # to rounding: the compiled forward pass's last bit can follow the arrays' memory alignment
+    np.testing.assert_allclose(loaded.predict_proba_trace(tr), m.predict_proba_trace(tr), rtol=1e-12, atol=0)
     np.testing.assert_array_equal(loaded.decode(tr), m.decode(tr))
     np.testing.assert_array_equal(loaded.loglik_history_, m.loglik_history_)
     assert len(loaded.restart_histories_) == 2

@@ -293,12 +293,18 @@ def test_save_load_gives_identical_predictions(cpt: str, shared: bool, tmp_path)
     loaded, meta = load_model(path)
     assert meta["config"]["cpt"] == cpt and loaded.cpt == cpt
     assert meta["config"]["cpt_shared"] == shared and loaded.cpt_shared == shared
-    np.testing.assert_array_equal(loaded.predict_proba_trace(test), m.predict_proba_trace(test))
+    stored, back = m.get_arrays(), loaded.get_arrays()
+    assert set(stored) == set(back)
+    for name in stored:  # the file gives back every array bit for bit
+        np.testing.assert_array_equal(back[name], stored[name], err_msg=name)
+    # the predictions from them agree to rounding: an unseen context's row is a matrix product computed by each
+    # model object, whose last bit can differ with the arrays' memory alignment (seen in 1 of 4 runs)
+    np.testing.assert_allclose(loaded.predict_proba_trace(test), m.predict_proba_trace(test), rtol=1e-12, atol=0)
     f1, f2 = m.make_filter(), loaded.make_filter()
     for f in (f1, f2):
         f.reset()
     for t in range(len(test)):
-        np.testing.assert_array_equal(f1.predict(test.x[t]), f2.predict(test.x[t]))
+        np.testing.assert_allclose(f1.predict(test.x[t]), f2.predict(test.x[t]), rtol=1e-12, atol=0)
         f1.update(int(test.y[t]))
         f2.update(int(test.y[t]))
 
@@ -385,4 +391,5 @@ def test_files_from_before_the_cpt_parameter_load_as_tabular(tmp_path) -> None:
     np.savez_compressed(old, **arrays)
     loaded, _ = load_model(old)
     assert loaded.cpt == "tabular"
-    np.testing.assert_array_equal(loaded.predict_proba_trace(traces[0]), m.predict_proba_trace(traces[0]))
+    np.testing.assert_allclose(loaded.predict_proba_trace(traces[0]), m.predict_proba_trace(traces[0]), rtol=1e-12,
+                               atol=0)  # to rounding (memory alignment)

@@ -120,7 +120,8 @@ def test_save_load_gives_identical_predictions(kind, tmp_path):
     assert {"saved_at", "lfo_version"} <= set(info["metadata"])
     assert loaded.x_cards_ == (2,) * 6 and loaded.n_actions_ == A
     assert info["feature_names"] == list(FEATURES) and info["action_names"] == list(ACTIONS)
-    np.testing.assert_array_equal(loaded.predict_proba_trace(TEST), model.predict_proba_trace(TEST))
+    # to rounding: the compiled forward pass's last bit can follow the arrays' memory alignment
+    np.testing.assert_allclose(loaded.predict_proba_trace(TEST), model.predict_proba_trace(TEST), rtol=1e-12, atol=0)
     if kind != "oracle":
         f = loaded.make_filter()
         f.reset()
@@ -242,7 +243,7 @@ def test_random_byte_flips_never_escape_as_untyped_errors_or_wrong_predictions(n
             failures += 1
             continue
         # a flip in a field zip does not check (e.g. a timestamp) is harmless: the data is CRC-protected
-        np.testing.assert_array_equal(model.predict_proba_trace(TEST), expected)
+        np.testing.assert_allclose(model.predict_proba_trace(TEST), expected, rtol=1e-12, atol=0)
     assert failures > 30
 
 

@@ -50,7 +50,8 @@ def test_the_controller_drives_without_it_and_files_keep_it(tmp_path) -> None:
     loaded, meta = load_model(save_model(m, tmp_path / "m.npz"))
     assert meta["config"]["tabular_component"] is True and loaded.tabular_component is True
     test = _traces(4, 1, 100, hide_x=False)[0]
-    np.testing.assert_array_equal(loaded.predict_proba_trace(test), m.predict_proba_trace(test))
+    # to rounding: the compiled forward pass's last bit can follow the arrays' memory alignment
+    np.testing.assert_allclose(loaded.predict_proba_trace(test), m.predict_proba_trace(test), rtol=1e-12, atol=0)
     f_ctrl, f_plain = loaded.control_filter(), plain.make_filter()
     for t in range(len(test)):
         np.testing.assert_allclose(f_ctrl.predict(test.x[t]), f_plain.predict(test.x[t]), rtol=1e-9, atol=1e-12)

@@ -166,7 +166,9 @@ def test_save_load_and_feature_rows_of_a_clustered_model(cpt: str, tmp_path) -> 
     assert m.unseen_emit(x).shape == (m.n_actions_, m.n_states_)
     loaded, meta = load_model(save_model(m, tmp_path / "m.npz"))
     assert meta["config"]["trace_clusters"] == 2 and loaded.trace_clusters == 2
-    np.testing.assert_array_equal(loaded.predict_proba_trace(traces[0]), m.predict_proba_trace(traces[0]))
+    # to rounding: the compiled forward pass's last bit can follow the arrays' memory alignment
+    np.testing.assert_allclose(loaded.predict_proba_trace(traces[0]), m.predict_proba_trace(traces[0]), rtol=1e-12,
+                               atol=0)
 
 
 def test_trace_clusters_configuration() -> None:
@@ -216,7 +218,7 @@ def test_trace_cluster_iter_sets_the_components_em_iterations() -> None:
     same = DBNModel(**CONFIG, trace_clusters=2, trace_cluster_iter=CONFIG["n_iter"]).fit(traces)
     short = DBNModel(**CONFIG, trace_clusters=2, trace_cluster_iter=1).fit(traces)
     test = _traces(10, 1, 100)[0][0]
-    np.testing.assert_array_equal(same.predict_proba_trace(test), ref.predict_proba_trace(test))
+    np.testing.assert_allclose(same.predict_proba_trace(test), ref.predict_proba_trace(test), rtol=1e-12, atol=0)
     assert np.abs(short.predict_proba_trace(test) - ref.predict_proba_trace(test)).max() > 1e-3
     n = ref.control_states_
     np.testing.assert_array_equal(short.emit_table_[..., :n], ref.emit_table_[..., :n])
