@@ -122,3 +122,22 @@ def test_bad_cache_settings_are_refused(bad, zz):
     _, test = zz
     with pytest.raises(ModelConfigError):
         train([test], "lfodbn", {**FAST, **bad})
+
+
+def test_the_online_steppers_stand_in_for_a_missing_command_is_not_counted(zz):
+    """A step closed on the model's own guess (no command came) must not teach the cache the guess."""
+    from lfo_learner.data.spec import default_spec
+    from lfo_learner.learning.online import OnlineStepper
+
+    model, test = zz
+    s = OnlineStepper(model.make_filter(), default_spec(), max_queue=None)
+    for t in range(40):
+        s.scan(t * 10, test.x[t])
+        if t == 30:
+            s.flush_missing()  # step 30's command never comes: its prediction stands in
+        else:
+            s.action(t * 10, int(test.y[t]))
+    cache = s.filter._cache
+    assert s.counts["missing_actions"] == 1
+    assert sum(n.sum() for n in cache.counts.values()) == 39  # every real command, not the stand-in
+    assert len(cache._hist) == ORDER and s.filter.cache_learns  # the run's history moved on, the flag is back

@@ -471,14 +471,16 @@ class EpisodeCache:
             return p
         return (n + self.beta * p) / (n.sum() + self.beta)
 
-    def update(self, y: int, executed: int) -> None:
-        """The expert's action ``y`` at the predicted step (the label), and the action that was executed."""
+    def update(self, y: int, executed: int, count: bool = True) -> None:
+        """The expert's action ``y`` at the predicted step (the label), and the action that was executed;
+        ``count=False``: ``y`` is a stand-in, not the expert's (the step's history still moves on)."""
         if self._key is None:
             raise RuntimeError("update() called before predict() for this step")
-        n = self.counts.get(self._key)
-        if n is None:
-            n = self.counts[self._key] = np.zeros(self.n_actions)
-        n[int(y)] += 1.0
+        if count:
+            n = self.counts.get(self._key)
+            if n is None:
+                n = self.counts[self._key] = np.zeros(self.n_actions)
+            n[int(y)] += 1.0
         self._hist = (self._hist + (int(executed),))[-self.order:] if self.order else ()
         self._key = None
 
@@ -526,6 +528,9 @@ class DBNFilter(Filter):
         self._cards = tuple(int(c) for c in model.x_cards_)
         # the episode cache (prediction only; a controller never learns from its own actions, see EpisodeCache)
         self._cache_cfg = None if control else model._cache_config()
+        #: False while an update's action is a stand-in (the online stepper's guess for a missing command): the
+        #: episode cache then does not count it as the expert's
+        self.cache_learns = True
         self.reset()
 
     def _x_index(self, x) -> int:
@@ -590,7 +595,7 @@ class DBNFilter(Filter):
         self._post = post / s if s > 0 else self._prior  # impossible action: keep the predicted belief
         self._yprev = y if executed is None else int(executed)
         if self._cache is not None:
-            self._cache.update(y, self._yprev)
+            self._cache.update(y, self._yprev, count=self.cache_learns)
         self._E = None
         self._belief = self._post
 
