@@ -140,4 +140,4 @@ def test_the_online_steppers_stand_in_for_a_missing_command_is_not_counted(zz):
     cache = s.filter._cache
     assert s.counts["missing_actions"] == 1
     assert sum(n.sum() for n in cache.counts.values()) == 39  # every real command, not the stand-in
-    assert len(cache._hist) == ORDER and s.filter.cache_learns  # the run's history moved on, the flag is back
+    assert len(cache._hist) == ORDER  # the run's history moved on past the stand-in

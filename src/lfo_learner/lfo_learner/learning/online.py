@@ -263,15 +263,8 @@ class OnlineStepper:
         return self._episode_row[1]
 
     def _close(self, p: Prediction, y: int, guessed: bool) -> Outcome:
-        learns = getattr(self.filter, "cache_learns", None)  # a filter that learns from the run (LfODBN's cache)
-        if guessed and learns is not None:
-            self.filter.cache_learns = False  # a stand-in is not the expert's action
-            try:
-                self.filter.update(int(y))
-            finally:
-                self.filter.cache_learns = learns
-        else:
-            self.filter.update(int(y))
+        # a guess stands in for a missing command: it is not the expert's action (Filter.update_stand_in)
+        (self.filter.update_stand_in if guessed else self.filter.update)(int(y))
         self._open = None
         self._resolved_upto = p.stamp_ns
         self.counts["steps"] += 1

@@ -59,6 +59,11 @@ class Filter(ABC):
     def update(self, y: int) -> None:
         """Condition on the action actually taken at this step (call after :meth:`predict`)."""
 
+    def update_stand_in(self, y: int) -> None:
+        """Condition on a stand-in for an action that was never observed (the online stepper's guess for a
+        missing command). As :meth:`update` unless the filter learns from the run's observed actions."""
+        self.update(y)
+
     @property
     def belief(self) -> np.ndarray | None:
         """Belief over the hidden state C_t after the last call (None for models without hidden state)."""

@@ -528,9 +528,6 @@ class DBNFilter(Filter):
         self._cards = tuple(int(c) for c in model.x_cards_)
         # the episode cache (prediction only; a controller never learns from its own actions, see EpisodeCache)
         self._cache_cfg = None if control else model._cache_config()
-        #: False while an update's action is a stand-in (the online stepper's guess for a missing command): the
-        #: episode cache then does not count it as the expert's
-        self.cache_learns = True
         self.reset()
 
     def _x_index(self, x) -> int:
@@ -585,6 +582,14 @@ class DBNFilter(Filter):
     def update(self, y: int, executed: int | None = None) -> None:
         """Condition on the step's action ``y``; ``executed`` (teacher mode): the action that was executed
         when ``y`` is the expert's label, which keys the next transition (the emission still observes ``y``)."""
+        self._update(y, executed, observed=True)
+
+    def update_stand_in(self, y: int) -> None:
+        """As :meth:`update`, but the episode cache does not count ``y`` as the expert's action (the run's
+        history still moves on)."""
+        self._update(y, None, observed=False)
+
+    def _update(self, y: int, executed: int | None, observed: bool) -> None:
         if self._E is None or self._prior is None:
             raise RuntimeError("update() called before predict() for this step")
         y = int(y)
@@ -595,7 +600,7 @@ class DBNFilter(Filter):
         self._post = post / s if s > 0 else self._prior  # impossible action: keep the predicted belief
         self._yprev = y if executed is None else int(executed)
         if self._cache is not None:
-            self._cache.update(y, self._yprev, count=self.cache_learns)
+            self._cache.update(y, self._yprev, count=observed)
         self._E = None
         self._belief = self._post
 
