@@ -39,6 +39,7 @@ class GridEnv:
 
     world_name = "grid"
     action_names: tuple[str, ...] = C.ACTIONS
+    step_period = 0.1  # s: the simulator's default, which the stamps and the episode description follow
 
     def __init__(self, map_name: str | MapSpec, expert: str, *, seed: int = 0, episode_index: int = 0,
                  start: tuple[int, int] | None = None, expert_params: dict[str, Any] | None = None) -> None:
@@ -80,13 +81,13 @@ class GridEnv:
         from lfo_sim.session import episode_description
 
         return episode_description(self.spec, self.expert_name, self.seed, self.episode_index, int(steps),
-                                   0.1).to_dict()
+                                   self.step_period).to_dict()
 
     # --- one step --------------------------------------------------------------------------------------------
     def observe(self) -> dict[str, Any]:
         """The messages of the current step, by contract topic (what the learner node would receive)."""
         p = self.world.perceive()
-        stamp = codecs.step_stamp_ns(self.t + 1, 0.1)
+        stamp = codecs.step_stamp_ns(self.t + 1, self.step_period)
         return {C.TOPIC_SCAN: codecs.encode_scan(p.distances, p.dirt, stamp, self.world.range_max)}
 
     def expert_probs(self) -> np.ndarray:

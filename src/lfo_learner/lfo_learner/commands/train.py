@@ -7,8 +7,7 @@ traces, six k-means clusters beyond) and one with tabular CPTs: with six traces 
 which a controller drives with the model's own 48), and an episode cache on the prediction (where the run met
 the same perception after the same last 8 actions, what the expert did there; never in control). ``--cpt``
 picks the CPTs of LfODBN / IOHMM: ``tabular``, ``features`` (both conditionals over the features) or
-``emission``; ``--states auto`` chooses
-|C| by held-out likelihood within the training traces.
+``emission``; ``--states auto`` chooses |C| by held-out likelihood within the training traces.
 """
 
 from __future__ import annotations

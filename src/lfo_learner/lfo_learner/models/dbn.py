@@ -1366,7 +1366,7 @@ class DBNModel(TraceModelMixin, Model):
 
     def _cache_config(self) -> tuple[float, int] | None:
         """(beta, order) of the episode cache (:class:`EpisodeCache`), or None where it is off."""
-        beta = getattr(self, "episode_cache", None)
+        beta = self.episode_cache
         return None if beta is None else (float(beta), int(self.episode_cache_order))
 
     def step_matrices(self, trace: Trace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
