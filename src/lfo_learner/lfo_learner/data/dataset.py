@@ -705,7 +705,7 @@ def _split(
                 raise FeatureSpecError(f"{meta_base['bag']}: episode features need the steps split by episode")
             try:
                 # the description as the learner node reads it (Episode's own defaults for its known keys)
-                desc = Episode.from_dict(meta).to_dict() if group_ep[g] is not None and group_ep[g] >= 0 else meta
+                desc = Episode.from_dict(meta).to_dict() if _decodes(meta) else meta
                 x = spec.with_episode(x, desc)
             except FeatureSpecError as exc:
                 raise FeatureSpecError(f"{meta_base['bag']}: {exc}") from None
