@@ -46,6 +46,17 @@ def zz_size_model(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def exp_coverage_model(tmp_path_factory):
+    """A model whose spec dead-reckons the cells covered (history features, appended by the node's filter)."""
+    from lfo_learner.learning.training import train_from_bags
+
+    out = tmp_path_factory.mktemp("model") / "exp-coverage.npz"
+    train_from_bags([BAGS / "exp-8x8-0.mcap", BAGS / "exp-8x8-2-0.mcap"], out, kind="lfodbn", config=FAST,
+                    spec="vacuum_coverage")
+    return out
+
+
 def test_replayed_bag_gives_the_same_predictions_as_offline_eval(start, zz_model):
     _replay_equals_offline(start, zz_model, BAGS / "zz-8x8-3-0.mcap")
 
@@ -53,6 +64,11 @@ def test_replayed_bag_gives_the_same_predictions_as_offline_eval(start, zz_model
 def test_a_spec_with_the_vacuums_size_from_the_episode_gives_offline_eval_live(start, zz_size_model):
     """The node takes the episode feature from /lfo/episode, as the loader takes it from the bag's."""
     _replay_equals_offline(start, zz_size_model, BAGS / "zz-32x32-2-0.mcap", size=2)
+
+
+def test_a_spec_with_history_features_gives_offline_eval_live(start, exp_coverage_model):
+    """The node's filter dead-reckons the covered cells from the scans and commands, as the loader does."""
+    _replay_equals_offline(start, exp_coverage_model, BAGS / "exp-8x8-3-0.mcap")
 
 
 def _replay_equals_offline(start, model_path: Path, bag: Path, size: int | None = None) -> None:

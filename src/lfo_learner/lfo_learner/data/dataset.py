@@ -709,6 +709,11 @@ def _split(
                 x = spec.with_episode(x, desc)
             except FeatureSpecError as exc:
                 raise FeatureSpecError(f"{meta_base['bag']}: {exc}") from None
+        if spec.history_features:
+            if group_ep[g] is None and len(episodes) > 1:
+                raise FeatureSpecError(f"{meta_base['bag']}: history features need the steps split by episode")
+            # dead-reckoned along what was executed (teacher mode: not the labels)
+            x = spec.with_history(x, ys[idx] if executed is None else executed[idx])
         traces.append(
             Trace(
                 x=x,
@@ -722,6 +727,7 @@ def _split(
                 oracle_probs=oracle,
                 expert_state=states,
                 executed=None if executed is None else executed[idx],
+                history_columns=spec.n_history_columns,
             )
         )
     return traces

@@ -32,6 +32,7 @@ from lfo_learner.bag.msgdefs import compile_field_reader, normalize_type
 from lfo_learner.data.actions import V2_RULES, ActionSpec, planar_actions
 from lfo_learner.data.errors import FeatureSpecError, SpecVersionError, UnfittedSpecError, UnknownFeatureError
 from lfo_learner.data.fieldpath import FieldPath, stamp_value_ns
+from lfo_learner.data.history import Coverage, History
 from lfo_learner.data.pairing import Pairing, Source
 from lfo_learner.data.reduce import ANGLE_FIELDS, Reduction, clean_rows, corridor_clean, reduce_clean, slice_indices
 
@@ -283,6 +284,8 @@ class FeatureSpec:
     label_topic: str | None = None  # teacher mode: the expert's labels (the action topic's type), if recorded
     #: Features read from the episode description (:attr:`Feature.episode`), after the message features in x_t.
     episode_features: tuple[Feature, ...] = ()
+    #: Features computed from the episode so far (:mod:`lfo_learner.data.history`), last in x_t.
+    history_features: tuple[Coverage, ...] = ()
     description: str = ""
     version: int = 1
     source: str = ""
@@ -371,6 +374,18 @@ class FeatureSpec:
         es = d.get("expert_state")
         ep = d.get("episodes")
         lb = d.get("label")
+        hist_raw = d.get("history") or ()
+        if not isinstance(hist_raw, (list, tuple)):
+            raise FeatureSpecError(f"{where}: history must be a list of history features")
+        try:
+            hist = tuple(Coverage.from_dict(h) for h in hist_raw)
+            for h in hist:
+                h.check(action.names, [f.name for f in feats])
+        except FeatureSpecError as exc:
+            raise FeatureSpecError(f"{where}: {exc}") from None
+        every = names + [n for h in hist for n in h.feature_names]
+        if len(set(every)) != len(every):
+            raise FeatureSpecError(f"{where}: feature names repeat: {every}")
         if ep_feats and not (isinstance(ep, Mapping) and ep.get("topic")):
             raise FeatureSpecError(f"{where}: episode features {[f.name for f in ep_feats]} need the episodes "
                                    "topic (episodes: {topic: ...})")
@@ -384,6 +399,7 @@ class FeatureSpec:
             episode_topic=str(ep["topic"]) if isinstance(ep, Mapping) and ep.get("topic") else None,
             label_topic=str(lb["topic"]) if isinstance(lb, Mapping) and lb.get("topic") else None,
             episode_features=ep_feats,
+            history_features=hist,
             description=str(d.get("description", "")),
             version=version,
             source=source,
@@ -409,6 +425,8 @@ class FeatureSpec:
             d["episodes"] = {"topic": self.episode_topic}
         if self.label_topic:
             d["label"] = {"topic": self.label_topic}
+        if self.history_features:
+            d["history"] = [h.to_dict() for h in self.history_features]
         return d
 
     # description
@@ -429,13 +447,15 @@ class FeatureSpec:
 
     @property
     def feature_names(self) -> tuple[str, ...]:
-        """Every feature of x_t: the message features, then the episode features."""
-        return tuple(f.name for f in (*self.features, *self.episode_features))
+        """Every feature of x_t: the message features, the episode features, then the history features."""
+        return (*(f.name for f in (*self.features, *self.episode_features)),
+                *(n for h in self.history_features for n in h.feature_names))
 
     @property
     def x_cards(self) -> tuple[int, ...]:
-        """The cardinalities of x_t's features (message features, then episode features)."""
-        return tuple(f.card for f in (*self.features, *self.episode_features))
+        """The cardinalities of x_t's features (message, episode, then history features)."""
+        return (*(f.card for f in (*self.features, *self.episode_features)),
+                *(c for h in self.history_features for c in h.cards))
 
     def episode_row(self, description: Mapping[str, Any] | None) -> tuple[int, ...]:
         """The episode features' values for an episode description (its JSON form); () without such features.
@@ -456,6 +476,23 @@ class FeatureSpec:
         if x.ndim != 2:
             x = x.reshape(-1, len(self.features))
         return np.hstack([x, np.broadcast_to(row, (len(x), len(row)))])
+
+    @property
+    def n_history_columns(self) -> int:
+        """How many of x_t's last features are history features (:attr:`Trace.history_columns`)."""
+        return sum(len(h.moves) for h in self.history_features)
+
+    def history(self) -> History:
+        """A fresh tracker of the history features over one episode (:mod:`lfo_learner.data.history`)."""
+        return History(self.history_features, self.action.names, [f.name for f in self.features])
+
+    def with_history(self, x: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """One episode's rows (message, then episode features) with the history features' columns appended,
+        dead-reckoned along the *executed* ``actions``: x_t as models see it."""
+        x = np.asarray(x, dtype=np.int64)
+        if not self.history_features:
+            return x
+        return np.hstack([x, self.history().columns(x, actions)])
 
     @property
     def action_names(self) -> tuple[str, ...]:
@@ -752,6 +789,8 @@ def _v2_keys(d: Mapping[str, Any], sources: Sequence[Source], feats: Sequence[Fe
         used.append("feature topics")
     if any(f.episode for f in feats):
         used.append("episode features")
+    if d.get("history"):
+        used.append("history features")
     if action.rule in V2_RULES:
         used.append(f"action rule {action.rule!r}")
     if action.rule == "planar_twist" and "threshold" in d.get("action", {}):

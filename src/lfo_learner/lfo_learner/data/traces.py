@@ -25,6 +25,9 @@ class Trace:
     ``y`` is the expert's *label* (what it would have done: the emission target) and ``executed`` what
     happened (the transition's previous action, the windows' and the GRU's action inputs). None: the expert
     drove, label and executed action are one (:meth:`executed_actions` gives ``y``).
+
+    ``history_columns``: how many of x's last features are a spec's history features (computed from the
+    episode so far, :mod:`lfo_learner.data.history`); LfODBN's episode cache leaves them out of its key.
     """
 
     x: np.ndarray
@@ -38,6 +41,7 @@ class Trace:
     oracle_probs: np.ndarray | None = None
     expert_state: list[dict] | None = None
     executed: np.ndarray | None = None
+    history_columns: int = 0
 
     def __post_init__(self) -> None:
         self.x = np.asarray(self.x, dtype=np.int64)
@@ -49,6 +53,9 @@ class Trace:
         self.x_cards = tuple(int(c) for c in self.x_cards)
         if self.x.shape[1] != len(self.x_cards):
             raise ValueError(f"x has {self.x.shape[1]} features but x_cards has {len(self.x_cards)}")
+        self.history_columns = int(self.history_columns)
+        if not 0 <= self.history_columns <= len(self.x_cards):
+            raise ValueError(f"history_columns {self.history_columns} is not within 0..{len(self.x_cards)}")
         if len(self.x) and ((self.x < 0).any() or (self.x >= np.asarray(self.x_cards)).any()):
             raise ValueError("x holds values outside 0..x_cards-1")
         if len(self.y) and ((self.y < 0).any() or (self.y >= self.n_actions).any()):

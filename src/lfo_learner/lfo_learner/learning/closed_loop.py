@@ -29,6 +29,7 @@ import numpy as np
 from lfo_learner.data.spec import FeatureSpec
 from lfo_learner.data.traces import Trace
 from lfo_learner.learning.control_default import DEFAULT_POLICY, POLICIES
+from lfo_learner.learning.history import history_filter
 from lfo_learner.models.base import Model
 
 WORLD_GROUP = "lfo.worlds"
@@ -120,7 +121,7 @@ class Run:
 def drive(model: Model, spec: FeatureSpec, env: Any, steps: int, controller: Controller,
           on_step: Callable[[int, dict, np.ndarray, int], None] | None = None) -> Run:
     """Let ``model`` drive ``env`` for ``steps`` steps (see the module docstring)."""
-    filt = model.control_filter()
+    filt = history_filter(spec, model.control_filter())  # history features (cells covered), if the spec has any
     filt.reset()
     names = list(env.action_names)
     to_env = [names.index(a) for a in spec.action_names]
@@ -205,9 +206,10 @@ def demonstration_traces(env_cls: Any, maps: Sequence[Any], expert: str, spec: F
             a, p = env.expert_step()
             ys.append(from_env[a])
             ps.append(p[cols])
-        traces.append(Trace(np.asarray(xs, dtype=np.int64), np.asarray(ys, dtype=np.int64), spec.x_cards,
+        y = np.asarray(ys, dtype=np.int64)
+        traces.append(Trace(spec.with_history(np.asarray(xs, dtype=np.int64), y), y, spec.x_cards,
                             spec.n_actions, feature_names=spec.feature_names, action_names=spec.action_names,
-                            oracle_probs=np.asarray(ps),
+                            oracle_probs=np.asarray(ps), history_columns=spec.n_history_columns,
                             meta={"map": getattr(m, "name", str(m)), "expert": expert, "id": f"dev-{k}"}))
     return traces
 
@@ -388,10 +390,12 @@ def corrections(model: Model, spec: FeatureSpec, env_cls: Any, map_name: Any, ex
         done.append(int(a))
 
     drive(model, spec, env, steps, Controller(policy, temperature, seed), on_step=record)
-    return Trace(np.asarray(xs, dtype=np.int64), np.asarray(labels, dtype=np.int64), spec.x_cards, spec.n_actions,
+    executed = np.asarray(done, dtype=np.int64)
+    x = spec.with_history(np.asarray(xs, dtype=np.int64), executed)  # dead-reckoned along what was executed
+    return Trace(x, np.asarray(labels, dtype=np.int64), spec.x_cards, spec.n_actions,
                  feature_names=spec.feature_names, action_names=spec.action_names,
                  meta={"map": str(map_name), "expert": expert, "id": f"teach-{map_name}-{seed}"},
-                 executed=np.asarray(done, dtype=np.int64))
+                 executed=executed, history_columns=spec.n_history_columns)
 
 
 def _fold_job(args: tuple) -> list[dict[str, Any]]:

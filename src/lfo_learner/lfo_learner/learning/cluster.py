@@ -302,6 +302,7 @@ class ShardSet:
     x_cards: tuple[int, ...]
     n_actions: int
     names: tuple[tuple[str, ...], tuple[str, ...]]
+    history_columns: int = 0  # the spec's history features, last in x_t (Trace.history_columns)
     load_seconds: float = 0.0
     #: Called after a round's tasks are submitted, before its result is awaited (tests kill a worker there).
     on_submit: Callable[[], None] | None = None
@@ -326,6 +327,7 @@ class ClusterSource:
         self.n_fb = shards.n_fb
         self.x_cards, self.n_actions = shards.x_cards, shards.n_actions
         self.feature_names, self.action_names = shards.names
+        self.history_columns = shards.history_columns
 
     # --- building ---------------------------------------------------------------------------------------
     @classmethod
@@ -359,7 +361,7 @@ class ClusterSource:
         infos = _gather(client, [client.submit(_info, f, pure=False) for f in futures])
         names = next((i["names"] for i in infos if i["traces"]), ((), ()))
         shards = ShardSet(client, futures, infos, groups, owners, int(n_fb), tuple(spec.x_cards), spec.n_actions,
-                          names, load_seconds=time.perf_counter() - t0)
+                          names, spec.n_history_columns, load_seconds=time.perf_counter() - t0)
         rows: dict[int, Any] = {}
         start = 0
         for s, info in enumerate(infos):

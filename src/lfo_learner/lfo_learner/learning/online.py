@@ -32,6 +32,9 @@ Policy for imperfect streams (every case is counted in :attr:`OnlineStepper.coun
   size): each step gets its episode's values, as offline. A step with no known episode whose features have
   no ``default`` waits for its description; ``no_episode`` counts the steps waiting and those passed over
   for good (their action came first). Offline, a bag without the description is refused.
+* **history features** (the spec computes x_t's very last features from the episode so far, e.g. the cells
+  covered): the stepper's filter is wrapped to append them (:func:`~lfo_learner.learning.history.history_filter`),
+  dead-reckoned along the steps it closes, a stand-in included; a dropped step is skipped, as offline.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ import numpy as np
 
 from lfo_learner.data.align import REASONS, Step, StepAligner
 from lfo_learner.data.spec import FeatureSpec
+from lfo_learner.learning.history import history_filter
 from lfo_learner.models.base import Filter
 from lfo_msgs_py.episode import Episode
 
@@ -89,6 +93,8 @@ class OnlineStepper:
         for k in ("steps", "correct", "missing_actions", "unannounced_episodes", "episodes", "out_of_order",
                   "late_join_skipped", "no_episode", *(f"dropped_{r}" for r in REASONS)):
             self.counts.setdefault(k, 0)
+        # the spec's history features (e.g. the cells covered) are appended by the filter, as offline
+        self.filter = history_filter(self.spec, self.filter)
         self.aligner = StepAligner(self.spec, self.store, max_pending=max(self.max_queue or 50, 1) * 4)
         self._perception_topic = self.spec.perception_topic
         self._action_topic = self.spec.action.topic

@@ -207,12 +207,14 @@ class TraceModelMixin:
 
     ``x_cards_``, ``n_actions_``, ``feature_names_``, ``action_names_`` describe the traces the model was
     fitted on; a filter refuses perceptions that do not fit them instead of silently mis-indexing a table.
+    ``history_columns_``: how many of those features are history features (:attr:`Trace.history_columns`).
     """
 
     x_cards_: tuple[int, ...]
     n_actions_: int
     feature_names_: tuple[str, ...]
     action_names_: tuple[str, ...]
+    history_columns_: int = 0  # files and models from before history features have none
     fit_stats_: dict
 
     def _record_traces(self, traces: Sequence[Trace]) -> tuple[tuple[int, ...], int]:
@@ -221,6 +223,10 @@ class TraceModelMixin:
         self.n_actions_ = int(n_act)
         self.feature_names_ = tuple(traces[0].feature_names)
         self.action_names_ = tuple(traces[0].action_names)
+        hist = {int(t.history_columns) for t in traces}
+        if len(hist) > 1:
+            raise TraceMismatchError(f"traces disagree on their history features: {sorted(hist)} columns")
+        self.history_columns_ = hist.pop() if hist else 0
         return self.x_cards_, self.n_actions_
 
     def _check_trace(self, trace: Trace) -> None:

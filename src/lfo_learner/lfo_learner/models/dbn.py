@@ -363,12 +363,14 @@ class LocalSource:
     parallel = False
 
     def __init__(self, data: _Data, estep: EStep | None = None, *, x_cards: Sequence[int] = (),
-                 n_actions: int = 0, feature_names: Sequence[str] = (), action_names: Sequence[str] = ()) -> None:
+                 n_actions: int = 0, feature_names: Sequence[str] = (), action_names: Sequence[str] = (),
+                 history_columns: int = 0) -> None:
         self.data = data
         self.n_fb = data.n_fb
         self._estep = estep
         self.x_cards, self.n_actions = tuple(x_cards), int(n_actions)
         self.feature_names, self.action_names = tuple(feature_names), tuple(action_names)
+        self.history_columns = int(history_columns)
 
     @property
     def n_steps(self) -> int:
@@ -407,7 +409,8 @@ class LocalSource:
         off = self.data.offsets
         full = [(k, a, int(off[k + 1] - off[k]) if b is None else b, n) for n, (k, a, b) in enumerate(rows)]
         return LocalSource(self.data.select(full), x_cards=self.x_cards, n_actions=self.n_actions,
-                           feature_names=self.feature_names, action_names=self.action_names)
+                           feature_names=self.feature_names, action_names=self.action_names,
+                           history_columns=self.history_columns)
 
     def score(self, model: DBNModel) -> float:
         return self.data.score(model)
@@ -456,16 +459,22 @@ class EpisodeCache:
     first of a 2x2 vacuum's two steps down; a map's own trap). The run itself then says what the expert does
     there. It changes only the prediction, never the belief over C_t, and only where the expert's actions are
     observed: a controller's filter has none (it would learn from its own actions).
+
+    The key leaves out a spec's history features (the last features of x_t, ``key_divisor`` = the product of
+    their cardinalities: the joint index is mixed radix, feature 0 most significant). They are computed from
+    the run so far, such as the cells covered, so they differ between two passes of one decision, which the
+    cache is there to recognise (development maps: ZZ 99.04 % keyed with them, 99.26 % without).
     """
 
-    def __init__(self, beta: float, order: int, n_actions: int) -> None:
+    def __init__(self, beta: float, order: int, n_actions: int, key_divisor: int = 1) -> None:
         self.beta, self.order, self.n_actions = float(beta), int(order), int(n_actions)
+        self.key_divisor = int(key_divisor)
         self.counts: dict[tuple, np.ndarray] = {}
         self._hist: tuple[int, ...] = ()
         self._key: tuple | None = None
 
     def predict(self, xi: int, p: np.ndarray) -> np.ndarray:
-        self._key = (int(xi), self._hist)
+        self._key = (int(xi) // self.key_divisor, self._hist)
         n = self.counts.get(self._key)
         if n is None:
             return p
@@ -485,9 +494,9 @@ class EpisodeCache:
         self._key = None
 
 
-def apply_episode_cache(p: np.ndarray, trace: Trace, beta: float, order: int) -> np.ndarray:
+def apply_episode_cache(p: np.ndarray, trace: Trace, beta: float, order: int, key_divisor: int = 1) -> np.ndarray:
     """:class:`EpisodeCache` over one trace's predictions ``p`` (T, A), step by step as the filter does it."""
-    cache = EpisodeCache(beta, order, p.shape[1])
+    cache = EpisodeCache(beta, order, p.shape[1], key_divisor)
     out = np.empty_like(p)
     xi = trace.x_index().tolist()
     ys, done = trace.y.tolist(), trace.executed_actions().tolist()
@@ -549,7 +558,8 @@ class DBNFilter(Filter):
         self._E: np.ndarray | None = None
         self._yprev = 0
         self._belief: np.ndarray | None = None
-        self._cache = None if self._cache_cfg is None else EpisodeCache(*self._cache_cfg, self._m.n_actions_)
+        cfg = self._cache_cfg
+        self._cache = None if cfg is None else EpisodeCache(cfg[0], cfg[1], self._m.n_actions_, cfg[2])
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         m = self._m
@@ -835,11 +845,13 @@ class DBNModel(TraceModelMixin, Model):
         """Fit on an EM data source instead of traces in memory, e.g. a
         :class:`lfo_learner.learning.cluster.ClusterSource` whose shards live on Dask workers. The source
         answers the calls of :class:`LocalSource` (each a reduction over its shards) and carries the traces'
-        ``x_cards``, ``n_actions``, ``feature_names``, ``action_names`` and its ``n_fb``; the result equals
-        :meth:`fit` on the same traces in the source's order, to floating-point summation order."""
+        ``x_cards``, ``n_actions``, ``feature_names``, ``action_names``, ``history_columns`` and its ``n_fb``;
+        the result equals :meth:`fit` on the same traces in the source's order, to floating-point summation
+        order."""
         self._validate()
         self.x_cards_, self.n_actions_ = tuple(int(c) for c in source.x_cards), int(source.n_actions)
         self.feature_names_, self.action_names_ = tuple(source.feature_names), tuple(source.action_names)
+        self.history_columns_ = int(source.history_columns)
         if int(source.n_fb) != self._n_fb:
             raise ModelConfigError(f"the data source was built with {source.n_fb} transition groups, this "
                                    f"{self.kind} needs {self._n_fb}")
@@ -984,6 +996,7 @@ class DBNModel(TraceModelMixin, Model):
                                       **changes})
         m.x_cards_, m.n_actions_ = self.x_cards_, self.n_actions_
         m.feature_names_, m.action_names_ = self.feature_names_, self.action_names_
+        m.history_columns_ = self.history_columns_
         sub = source.subset(rows)
         try:
             m._fit_em(sub, int(K), None)
@@ -1037,6 +1050,7 @@ class DBNModel(TraceModelMixin, Model):
             m = clone(self).set_params(n_states=k)
             m.x_cards_, m.n_actions_ = self.x_cards_, self.n_actions_
             m.feature_names_, m.action_names_ = self.feature_names_, self.action_names_
+            m.history_columns_ = self.history_columns_
             with _single_blas_thread(m._features):
                 m._fit_em(train, k, sub)
             return held.score(m) / n_held
@@ -1364,10 +1378,14 @@ class DBNModel(TraceModelMixin, Model):
         cfg = self._cache_config()
         return p if cfg is None else apply_episode_cache(p, trace, *cfg)
 
-    def _cache_config(self) -> tuple[float, int] | None:
-        """(beta, order) of the episode cache (:class:`EpisodeCache`), or None where it is off."""
+    def _cache_config(self) -> tuple[float, int, int] | None:
+        """(beta, order, key divisor) of the episode cache (:class:`EpisodeCache`), or None where it is off."""
         beta = self.episode_cache
-        return None if beta is None else (float(beta), int(self.episode_cache_order))
+        if beta is None:
+            return None
+        h = int(self.history_columns_)
+        divisor = int(np.prod(self.x_cards_[len(self.x_cards_) - h:])) if h else 1
+        return float(beta), int(self.episode_cache_order), divisor
 
     def step_matrices(self, trace: Trace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The input-dependent HMM of one trace: (start (K,), A (T, K, K), B (T, K)); A[0] is unused."""

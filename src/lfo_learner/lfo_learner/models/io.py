@@ -4,7 +4,7 @@ The archive holds the model's fitted arrays under their own names plus ``__meta_
 UTF-8 JSON::
 
     {"format": "lfo-model", "format_version": 1, "kind": "bnk", "config": {...},
-     "x_cards": [2, ...], "n_actions": 5, "feature_names": [...], "action_names": [...],
+     "x_cards": [2, ...], "n_actions": 5, "feature_names": [...], "action_names": [...], "history_columns": 0,
      "feature_spec": {...} | null, "metadata": {...}, "arrays": ["prior_counts", ...]}
 
 ``feature_spec`` is whatever describes how perceptions were extracted from the bags (so ``lfo eval`` and the
@@ -67,6 +67,7 @@ def _model_description(model: Model) -> dict[str, Any]:
         "n_actions": None if n_actions is None else int(n_actions),
         "feature_names": [str(n) for n in getattr(model, "feature_names_", ()) or ()],
         "action_names": [str(n) for n in getattr(model, "action_names_", ()) or ()],
+        "history_columns": int(getattr(model, "history_columns_", 0)),
     }
 
 
@@ -249,6 +250,7 @@ def load_model(path: str | os.PathLike) -> tuple[Model, dict[str, Any]]:
         model.n_actions_ = int(n_actions)
     model.feature_names_ = tuple(meta.get("feature_names") or ())
     model.action_names_ = tuple(meta.get("action_names") or ())
+    model.history_columns_ = int(meta.get("history_columns") or 0)
     try:
         model.set_arrays(arrays)
     except (ValueError, KeyError, TypeError, IndexError) as exc:
