@@ -165,6 +165,7 @@ def _spec_with(history, version: int = 2) -> dict:
     d = COV.to_dict()
     d["version"] = version
     d["history"] = history
+    d["features"] = [*d["features"], {"name": "range", "field": "ranges[0]", "bins": {"quantiles": 3}}]
     return d
 
 
@@ -181,6 +182,8 @@ def _spec_with(history, version: int = 2) -> dict:
      "needs {when"),
     ([{"name": "c", "coverage": {"moves": {"up": [0, 1]}, "turns": 1}}], "unknown coverage keys turns"),
     ({"name": "c"}, "must be a list"),
+    ([{"name": "c", "coverage": {"moves": {"up": [0, 1]}, "blocked": {"up": {"when": "range"}}}}],
+     "whose bins are learned"),
 ])
 def test_bad_history_features_are_one_line_errors(history, match):
     with pytest.raises(FeatureSpecError, match=match) as exc:
@@ -227,3 +230,9 @@ def test_the_episode_cache_keys_on_the_perception_without_the_history_columns(tm
     np.testing.assert_allclose(loaded.predict_proba_trace(test), cached, rtol=1e-12, atol=1e-15)
     with pytest.raises(Exception, match="history features"):
         train([trs[0], Trace(trs[1].x, trs[1].y, trs[1].x_cards, 5)], "lfodbn", SMALL)
+
+
+def test_an_update_without_its_prediction_is_refused():
+    f = history_filter(COV, _Echo())
+    with pytest.raises(RuntimeError, match="before predict"):
+        f.update(0)

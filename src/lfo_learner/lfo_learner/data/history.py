@@ -96,8 +96,11 @@ class Coverage:
             cov["blocked"] = {a: ({"when": w, "unless": u} if u else {"when": w}) for a, w, u in self.blocked}
         return {"name": self.name, "coverage": cov}
 
-    def check(self, action_names: Sequence[str], message_features: Sequence[str]) -> None:
-        """Refuse moves that are not actions, and blocked rules naming no message feature."""
+    def check(self, action_names: Sequence[str], message_features: Sequence[str],
+              learned: Sequence[str] = ()) -> None:
+        """Refuse moves that are not actions, and blocked rules naming no message feature or one whose bins are
+        learned from the data (its values change when the bins are fitted or chosen, after the loader reckoned
+        along them)."""
         bad = [a for a, _ in self.moves if a not in action_names]
         if bad:
             raise FeatureSpecError(f"history feature {self.name!r}: moves {bad} are not actions "
@@ -107,20 +110,20 @@ class Coverage:
                 if f is not None and f not in message_features:
                     raise FeatureSpecError(f"history feature {self.name!r}: blocked {a!r} names {f!r}, which is "
                                            "not a message feature")
+                if f is not None and f in learned:
+                    raise FeatureSpecError(f"history feature {self.name!r}: blocked {a!r} names {f!r}, whose bins "
+                                           "are learned (use a threshold, values or fixed edges)")
 
 
 class CoverageTracker:
     """The dead reckoning of one :class:`Coverage` over one episode (cells relative to the episode's start)."""
 
     def __init__(self, cov: Coverage, action_names: Sequence[str], message_features: Sequence[str]):
-        cov.check(action_names, message_features)
-        self.cov = cov
+        self.cov = cov  # checked against these names when its spec was loaded (Coverage.check)
         idx = {n: i for i, n in enumerate(message_features)}
-        rules = {a: (idx[w], None if u is None else idx[u]) for a, w, u in cov.blocked}
-        #: per move feature: (dx, dy, when column or -1, unless column or -1)
-        self._moves = tuple((dx, dy, rules[a][0] if a in rules else -1,
-                             (rules[a][1] if rules[a][1] is not None else -1) if a in rules else -1)
-                            for a, (dx, dy) in cov.moves)
+        rules = {a: (idx[w], -1 if u is None else idx[u]) for a, w, u in cov.blocked}
+        #: per move feature: (dx, dy, when column, unless column); -1: no such rule
+        self._moves = tuple((dx, dy, *rules.get(a, (-1, -1))) for a, (dx, dy) in cov.moves)
         #: action index -> position of its move in ``_moves`` (actions that are not moves stay put)
         self._of_action = {action_names.index(a): k for k, (a, _) in enumerate(cov.moves)}
         self.reset()

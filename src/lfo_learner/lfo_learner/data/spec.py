@@ -379,8 +379,9 @@ class FeatureSpec:
             raise FeatureSpecError(f"{where}: history must be a list of history features")
         try:
             hist = tuple(Coverage.from_dict(h) for h in hist_raw)
+            learned = [f.name for f in feats if f.quantiles or f.supervised]
             for h in hist:
-                h.check(action.names, [f.name for f in feats])
+                h.check(action.names, [f.name for f in feats], learned)
         except FeatureSpecError as exc:
             raise FeatureSpecError(f"{where}: {exc}") from None
         every = names + [n for h in hist for n in h.feature_names]

@@ -28,9 +28,10 @@ class HistoryFilter(Filter):
         return self.inner.predict(np.asarray((*xs, *self.history.row(xs)), dtype=np.int64))
 
     def _advance(self, y: int) -> None:
-        if self._x is not None:
-            self.history.update(self._x, y)
-            self._x = None
+        if self._x is None:
+            raise RuntimeError("update() called before predict() for this step")
+        self.history.update(self._x, y)
+        self._x = None
 
     def update(self, y: int) -> None:
         self.inner.update(y)
@@ -44,7 +45,6 @@ class HistoryFilter(Filter):
     @property
     def belief(self) -> np.ndarray | None:
         return self.inner.belief
-
 
 
 def history_filter(spec: FeatureSpec, filt: Filter) -> Filter:
