@@ -22,14 +22,18 @@ BAGS = Path(__file__).resolve().parent.parent / "bags"
 FAST = {"n_states": 8, "n_iter": 10, "n_restarts": 1, "history_depths": (1,), "trace_clusters": 0}
 
 
-@pytest.fixture(scope="module")
-def zz_model(tmp_path_factory):
+def _trained(tmp_path_factory, name: str, bags: list[str], spec: str | None = None) -> Path:
+    """A quick LfODBN trained on committed bags, saved under a module-wide temp dir."""
     from lfo_learner.learning.training import train_from_bags
 
-    out = tmp_path_factory.mktemp("model") / "zz.npz"
-    train_from_bags([BAGS / "zz-8x8-0.mcap", BAGS / "zz-8x8-2-0.mcap", BAGS / "zz-32x32-0.mcap"], out,
-                    kind="lfodbn", config=FAST)
+    out = tmp_path_factory.mktemp("model") / name
+    train_from_bags([BAGS / b for b in bags], out, kind="lfodbn", config=FAST, spec=spec)
     return out
+
+
+@pytest.fixture(scope="module")
+def zz_model(tmp_path_factory):
+    return _trained(tmp_path_factory, "zz.npz", ["zz-8x8-0.mcap", "zz-8x8-2-0.mcap", "zz-32x32-0.mcap"])
 
 
 PRED_TOPICS = [C.TOPIC_PREDICTED_CMD_VEL, C.TOPIC_PREDICTED_ACTION_PROBS, C.TOPIC_PREDICTED_BELIEF]
@@ -38,23 +42,13 @@ PRED_TOPICS = [C.TOPIC_PREDICTED_CMD_VEL, C.TOPIC_PREDICTED_ACTION_PROBS, C.TOPI
 @pytest.fixture(scope="module")
 def zz_size_model(tmp_path_factory):
     """A model whose spec reads the vacuum's size from /lfo/episode (an episode feature)."""
-    from lfo_learner.learning.training import train_from_bags
-
-    out = tmp_path_factory.mktemp("model") / "zz-size.npz"
-    train_from_bags([BAGS / "zz-8x8-0.mcap", BAGS / "zz-32x32-0.mcap"], out, kind="lfodbn", config=FAST,
-                    spec="vacuum_size")
-    return out
+    return _trained(tmp_path_factory, "zz-size.npz", ["zz-8x8-0.mcap", "zz-32x32-0.mcap"], "vacuum_size")
 
 
 @pytest.fixture(scope="module")
 def exp_coverage_model(tmp_path_factory):
     """A model whose spec dead-reckons the cells covered (history features, appended by the node's filter)."""
-    from lfo_learner.learning.training import train_from_bags
-
-    out = tmp_path_factory.mktemp("model") / "exp-coverage.npz"
-    train_from_bags([BAGS / "exp-8x8-0.mcap", BAGS / "exp-8x8-2-0.mcap"], out, kind="lfodbn", config=FAST,
-                    spec="vacuum_coverage")
-    return out
+    return _trained(tmp_path_factory, "exp-coverage.npz", ["exp-8x8-0.mcap", "exp-8x8-2-0.mcap"], "vacuum_coverage")
 
 
 def test_replayed_bag_gives_the_same_predictions_as_offline_eval(start, zz_model):
