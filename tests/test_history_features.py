@@ -4,16 +4,20 @@ and moves, offline (bag loader) against online (the stepper, the closed loop), a
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from lfo_learner.data.dataset import load_traces, write_bag
 from lfo_learner.data.errors import FeatureSpecError, SpecVersionError
 from lfo_learner.data.spec import FeatureSpec, default_spec
+from lfo_learner.errors import ModelFileError
 from lfo_learner.learning.closed_loop import Controller, corrections, demonstration_traces, drive
 from lfo_learner.learning.history import HistoryFilter, history_filter
 from lfo_learner.learning.online import OnlineStepper
-from lfo_learner.learning.training import train
+from lfo_learner.learning.training import check_spec, train
+from lfo_learner.models.io import load_model, save_model
 from lfo_msgs_py.contract import ACTIONS
 from lfo_msgs_py.episode import Episode
 from lfo_sim.closed_loop import GridEnv
@@ -127,7 +131,7 @@ class _Echo:
     def predict(self, x):
         return np.asarray(x)
 
-    def update(self, y: int) -> None:
+    def update(self, y: int, executed: int | None = None) -> None:
         pass
 
     def update_stand_in(self, y: int) -> None:
@@ -182,6 +186,20 @@ def _spec_with(history, version: int = 2) -> dict:
      "needs {when"),
     ([{"name": "c", "coverage": {"moves": {"up": [0, 1]}, "turns": 1}}], "unknown coverage keys turns"),
     ({"name": "c"}, "must be a list"),
+    ({}, "must be a list"),
+    ("", "must be a list"),
+    ([{"name": "c", "coverage": {"moves": {"up": [float("inf"), 0]}}}], r"needs \[dx, dy\] integers"),
+    ([{"name": "c", "coverage": {"moves": {"up": "01"}}}], r"needs \[dx, dy\] integers"),
+    ([{"name": "c", "coverage": {"moves": {"up": [0.6, 1]}}}], r"needs \[dx, dy\] integers"),
+    ([{"name": "c", "coverage": {"moves": {"up": [True, 0]}}}], r"needs \[dx, dy\] integers"),
+    ([{"name": "c", "coverage": {"moves": {"up": [0, 1]}}, 1: 2, "x": 3}], "unknown keys 1, x"),
+    ([{"name": "c", "coverage": {"moves": {"up": [0, 1]}, 1: 2, "x": 3}}], "unknown coverage keys 1, x"),
+    ([{"name": "c", "coverage": {"moves": {"up": [0, 1]}, "blocked": []}}], "blocked needs"),
+    ([{"name": "c", "coverage": {"moves": {"up": [0, 1]}, "blocked": {"up": {"when": "up_near", "unless": 0}}}}],
+     "not a message feature"),
+    ([{"name": "c", "coverage": {"moves": {"up": [0, 1]},
+                                 "blocked": {"up": {"when": "up_near", "unless": "up_near"}}}}],
+     "when and unless both"),
     ([{"name": "c", "coverage": {"moves": {"up": [0, 1]}, "blocked": {"up": {"when": "range"}}}}],
      "whose bins are learned"),
 ])
@@ -189,6 +207,45 @@ def test_bad_history_features_are_one_line_errors(history, match):
     with pytest.raises(FeatureSpecError, match=match) as exc:
         FeatureSpec.from_dict(_spec_with(history))
     assert "\n" not in str(exc.value)
+
+
+def test_moves_over_k_means_actions_are_refused():
+    d = _spec_with([{"name": "c", "coverage": {"moves": {"a": [0, 1]}}}])
+    d["action"] = {"topic": "/lfo/cmd_vel", "type": "geometry_msgs/msg/TwistStamped", "stamp": "header.stamp",
+                   "rule": "kmeans", "fields": ["twist.linear.x", "twist.linear.y"], "k": 2, "names": ["a", "b"]}
+    with pytest.raises(FeatureSpecError, match="not k-means clusters"):
+        FeatureSpec.from_dict(d)
+
+
+def test_a_model_and_a_spec_that_disagree_on_history_features_are_refused(tmp_path):
+    trs = demonstration_traces(GridEnv, ["8x8"], "exp", COV, 60)
+    model = train(trs, "lfodbn", SMALL)
+    check_spec(model, COV, "m.npz")
+    twelve = COV.to_dict()  # the same 12 binary features, all read from the scan: no history
+    twelve["features"] += [{"name": f"extra{i}", "field": f"ranges[{i}]", "threshold": {"op": "<=", "value": 2.5}}
+                           for i in range(4)]
+    del twelve["history"]
+    plain = FeatureSpec.from_dict(twelve)
+    assert plain.x_cards == COV.x_cards
+    with pytest.raises(ValueError, match="trained with 4 history features, the feature spec has 0"):
+        check_spec(model, plain, "m.npz")
+    path = save_model(model, tmp_path / "m.npz")
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(bytes(arrays["__meta__"]).decode())
+    meta["history_columns"] = 13  # more than the model's 12 features
+    arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(ModelFileError, match="history_columns 13"):
+        load_model(tmp_path / "bad.npz")
+
+
+def test_teacher_updates_move_the_cell_along_the_executed_action():
+    f = history_filter(COV, _Echo())
+    x = np.zeros(8, dtype=np.int64)
+    f.predict(x)
+    f.update(ACTIONS.index("up"), executed=ACTIONS.index("down"))  # the label said up; down was executed
+    assert f.predict(x)[8:].tolist() == [1, 0, 0, 0]  # the start is above
 
 
 def test_history_features_need_version_2_and_distinct_names():
@@ -211,7 +268,6 @@ def test_the_episode_cache_keys_on_the_perception_without_the_history_columns(tm
     of its key (``Trace.history_columns``); a saved model keeps that."""
     from lfo_learner.data.traces import Trace
     from lfo_learner.models.dbn import apply_episode_cache
-    from lfo_learner.models.io import load_model, save_model
 
     trs = demonstration_traces(GridEnv, ["8x8", "8x8-3"], "zz", COV, 400)
     assert [t.history_columns for t in trs] == [4, 4]

@@ -700,20 +700,19 @@ def _split(
         if any(r is None for r in recs) and any(r is not None for r in recs):
             m["expert_state_missing"] = int(sum(r is None for r in recs))
         x = xs[idx]
+        per_episode = [k for k, on in (("episode", spec.episode_features), ("history", spec.history_features)) if on]
+        if per_episode and group_ep[g] is None and len(episodes) > 1:
+            raise FeatureSpecError(f"{meta_base['bag']}: {' and '.join(per_episode)} features need the steps split "
+                                   "by episode")
         if spec.episode_features:
-            if group_ep[g] is None and len(episodes) > 1:
-                raise FeatureSpecError(f"{meta_base['bag']}: episode features need the steps split by episode")
             try:
                 # the description as the learner node reads it (Episode's own defaults for its known keys)
                 desc = Episode.from_dict(meta).to_dict() if _decodes(meta) else meta
                 x = spec.with_episode(x, desc)
             except FeatureSpecError as exc:
                 raise FeatureSpecError(f"{meta_base['bag']}: {exc}") from None
-        if spec.history_features:
-            if group_ep[g] is None and len(episodes) > 1:
-                raise FeatureSpecError(f"{meta_base['bag']}: history features need the steps split by episode")
-            # dead-reckoned along what was executed (teacher mode: not the labels)
-            x = spec.with_history(x, ys[idx] if executed is None else executed[idx])
+        # history features: dead-reckoned along what was executed (teacher mode: not the labels)
+        x = spec.with_history(x, ys[idx] if executed is None else executed[idx])
         traces.append(
             Trace(
                 x=x,

@@ -12,9 +12,13 @@ map that set is far beyond what |C| hidden states can hold. Its neighbours' "vis
 move mostly depends on. Measured on development maps (``docs/feature_cpts.md``, "Covered cells").
 
 The same :class:`CoverageTracker` makes the offline columns (:meth:`FeatureSpec.with_history`, from the
-trace's executed actions) and the online ones (:class:`lfo_learner.learning.history.HistoryFilter`, which
-wraps the filter the learner node, ``lfo eval``'s replay and the closed loop use), so both give the same x_t
-step for step. A step the loader or the stepper drops is not seen by either, and is not dead-reckoned.
+trace's executed actions: what ``lfo eval`` and training read) and the online ones
+(:class:`lfo_learner.learning.history.HistoryFilter`, which wraps the filter of the learner node's stepper and
+of the closed loop), so both give the same x_t step for step. A step the loader or the stepper drops is seen
+by neither, and is not dead-reckoned. Online, two cases start or keep a covered set that differs from the
+offline one for the rest of the episode, and the dead reckoning never recovers from them: a node that joins
+mid-episode (``late_join="adopt"``) starts with an empty set there, and a step closed on the model's own guess
+(a missing command) moves the cell along the guess.
 
 LfODBN's episode cache keys on x_t without them (``Trace.history_columns`` says how many there are).
 """
@@ -56,27 +60,28 @@ class Coverage:
         if not isinstance(d, Mapping) or "name" not in d or "coverage" not in d:
             raise FeatureSpecError(f"a history feature needs 'name' and 'coverage': {d!r}")
         name, cov = str(d["name"]), d["coverage"]
-        unknown = sorted(set(d) - {"name", "coverage"})
+        unknown = sorted(map(str, set(d) - {"name", "coverage"}))
         if unknown:
             raise FeatureSpecError(f"history feature {name!r}: unknown keys {', '.join(unknown)}")
         if not isinstance(cov, Mapping) or not isinstance(cov.get("moves"), Mapping) or not cov["moves"]:
             raise FeatureSpecError(f"history feature {name!r}: coverage needs moves: {{ACTION: [dx, dy], ...}}")
-        unknown = sorted(set(cov) - {"moves", "blocked"})
+        unknown = sorted(map(str, set(cov) - {"moves", "blocked"}))
         if unknown:
             raise FeatureSpecError(f"history feature {name!r}: unknown coverage keys {', '.join(unknown)} "
                                    "(use moves, blocked)")
         moves = []
         for a, delta in cov["moves"].items():
-            try:
-                dx, dy = (int(v) for v in delta)
-            except (TypeError, ValueError):
+            if (not isinstance(delta, (list, tuple)) or len(delta) != 2
+                    or not all(isinstance(v, int) and not isinstance(v, bool) for v in delta)):
                 raise FeatureSpecError(f"history feature {name!r}: move {a!r} needs [dx, dy] integers, "
-                                       f"got {delta!r}") from None
+                                       f"got {delta!r}")
+            dx, dy = (int(v) for v in delta)
             if (dx, dy) == (0, 0):
                 raise FeatureSpecError(f"history feature {name!r}: move {a!r} does not move ([0, 0])")
             moves.append((str(a), (dx, dy)))
         blocked = []
-        raw = cov.get("blocked") or {}
+        raw = cov.get("blocked")
+        raw = {} if raw is None else raw
         if not isinstance(raw, Mapping):
             raise FeatureSpecError(f"history feature {name!r}: blocked needs {{ACTION: {{when: F, unless: G}}}}")
         names = [a for a, _ in moves]
@@ -87,7 +92,10 @@ class Coverage:
             if not isinstance(rule, Mapping) or "when" not in rule or set(rule) - {"when", "unless"}:
                 raise FeatureSpecError(f"history feature {name!r}: blocked {a!r} needs {{when: F, unless: G}}, "
                                        f"got {rule!r}")
-            blocked.append((str(a), str(rule["when"]), str(rule["unless"]) if rule.get("unless") else None))
+            when, unless = str(rule["when"]), None if rule.get("unless") is None else str(rule["unless"])
+            if when == unless:
+                raise FeatureSpecError(f"history feature {name!r}: blocked {a!r} has when and unless both {when!r}")
+            blocked.append((str(a), when, unless))
         return cls(name, tuple(moves), tuple(blocked))
 
     def to_dict(self) -> dict[str, Any]:
@@ -97,10 +105,14 @@ class Coverage:
         return {"name": self.name, "coverage": cov}
 
     def check(self, action_names: Sequence[str], message_features: Sequence[str],
-              learned: Sequence[str] = ()) -> None:
-        """Refuse moves that are not actions, and blocked rules naming no message feature or one whose bins are
-        learned from the data (its values change when the bins are fitted or chosen, after the loader reckoned
-        along them)."""
+              learned: Sequence[str] = (), learned_actions: bool = False) -> None:
+        """Refuse moves that are not actions or name learned actions (k-means clusters, whose names are given
+        to clusters when the spec is fitted), and blocked rules naming no message feature or one whose bins
+        are learned from the data (its values change when the bins are fitted or chosen, after the loader
+        reckoned along them)."""
+        if learned_actions:
+            raise FeatureSpecError(f"history feature {self.name!r}: moves need actions of a fixed rule, not "
+                                   "k-means clusters")
         bad = [a for a, _ in self.moves if a not in action_names]
         if bad:
             raise FeatureSpecError(f"history feature {self.name!r}: moves {bad} are not actions "
@@ -176,8 +188,12 @@ class History:
         for xt, a in zip(np.asarray(x)[:, : self.n_msg].tolist(), np.asarray(actions).tolist()):
             rows.append(self.row(xt))
             self.update(xt, a)
-        k = sum(len(t.cov.moves) for t in self.trackers)
-        return np.asarray(rows, dtype=np.int64).reshape(len(rows), k)
+        return np.asarray(rows, dtype=np.int64).reshape(len(rows), self.width)
+
+    @property
+    def width(self) -> int:
+        """How many columns the history features add to x_t."""
+        return sum(len(t.cov.cards) for t in self.trackers)
 
 
 __all__ = ["Coverage", "CoverageTracker", "History"]

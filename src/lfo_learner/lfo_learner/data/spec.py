@@ -374,14 +374,14 @@ class FeatureSpec:
         es = d.get("expert_state")
         ep = d.get("episodes")
         lb = d.get("label")
-        hist_raw = d.get("history") or ()
+        hist_raw = () if d.get("history") is None else d["history"]
         if not isinstance(hist_raw, (list, tuple)):
             raise FeatureSpecError(f"{where}: history must be a list of history features")
         try:
             hist = tuple(Coverage.from_dict(h) for h in hist_raw)
             learned = [f.name for f in feats if f.quantiles or f.supervised]
             for h in hist:
-                h.check(action.names, [f.name for f in feats], learned)
+                h.check(action.names, [f.name for f in feats], learned, action.rule == "kmeans")
         except FeatureSpecError as exc:
             raise FeatureSpecError(f"{where}: {exc}") from None
         every = names + [n for h in hist for n in h.feature_names]
@@ -481,7 +481,7 @@ class FeatureSpec:
     @property
     def n_history_columns(self) -> int:
         """How many of x_t's last features are history features (:attr:`Trace.history_columns`)."""
-        return sum(len(h.moves) for h in self.history_features)
+        return sum(len(h.cards) for h in self.history_features)
 
     def history(self) -> History:
         """A fresh tracker of the history features over one episode (:mod:`lfo_learner.data.history`)."""
@@ -790,7 +790,7 @@ def _v2_keys(d: Mapping[str, Any], sources: Sequence[Source], feats: Sequence[Fe
         used.append("feature topics")
     if any(f.episode for f in feats):
         used.append("episode features")
-    if d.get("history"):
+    if d.get("history") is not None:
         used.append("history features")
     if action.rule in V2_RULES:
         used.append(f"action rule {action.rule!r}")

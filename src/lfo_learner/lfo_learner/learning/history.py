@@ -33,9 +33,14 @@ class HistoryFilter(Filter):
         self.history.update(self._x, y)
         self._x = None
 
-    def update(self, y: int) -> None:
-        self.inner.update(y)
-        self._advance(y)
+    def update(self, y: int, executed: int | None = None) -> None:
+        """As the inner filter's; the cell moves along ``executed`` where given (teacher mode), else ``y``."""
+        if executed is None:
+            self.inner.update(y)
+            self._advance(y)
+        else:
+            self.inner.update(y, executed)
+            self._advance(executed)
 
     def update_stand_in(self, y: int) -> None:
         # the guess is the best stand-in the dead reckoning has too

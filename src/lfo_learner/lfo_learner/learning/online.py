@@ -34,7 +34,9 @@ Policy for imperfect streams (every case is counted in :attr:`OnlineStepper.coun
   for good (their action came first). Offline, a bag without the description is refused.
 * **history features** (the spec computes x_t's very last features from the episode so far, e.g. the cells
   covered): the stepper's filter is wrapped to append them (:func:`~lfo_learner.learning.history.history_filter`),
-  dead-reckoned along the steps it closes, a stand-in included; a dropped step is skipped, as offline.
+  dead-reckoned along the steps it closes, a stand-in included; a dropped step is skipped, as offline. A late
+  join (``adopt``) starts them from an empty covered set mid-episode, and a stand-in moves the cell along the
+  guess: from there to the episode's end they can differ from the offline ones.
 """
 
 from __future__ import annotations

@@ -206,6 +206,10 @@ def check_spec(model: Model, spec: FeatureSpec, where: str) -> None:
                          f"{tuple(spec.x_cards)}: use the spec the model was trained with")
     if n_act is not None and int(n_act) != spec.n_actions:
         raise ValueError(f"{where}: the model has {n_act} actions, the feature spec {spec.n_actions}")
+    hist = int(getattr(model, "history_columns_", 0))
+    if cards is not None and hist != spec.n_history_columns:
+        raise ValueError(f"{where}: the model was trained with {hist} history features, the feature spec has "
+                         f"{spec.n_history_columns}: use the spec the model was trained with")
 
 
 def _dropped(traces: Sequence[Trace]) -> dict[str, int]:

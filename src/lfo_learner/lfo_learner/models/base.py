@@ -226,7 +226,7 @@ class TraceModelMixin:
         hist = {int(t.history_columns) for t in traces}
         if len(hist) > 1:
             raise TraceMismatchError(f"traces disagree on their history features: {sorted(hist)} columns")
-        self.history_columns_ = hist.pop() if hist else 0
+        self.history_columns_ = hist.pop()
         return self.x_cards_, self.n_actions_
 
     def _check_trace(self, trace: Trace) -> None:

@@ -100,9 +100,10 @@ maps it drove worse. It needs the traces' pieces and scores as sources (:meth:`L
 
 Episode cache (``episode_cache`` = beta > 0; off by default, the recommended setting uses beta 2 over the last
 ``episode_cache_order`` = 8 actions): the prediction, not the model. Where the run has met the same perception
-after the same last executed actions before, the predicted distribution becomes the Dirichlet posterior of the
-expert's actions there in this run with the model's prediction as prior (:class:`EpisodeCache`). The filter and
-:meth:`DBNModel.predict_proba_trace` apply it alike; EM never sees it; a controller's filter has none.
+(without a spec's history features) after the same last executed actions before, the predicted distribution
+becomes the Dirichlet posterior of the expert's actions there in this run with the model's prediction as prior
+(:class:`EpisodeCache`). The filter and :meth:`DBNModel.predict_proba_trace` apply it alike; EM never sees it;
+a controller's filter has none.
 
 Defaults: chosen on leave-one-map-out runs over a *development* set of 28 random-rectangle maps (4 groups
 of 7: five 8..16-cell maps with a 1x1 vacuum and two 20..32-cell maps with a 2x2 vacuum, 1000 steps per
@@ -463,7 +464,7 @@ class EpisodeCache:
     The key leaves out a spec's history features (the last features of x_t, ``key_divisor`` = the product of
     their cardinalities: the joint index is mixed radix, feature 0 most significant). They are computed from
     the run so far, such as the cells covered, so they differ between two passes of one decision, which the
-    cache is there to recognise (development maps: ZZ 99.04 % keyed with them, 99.26 % without).
+    cache is there to recognise (development maps, seeds 1-4: ZZ 99.04 % keyed with them, 99.26 % without).
     """
 
     def __init__(self, beta: float, order: int, n_actions: int, key_divisor: int = 1) -> None:

@@ -250,7 +250,10 @@ def load_model(path: str | os.PathLike) -> tuple[Model, dict[str, Any]]:
         model.n_actions_ = int(n_actions)
     model.feature_names_ = tuple(meta.get("feature_names") or ())
     model.action_names_ = tuple(meta.get("action_names") or ())
-    model.history_columns_ = int(meta.get("history_columns") or 0)
+    hist = meta.get("history_columns") or 0  # files from before history features have none
+    if isinstance(hist, bool) or not isinstance(hist, int) or not 0 <= hist <= len(getattr(model, "x_cards_", ())):
+        raise ModelArraysError(path, f"history_columns {hist!r} does not fit the model's features: damaged file")
+    model.history_columns_ = hist
     try:
         model.set_arrays(arrays)
     except (ValueError, KeyError, TypeError, IndexError) as exc:

@@ -108,10 +108,11 @@ class LearnerNode(Node):
         self.model, self.spec, self.info = self._load_or_train()
         self.control = self.p["mode"] == "control"
         # a controller drives with the model's control filter (Model.control_filter), a predictor with all of it
-        self.filter = self.model.control_filter() if self.control else self.model.make_filter()
+        filt = self.model.control_filter() if self.control else self.model.make_filter()
         # no count-based guessing: under load a flowing command topic can lag its scans by many steps; an action
-        # is missing only when the command topic has been silent for action_timeout (_check_missing)
-        self.stepper = OnlineStepper(self.filter, self.spec, max_queue=None, late_join=self.p["late_join"])
+        # is missing only when the command topic has been silent for action_timeout (_check_missing). The
+        # stepper's filter appends the spec's history features, if any (self.stepper.filter)
+        self.stepper = OnlineStepper(filt, self.spec, max_queue=None, late_join=self.p["late_join"])
         # the receive time is read per message only where the pairing uses it (a clock read is ~2-9 us)
         self._receive_time = self.stepper.aligner.uses_log_time
         self.controller = Controller(self.p["control_policy"], self.p["temperature"], self.p["seed"])
