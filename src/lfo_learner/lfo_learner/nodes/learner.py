@@ -84,7 +84,8 @@ PARAMS: tuple[Param, ...] = (
           "this node's command reader must have matched before it subscribes to the perception (and, on sim "
           "time with unstamped commands, a /clock writer too): a world that starts once its scans are read "
           "then cannot send commands this node misses", int_range=(0, 100)),
-    Param("late_join", "adopt", "started mid-episode: adopt it (start at the next step) or wait for the next one",
+    Param("late_join", "adopt", "started mid-episode: adopt it (start at the next step; a spec's history "
+          "features, such as the cells covered, then start from there) or wait for the next one",
           choices=("adopt", "wait")),
     Param("seed", 0, "seed of the control-mode sampling", int_range=(0, 2**31 - 1)),
     Param("action_timeout", 2.0, "seconds to wait for a step's action before closing it as missing",
