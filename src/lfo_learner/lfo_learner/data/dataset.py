@@ -712,23 +712,8 @@ def _split(
             except FeatureSpecError as exc:
                 raise FeatureSpecError(f"{meta_base['bag']}: {exc}") from None
         # history features: dead-reckoned along what was executed (teacher mode: not the labels)
-        x = spec.with_history(x, ys[idx] if executed is None else executed[idx])
-        traces.append(
-            Trace(
-                x=x,
-                y=ys[idx],
-                x_cards=spec.x_cards,
-                n_actions=spec.n_actions,
-                stamps_ns=st,
-                feature_names=spec.feature_names,
-                action_names=spec.action_names,
-                meta=m,
-                oracle_probs=oracle,
-                expert_state=states,
-                executed=None if executed is None else executed[idx],
-                history_columns=spec.n_history_columns,
-            )
-        )
+        traces.append(spec.trace(x, ys[idx], executed=None if executed is None else executed[idx], stamps_ns=st,
+                                 meta=m, oracle_probs=oracle, expert_state=states))
     return traces
 
 

@@ -35,6 +35,7 @@ from lfo_learner.data.fieldpath import FieldPath, stamp_value_ns
 from lfo_learner.data.history import Coverage, History
 from lfo_learner.data.pairing import Pairing, Source
 from lfo_learner.data.reduce import ANGLE_FIELDS, Reduction, clean_rows, corridor_clean, reduce_clean, slice_indices
+from lfo_learner.data.traces import Trace
 
 SPEC_DIR = Path(__file__).resolve().parent / "feature_specs"
 VERSIONS = (1, 2)
@@ -494,6 +495,16 @@ class FeatureSpec:
         if not self.history_features:
             return x
         return np.hstack([x, self.history().columns(x, actions)])
+
+    def trace(self, x: np.ndarray, y: np.ndarray, *, executed: np.ndarray | None = None, **fields: Any) -> Trace:
+        """One episode read through this spec as a :class:`Trace`: ``x`` holds the message and episode features,
+        the history features are appended (dead-reckoned along ``executed``, else ``y``), and the spec's
+        cardinalities, names and history columns are set; ``fields`` are the trace's others (meta, stamps...)."""
+        y = np.asarray(y, dtype=np.int64)
+        x = self.with_history(x, y if executed is None else executed)
+        return Trace(x, y, self.x_cards, self.n_actions, feature_names=self.feature_names,
+                     action_names=self.action_names, executed=executed, history_columns=self.n_history_columns,
+                     **fields)
 
     @property
     def action_names(self) -> tuple[str, ...]:

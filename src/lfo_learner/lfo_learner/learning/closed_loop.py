@@ -206,11 +206,8 @@ def demonstration_traces(env_cls: Any, maps: Sequence[Any], expert: str, spec: F
             a, p = env.expert_step()
             ys.append(from_env[a])
             ps.append(p[cols])
-        y = np.asarray(ys, dtype=np.int64)
-        traces.append(Trace(spec.with_history(np.asarray(xs, dtype=np.int64), y), y, spec.x_cards,
-                            spec.n_actions, feature_names=spec.feature_names, action_names=spec.action_names,
-                            oracle_probs=np.asarray(ps), history_columns=spec.n_history_columns,
-                            meta={"map": getattr(m, "name", str(m)), "expert": expert, "id": f"dev-{k}"}))
+        traces.append(spec.trace(np.asarray(xs, dtype=np.int64), ys, oracle_probs=np.asarray(ps),
+                                 meta={"map": getattr(m, "name", str(m)), "expert": expert, "id": f"dev-{k}"}))
     return traces
 
 
@@ -390,12 +387,9 @@ def corrections(model: Model, spec: FeatureSpec, env_cls: Any, map_name: Any, ex
         done.append(int(a))
 
     drive(model, spec, env, steps, Controller(policy, temperature, seed), on_step=record)
-    executed = np.asarray(done, dtype=np.int64)
-    x = spec.with_history(np.asarray(xs, dtype=np.int64), executed)  # dead-reckoned along what was executed
-    return Trace(x, np.asarray(labels, dtype=np.int64), spec.x_cards, spec.n_actions,
-                 feature_names=spec.feature_names, action_names=spec.action_names,
-                 meta={"map": str(map_name), "expert": expert, "id": f"teach-{map_name}-{seed}"},
-                 executed=executed, history_columns=spec.n_history_columns)
+    # the history features are dead-reckoned along what was executed, not the labels
+    return spec.trace(np.asarray(xs, dtype=np.int64), labels, executed=np.asarray(done, dtype=np.int64),
+                      meta={"map": str(map_name), "expert": expert, "id": f"teach-{map_name}-{seed}"})
 
 
 def _fold_job(args: tuple) -> list[dict[str, Any]]:

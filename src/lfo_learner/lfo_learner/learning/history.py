@@ -23,7 +23,7 @@ class HistoryFilter(Filter):
         self._x = None
 
     def predict(self, x: np.ndarray) -> np.ndarray:
-        xs = [int(v) for v in np.asarray(x).ravel()]
+        xs = np.asarray(x).ravel().tolist()
         self._x = xs
         return self.inner.predict(np.asarray((*xs, *self.history.row(xs)), dtype=np.int64))
 
