@@ -219,15 +219,59 @@ def test_bn_rejects_bad_config_and_mismatched_traces():
 
 
 # --- NN / NNk ----------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("activation", ["relu", "logistic", "tanh"])
-def test_nn_numpy_forward_equals_sklearn_predict_proba(activation):
+def _sklearn_mlp(m: NNkModel, X: np.ndarray, y: np.ndarray):
+    """sklearn's own MLPClassifier, configured and fitted as NNkModel ``m`` says (the reference for fit_adam)."""
+    import warnings
+
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.neural_network import MLPClassifier
+
+    est = MLPClassifier(hidden_layer_sizes=tuple(m._sizes()), activation=m.activation, solver=m.solver,
+                        alpha=m.alpha, max_iter=m.max_iter, learning_rate_init=m.learning_rate_init,
+                        random_state=m.seed)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        est.fit(X, y)
+    return est, not any(issubclass(w.category, ConvergenceWarning) for w in caught)
+
+
+@pytest.mark.parametrize("activation", ["relu", "logistic", "tanh", "identity"])
+@pytest.mark.parametrize("n_classes", [2, 5])
+@pytest.mark.parametrize("max_iter", [4, 150])
+def test_nn_adam_fit_is_sklearns_bit_for_bit(activation, n_classes, max_iter):
+    """NNkModel trains with its own copy of sklearn's Adam loop (fit_adam, for speed): the weights, epochs,
+    loss and convergence flag must be exactly what sklearn's MLPClassifier gives, so every figure measured
+    with sklearn still holds. Both a stop by the loss stalling and one at max_iter are covered."""
+    rng = np.random.default_rng(n_classes * 10 + max_iter)
+    x = rng.integers(0, 2, (700, 8))
+    y = (x[:, 0] + 2 * x[:, 1] + rng.integers(0, 2, 700)) % n_classes
+    tr = make_trace(x, y, BITS8)
+    m = NNkModel(k=2, hidden_layer_sizes=(10, 4) if activation == "tanh" else (10,), activation=activation,
+                 max_iter=max_iter, seed=3).fit([tr])
+    est, converged = _sklearn_mlp(m, m.inputs(tr), y)
+    for ours, theirs in zip(m.coefs_ + m.intercepts_, est.coefs_ + est.intercepts_):
+        np.testing.assert_array_equal(ours, theirs)
+    assert (m.fit_stats_["n_iter"], m.fit_stats_["loss"], m.fit_stats_["converged"]) == (
+        est.n_iter_, est.loss_, converged)
+    if max_iter == 4:
+        assert not converged  # stopped at max_iter
+    elif activation == "identity":
+        assert converged and est.n_iter_ < max_iter  # stopped by the loss stalling
+    X = m.inputs(tr)
+    ref = est.predict_proba(X)
+    np.testing.assert_allclose(mlp_forward(X, m.coefs_, m.intercepts_, activation)[:, -1], ref[:, -1],
+                               rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(m.predict_proba_trace(tr)[:, m.classes_], ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(filter_probs(m, tr), m.predict_proba_trace(tr), atol=1e-12)
+
+
+def test_nn_other_solvers_still_train_with_sklearn():
     train = [state_map_trace(s) for s in range(3)]
-    m = NNkModel(k=2, activation=activation, max_iter=100).fit(train)
+    m = NNkModel(k=2, solver="sgd", max_iter=30).fit(train)
+    assert m.estimator_ is not None
     X = m.inputs(train[0])
-    ref = m.estimator_.predict_proba(X)
-    np.testing.assert_allclose(mlp_forward(X, m.coefs_, m.intercepts_, activation), ref, rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(m.predict_proba_trace(train[0])[:, m.classes_], ref, rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(filter_probs(m, train[0]), m.predict_proba_trace(train[0]), atol=1e-12)
+    np.testing.assert_allclose(mlp_forward(X, m.coefs_, m.intercepts_, "relu"), m.estimator_.predict_proba(X),
+                               rtol=1e-10, atol=1e-12)
 
 
 def test_nn_maps_to_all_actions_when_some_never_occur():
@@ -241,8 +285,9 @@ def test_nn_maps_to_all_actions_when_some_never_occur():
         np.testing.assert_allclose(p.sum(axis=1), 1.0)
         missing = [a for a in range(A) if a not in actions]
         assert (p[:, missing] == 0).all()
-        if m.estimator_ is not None:
-            np.testing.assert_allclose(p[:, m.classes_], m.estimator_.predict_proba(x), rtol=1e-10, atol=1e-12)
+        if len(actions) > 1:
+            est, _ = _sklearn_mlp(m, x.astype(float), y)
+            np.testing.assert_allclose(p[:, m.classes_], est.predict_proba(x), rtol=1e-10, atol=1e-12)
         assert (np.argmax(p, axis=1) == y).mean() > 0.99
 
 

@@ -393,3 +393,17 @@ def test_files_from_before_the_cpt_parameter_load_as_tabular(tmp_path) -> None:
     assert loaded.cpt == "tabular"
     np.testing.assert_allclose(loaded.predict_proba_trace(traces[0]), m.predict_proba_trace(traces[0]), rtol=1e-12,
                                atol=0)  # to rounding (memory alignment)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 5, 7, 8, 16])
+def test_log_softmax_is_bit_for_bit_the_plain_formula(k: int) -> None:
+    """The M-step's log softmax reduces over a transposed copy for speed; its numbers must be numpy's own
+    (the README's figures were measured with the plain formula), for every row length, 8 and over included."""
+    rng = np.random.default_rng(k)
+    for shape in [(k,), (3, k), (93, 16, k), (2, 1, k)]:
+        z = rng.standard_normal(shape) * 4.0
+        z0 = z - z.max(axis=-1, keepdims=True)
+        plain = z0 - np.log(np.exp(z0).sum(axis=-1, keepdims=True))
+        got = fc._log_softmax(z)
+        assert got.shape == z.shape and got.flags.c_contiguous
+        np.testing.assert_array_equal(got, plain)

@@ -52,6 +52,7 @@ DEPS: dict[str, Dep] = {
     "numpy": Dep("python3-numpy", "numpy"),
     "yaml": Dep("python3-yaml", "PyYAML"),
     "sklearn": Dep("python3-sklearn", "scikit-learn"),
+    "scipy": Dep("python3-scipy", "scipy"),
     "matplotlib": Dep("python3-matplotlib", "matplotlib"),
     "pytest": Dep("python3-pytest", "pytest"),
     "numba": Dep(None, "numba", "python3-numba resolves only on Debian and Ubuntu bionic/focal, not Jazzy's noble"),

@@ -27,6 +27,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-sklearn</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- No rosdep key in rosdistro's rosdep/python.yaml (neither a system nor a -pip key), so none is declared
        for: mcap, rosbags, rich, hmmlearn (`lfo bench em`), zstandard and lz4 (MCAP chunk compression).

@@ -29,6 +29,7 @@ setup(
         "numpy",
         "PyYAML",
         "scikit-learn",
+        "scipy",  # the NN baselines' Adam loop (sklearn's expit and xlogy, for its numbers bit for bit)
         "matplotlib",
         "numba",
         "llvmlite",  # numba's JIT, used directly by the EM kernels (a vectorisable log)

@@ -105,8 +105,23 @@ def _logits(W: np.ndarray, U: np.ndarray | None, phi: np.ndarray, groups: list[n
 
 
 def _log_softmax(z: np.ndarray) -> np.ndarray:
-    z = z - z.max(axis=-1, keepdims=True)
-    return z - np.log(np.exp(z).sum(axis=-1, keepdims=True))
+    """log softmax over the last axis.
+
+    Why the transposed copy: numpy reduces a short last axis (5 actions) several times slower than it
+    combines whole slices, and the M-step's objective does this at every L-BFGS evaluation. With the outputs
+    first, the maximum and the sum are element-wise over contiguous slices, in the same order: a maximum is
+    exact, and numpy's pairwise summation adds fewer than 8 terms in a plain loop from the first, as the
+    slice-wise sum does. So the result is bit for bit numpy's; longer rows (16 next states), where numpy's
+    order differs, take the plain path. ``tests/test_feature_cpt.py`` holds both to the plain formula."""
+    k = z.shape[-1]
+    if not 0 < k < 8:
+        z = z - z.max(axis=-1, keepdims=True)
+        return z - np.log(np.exp(z).sum(axis=-1, keepdims=True))
+    d = z.ndim
+    zt = z.transpose((d - 1, *range(d - 1))).copy()
+    zt -= zt.max(axis=0)
+    zt -= np.log(np.exp(zt).sum(axis=0))
+    return zt.transpose((*range(1, d), 0)).copy()
 
 
 def _group_index(group: np.ndarray, G: int) -> list[np.ndarray]:

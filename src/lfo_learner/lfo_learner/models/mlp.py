@@ -1,9 +1,11 @@
 """The paper's neural-network baselines: NN = MLP(x_t) and NNk = MLP(x_t, o_{t-1}, ..., o_{t-k+1}).
 
-One hidden layer of 10 units and 5 outputs as in the paper, trained by scikit-learn's MLPClassifier
-(seeded). After fitting, only the weight arrays are kept: predictions always go through the numpy forward
-pass here (:func:`mlp_forward`), so a model loaded from a file predicts exactly what the trained one did,
-without pickle and without scikit-learn objects. Actions that never occur in training get probability 0.
+One hidden layer of 10 units and 5 outputs as in the paper, trained as scikit-learn's MLPClassifier trains
+(seeded): with Adam (the default) by :func:`lfo_learner.models.adam_mlp.fit_adam`, sklearn's loop reproduced bit
+for bit without its per-batch overhead; with the other solvers by sklearn itself. After fitting, only the
+weight arrays are kept: predictions always go through the numpy forward pass here (:func:`mlp_forward`), so a
+model loaded from a file predicts exactly what the trained one did, without pickle and without scikit-learn
+objects. Actions that never occur in training get probability 0.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 
 from lfo_learner.data.traces import Trace
 from lfo_learner.errors import ModelConfigError
+from lfo_learner.models.adam_mlp import fit_adam
 from lfo_learner.models.base import Model, Progress, TraceModelMixin, check_positive_float, check_positive_int
 from lfo_learner.models.window import WindowFilter, feature_bits, window_features, window_width
 
@@ -79,7 +82,8 @@ class NNkModel(TraceModelMixin, Model):
     seed: ``random_state`` of the initialisation (fits are reproducible).
 
     Fitted: ``classes_`` (actions seen in training), ``coefs_``, ``intercepts_`` (lists of arrays).
-    ``estimator_`` holds the sklearn object right after ``fit`` (None after loading); it is never saved.
+    ``estimator_`` holds the sklearn object right after a fit with ``solver`` lbfgs or sgd (None for Adam, which
+    :func:`~lfo_learner.models.adam_mlp.fit_adam` trains, and after loading); it is never saved.
     """
 
     kind = "nnk"
@@ -154,26 +158,33 @@ class NNkModel(TraceModelMixin, Model):
             self.coefs_, self.intercepts_ = [], []
             stats["converged"] = True
         else:
-            est = MLPClassifier(
-                hidden_layer_sizes=tuple(self._sizes()),
-                activation=self.activation,
-                solver=self.solver,
-                alpha=float(self.alpha),
-                max_iter=int(self.max_iter),
-                learning_rate_init=float(self.learning_rate_init),
-                random_state=int(self.seed),
-            )
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always", ConvergenceWarning)
-                est.fit(X, y)
-            self.estimator_ = est
-            self.coefs_ = [np.asarray(w, dtype=np.float64) for w in est.coefs_]
-            self.intercepts_ = [np.asarray(b, dtype=np.float64) for b in est.intercepts_]
-            stats.update(
-                n_iter=int(est.n_iter_),
-                loss=float(est.loss_),
-                converged=not any(issubclass(w.category, ConvergenceWarning) for w in caught),
-            )
+            if self.solver == "adam":  # sklearn's loop, bit for bit, at a fraction of its per-batch overhead
+                fitted = fit_adam(X, y, classes, self._sizes(), self.activation, float(self.alpha), int(self.max_iter),
+                                  float(self.learning_rate_init), int(self.seed))
+                self.estimator_ = None
+                self.coefs_, self.intercepts_ = fitted.coefs, fitted.intercepts
+                stats.update(n_iter=fitted.n_iter, loss=fitted.loss, converged=fitted.converged)
+            else:
+                est = MLPClassifier(
+                    hidden_layer_sizes=tuple(self._sizes()),
+                    activation=self.activation,
+                    solver=self.solver,
+                    alpha=float(self.alpha),
+                    max_iter=int(self.max_iter),
+                    learning_rate_init=float(self.learning_rate_init),
+                    random_state=int(self.seed),
+                )
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always", ConvergenceWarning)
+                    est.fit(X, y)
+                self.estimator_ = est
+                self.coefs_ = [np.asarray(w, dtype=np.float64) for w in est.coefs_]
+                self.intercepts_ = [np.asarray(b, dtype=np.float64) for b in est.intercepts_]
+                stats.update(
+                    n_iter=int(est.n_iter_),
+                    loss=float(est.loss_),
+                    converged=not any(issubclass(w.category, ConvergenceWarning) for w in caught),
+                )
         self.classes_ = classes.astype(np.int64)
         stats["fit_seconds"] = time.perf_counter() - t0
         self.fit_stats_ = stats
