@@ -407,3 +407,12 @@ def test_log_softmax_is_bit_for_bit_the_plain_formula(k: int) -> None:
         got = fc._log_softmax(z)
         assert got.shape == z.shape and got.flags.c_contiguous
         np.testing.assert_array_equal(got, plain)
+
+
+def test_sum_rows_is_bit_for_bit_numpys_sum_over_the_rows() -> None:
+    """The shared part's gradient sums over the rows through a transposed copy, for speed: the same bits as
+    numpy's ``sum(axis=1)`` for every shape the M-step meets, a single output (numpy's other order) included."""
+    rng = np.random.default_rng(0)
+    for n, R, n_out in itertools.product([1, 7, 93], [1, 2, 8, 16, 17, 32], [1, 2, 5, 16]):
+        a = rng.standard_normal((n, R, n_out)) * 3.0
+        np.testing.assert_array_equal(fc._sum_rows(a), a.sum(axis=1))

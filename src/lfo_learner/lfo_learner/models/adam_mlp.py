@@ -142,10 +142,15 @@ def fit_adam(X: np.ndarray, y: np.ndarray, classes: np.ndarray, hidden: list[int
                     _derivative(activation, acts[i], delta)
             accumulated += batch_loss * (sl.stop - sl.start)
             t += 1
-            m = _BETA_1 * m + (1 - _BETA_1) * grads
-            v = _BETA_2 * v + (1 - _BETA_2) * (grads**2)
+            m *= _BETA_1  # in place, the same roundings as sklearn's beta_1 * m + (1 - beta_1) * grad
+            m += (1 - _BETA_1) * grads
+            v *= _BETA_2
+            v += (1 - _BETA_2) * np.square(grads)
             lr = learning_rate_init * np.sqrt(1 - _BETA_2**t) / (1 - _BETA_1**t)
-            params += -lr * m / (np.sqrt(v) + _EPSILON)
+            step = np.sqrt(v)
+            step += _EPSILON
+            np.divide(-lr * m, step, out=step)
+            params += step
         n_iter += 1
         loss = accumulated / n
         if loss > best_loss - _TOL:

@@ -124,6 +124,17 @@ def _log_softmax(z: np.ndarray) -> np.ndarray:
     return zt.transpose((*range(1, d), 0)).copy()
 
 
+def _sum_rows(a: np.ndarray) -> np.ndarray:
+    """``a.sum(axis=1)`` of an (n, R, n_out) array, bit for bit, over a copy with the rows first.
+
+    numpy adds a middle axis slice by slice in order when the last axis is the inner loop, as it adds the
+    first axis of the copy, which it does twice as fast. A single output makes the middle axis numpy's inner
+    loop (pairwise, another order), so that case stays with numpy (``tests/test_feature_cpt.py``)."""
+    if a.shape[2] < 2:
+        return a.sum(axis=1)
+    return a.transpose(1, 0, 2).copy().sum(axis=0)
+
+
 def _group_index(group: np.ndarray, G: int) -> list[np.ndarray]:
     return [np.nonzero(group == g)[0] for g in range(G)]
 
@@ -227,7 +238,8 @@ def m_step(cpt: LogLinearCPT, cnt: np.ndarray, phi: np.ndarray, group: np.ndarra
     n = len(phi)
     X = _expand(phi, group, G)  # (n, G D)
     cnt = np.asarray(cnt, dtype=np.float64)
-    tot = cnt.sum(axis=-1, keepdims=True)
+    # Each row's total, repeated over its outputs: a contiguous factor multiplies faster than a broadcast one.
+    tot = np.broadcast_to(cnt.sum(axis=-1, keepdims=True), cnt.shape).copy()
     nW = G * R * n_out * D
     has_s = cpt.S is not None
     nS = G * n_out * D if has_s else 0
@@ -240,7 +252,7 @@ def m_step(cpt: LogLinearCPT, cnt: np.ndarray, phi: np.ndarray, group: np.ndarra
         f = -0.5 * l2 * float(Wf.ravel() @ Wf.ravel())
         if has_s:
             Sf = v[nW:nW + nS].reshape(n_out, G * D)
-            z = (z.reshape(n, R, n_out) + (X @ Sf.T)[:, None, :]).reshape(n, R * n_out)
+            z = z + np.tile(X @ Sf.T, R)  # the shared part, in every row's block (tiled: not broadcast)
             f -= 0.5 * l2 * float(Sf.ravel() @ Sf.ravel())
         if has_u:
             U = v[nW + nS:].reshape(n, R * n_out)
@@ -251,7 +263,7 @@ def m_step(cpt: LogLinearCPT, cnt: np.ndarray, phi: np.ndarray, group: np.ndarra
         res = (cnt - tot * np.exp(logp)).reshape(n, R * n_out)  # d Q / d logits
         grads = [(res.T @ X - l2 * Wf).reshape(-1)]
         if has_s:
-            grads.append((res.reshape(n, R, n_out).sum(axis=1).T @ X - l2 * Sf).reshape(-1))
+            grads.append((_sum_rows(res.reshape(n, R, n_out)).T @ X - l2 * Sf).reshape(-1))
         if has_u:
             grads.append((res - l2c * U).reshape(-1))
         return -f, -np.concatenate(grads)
