@@ -77,15 +77,17 @@ def test_bags_give_the_same_rows_as_the_world(tmp_path):
         np.testing.assert_array_equal(a.y, b.y)
 
 
-def test_the_stepper_gives_the_offline_predictions(tmp_path):
-    """The learner node's path (the stepper fed the 8 scan bits and the commands) appends the same covered
-    bits as the loader, so its predictions are ``lfo eval``'s, step for step."""
+@pytest.mark.parametrize("spec_name", ["vacuum_coverage", "vacuum_frontier"])
+def test_the_stepper_gives_the_offline_predictions(tmp_path, spec_name):
+    """The learner node's path (the stepper fed the 8 scan bits and the commands) appends the same history
+    bits (covered cells, the frontier) as the loader, so its predictions are ``lfo eval``'s, step for step."""
+    spec = FeatureSpec.load(spec_name)
     paper = demonstration_traces(GridEnv, ["8x8", "8x8-2", "8x8-5"], "exp", default_spec(), 200, seed=3)
-    traces = load_traces([write_bag(tmp_path / "three.mcap", paper)], COV)
+    traces = load_traces([write_bag(tmp_path / "three.mcap", paper)], spec)
     model = train(traces[:2], "lfodbn", SMALL)
     for tr in traces:
         offline = model.predict_proba_trace(tr)
-        s = OnlineStepper(model.make_filter(), COV)
+        s = OnlineStepper(model.make_filter(), spec)
         assert isinstance(s.filter, HistoryFilter)
         st = tr.stamps_ns
         s.episode(Episode(start_stamp_ns=int(st[0]), steps=len(tr), step_period=0.1))
@@ -97,7 +99,7 @@ def test_the_stepper_gives_the_offline_predictions(tmp_path):
     # the bits are an input the model uses: the same steps with every cell read as new predict otherwise
     fresh = traces[2].x.copy()
     fresh[:, 8:] = 0
-    moved = model.predict_proba_trace(type(traces[2])(fresh, traces[2].y, COV.x_cards, 5))
+    moved = model.predict_proba_trace(type(traces[2])(fresh, traces[2].y, spec.x_cards, 5))
     assert np.abs(moved - model.predict_proba_trace(traces[2])).max() > 1e-3
 
 
@@ -202,6 +204,8 @@ def _spec_with(history, version: int = 2) -> dict:
      "when and unless both"),
     ([{"name": "c", "coverage": {"moves": {"up": [0, 1]}, "blocked": {"up": {"when": "range"}}}}],
      "whose bins are learned"),
+    ([{"name": "c", "coverage": {"moves": {"up": [0, 1]}, "output": "visited"}}], "output must be one of covered"),
+    ([{"name": "c", "coverage": {"moves": {"up": [0, 1]}, "output": ["frontier"]}}], "output must be one of"),
 ])
 def test_bad_history_features_are_one_line_errors(history, match):
     with pytest.raises(FeatureSpecError, match=match) as exc:
@@ -292,3 +296,113 @@ def test_an_update_without_its_prediction_is_refused():
     f = history_filter(COV, _Echo())
     with pytest.raises(RuntimeError, match="before predict"):
         f.update(0)
+
+
+FRONT = FeatureSpec.load("vacuum_frontier")
+MOVES = ("up", "down", "left", "right")
+
+
+def _frontier_truth(map_name: str, expert: str, steps: int) -> np.ndarray:
+    """The expected frontier bits from the world itself (its positions and its own moves, MapView.moves, not
+    the dead reckoning). The target: the first position not yet occupied, breadth-first through the occupied
+    ones; kept until occupied or known to be a wall. The way there: breadth-first through every position not
+    known to be a wall (known: a move from an occupied position into it was blocked), unknown ones open on
+    every side. Ties in the order up, down, left, right."""
+    from collections import deque
+
+    env = GridEnv(map_name, expert, seed=1)
+    view = MapView.of(env.world.spec)
+    free = view.reachable_positions
+    delta = []
+    for k in range(4):  # the world's displacement of each move
+        p = next(p for p in free if view.move(p, k) != p)
+        q = view.move(p, k)
+        delta.append((q[0] - p[0], q[1] - p[1]))
+    visited, walls, goal, rows = {env.world.position}, set(), None, []
+
+    def search(pos, want):
+        first, todo = {pos: -1}, deque([pos])
+        while todo:
+            p = todo.popleft()
+            for k in range(4):
+                q = (p[0] + delta[k][0], p[1] + delta[k][1])
+                if p in visited and view.move(p, k) == p:  # seen blocked (the vacuum stood at p)
+                    continue
+                if q in first or q in walls:
+                    continue
+                f = k if first[p] < 0 else first[p]
+                if q == want or (want is None and q not in visited):
+                    return q, f
+                if want is not None or q in visited:
+                    first[q] = f
+                    todo.append(q)
+        return None, None
+
+    for _t in range(steps):
+        pos = env.world.position
+        found = search(pos, goal) if goal is not None and goal not in visited | walls else (None, None)
+        if found[0] is None:
+            found = search(pos, None)
+        goal = found[0]
+        rows.append([int(k == found[1]) for k in range(4)])
+        walls |= {(pos[0] + delta[k][0], pos[1] + delta[k][1]) for k in range(4) if view.move(pos, k) == pos}
+        env.expert_step()
+        visited.add(env.world.position)
+    return np.asarray(rows)
+
+
+def test_the_shipped_frontier_spec_is_the_paper_spec_plus_four_frontier_bits_and_round_trips():
+    assert FRONT.feature_names == (*default_spec().feature_names, *(f"frontier_{m}" for m in MOVES))
+    assert FRONT.x_cards == (2,) * 12 and FRONT.n_history_columns == 4
+    assert [h.output for h in FRONT.history_features] == ["frontier"]
+    again = FeatureSpec.from_dict(FRONT.to_dict())
+    assert again.history_features == FRONT.history_features and again.feature_names == FRONT.feature_names
+
+
+@pytest.mark.parametrize("map_name,expert", [("8x8-2", "exp"), ("32x32", "exp"), ("8x8", "rnd"),
+                                             ("32x32-2", "zz")])
+def test_the_frontier_is_the_way_to_the_nearest_unoccupied_position_on_the_worlds_own_map(map_name, expert):
+    """Dead-reckoned from the 8 perception bits, the frontier bits are those computed on the world's map from
+    the true positions, on the 1x1 and the 2x2 vacuum, a random walk bumping into walls included; at most one
+    bit is set, and none once the explorer has covered an 8x8 map."""
+    tr = demonstration_traces(GridEnv, [map_name], expert, FRONT, 400, seed=1)[0]
+    want = _frontier_truth(map_name, expert, 400)
+    got = tr.x[:, 8:]
+    np.testing.assert_array_equal(got, want)
+    assert got.sum(axis=1).max() == 1 and 0 < got.mean()
+    if map_name == "8x8-2":
+        assert not got[-50:].any()  # everything covered: no frontier left
+
+
+def test_the_frontier_is_where_the_explorer_plans_to_go():
+    """The explorer (EXP) plans on the true map, the frontier on the cells the learner has seen; where the
+    explorer plans (no dirt in sight, not stopped: its 0.75 action), the frontier points the same way on
+    almost every step (they differ only where its shortest path crosses cells not yet visited)."""
+    tr = demonstration_traces(GridEnv, ["32x32"], "exp", FRONT, 600, seed=3)[0]
+    planned = np.isclose(tr.oracle_probs.max(axis=1), 0.75)
+    assert planned.sum() > 400
+    agree = tr.x[planned, 8:].argmax(axis=1) == tr.oracle_probs[planned].argmax(axis=1)
+    assert agree.mean() > 0.97
+
+
+def test_the_frontier_target_is_kept_until_reached_and_a_walled_target_is_replaced():
+    """Hand-made steps on an open plane (nothing blocked unless the bits say so): the target stays while the
+    vacuum walks away from it, the way to it goes round a wall through cells not yet seen, and once the
+    target itself is seen to be a wall the nearest other cell is taken."""
+    hist = FRONT.history()
+    frontier = hist.trackers[0]
+    free, up_wall = [0] * 8, [0, 0, 0, 1, 0, 0, 0, 0]  # up_near without dirt: up is blocked
+    assert frontier.row(free) == (1, 0, 0, 0)  # the nearest cell not covered, ties in the moves' order: up
+    hist.update(free, ACTIONS.index("down"))
+    hist.update(free, ACTIONS.index("down"))
+    assert frontier.pos == (0, -2) and frontier.goal == (0, 1)
+    assert frontier.row(free) == (1, 0, 0, 0)  # still the first target, not the nearer (0, -3) below
+    hist.update(free, ACTIONS.index("up"))
+    hist.update(free, ACTIONS.index("up"))
+    assert frontier.row(up_wall) == (0, 0, 1, 0)  # up is blocked now: round by the left, through unseen cells
+    hist.update(up_wall, ACTIONS.index("up"))  # bumps: the target is a wall
+    assert frontier.pos == (0, 0) and (0, 1) in frontier.walls
+    hist.update(up_wall, ACTIONS.index("stand"))
+    assert frontier.goal == (-1, 0)  # the nearest cell that is not a wall
+    hist.reset()
+    assert frontier.goal is None and not frontier.blocked and not frontier.walls and frontier.visited == {(0, 0)}

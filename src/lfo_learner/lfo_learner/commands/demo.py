@@ -42,7 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--feature-spec", default=None,
                    help="grid: the spec the model learns and predicts with (default: the paper's; vacuum_size adds "
                    "the vacuum's size, which the live learner reads from /lfo/episode; vacuum_coverage the cells "
-                   "covered, which it dead-reckons from the scans and commands)")
+                   "covered, which it dead-reckons from the scans and commands; vacuum_frontier the "
+                   "way to the nearest cell not yet covered)")
     p.add_argument("--out", default="runs/demo", help="directory for logs, bags, model and plots")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: random 100..232)")
     p.set_defaults(func=run)

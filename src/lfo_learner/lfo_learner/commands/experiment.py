@@ -24,7 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--bags", default="bags", help="directory (or glob) of the recorded bags (default bags/)")
     t.add_argument("--feature-spec", default="default",
                    help="feature spec every column reads the bags with (default: the paper's; vacuum_size adds "
-                   "the vacuum's size from the episode description, vacuum_coverage the cells covered so far)")
+                   "the vacuum's size from the episode description, vacuum_coverage the cells covered so far, "
+                   "vacuum_frontier the way to the nearest cell not yet covered)")
     t.add_argument("--out", default="runs/table1", help="output directory (default runs/table1)")
     t.add_argument("--settings", default="paper,best", help="comma-separated: paper, best")
     t.add_argument("--no-gru", action="store_true", help="leave the GRU column out")

@@ -47,7 +47,8 @@ def register(esub: argparse._SubParsersAction) -> None:
     c.add_argument("--feature-spec", default=None,
                    help="feature spec (default: the paper's vacuum spec on the grid, the shipped turtlebot3 on "
                    "diffdrive; e.g. vacuum_size adds the vacuum's size from the episode description, "
-                   "vacuum_coverage the cells covered so far)")
+                   "vacuum_coverage the cells covered so far, vacuum_frontier the way to the nearest "
+                   "cell not yet covered)")
     c.add_argument("--experts", default=None, help="comma-separated (default: every expert with structure: "
                    "str,zz,seq,exp on the grid; all demonstrators on diffdrive)")
     c.add_argument("--policies", default=DEFAULT_POLICY[0],

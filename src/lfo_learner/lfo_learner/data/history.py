@@ -4,12 +4,21 @@ A history feature is a deterministic function of what the learner has already se
 message features of steps 1..t and the actions of steps 1..t-1). It adds no information to the stream; it
 hands the model a memory its hidden states cannot hold. The one kind today is ``coverage``: dead reckoning
 on a grid. Each move action has a displacement; a move the step's perception shows blocked leaves the cell
-unchanged. The tracker keeps the set of cells occupied so far in the episode. Per move action, its feature
-says whether the cell that move leads to (the current cell where the move is blocked) was occupied before.
+unchanged. The tracker keeps the set of cells occupied so far in the episode, and the moves it saw blocked
+from each. Its ``output`` says what the features are, one per move action:
+
+* ``covered`` (the default): whether the cell that move leads to (the current cell where the move is blocked)
+  was occupied before;
+* ``frontier``: whether the move is the first step of a shortest path to the nearest cell not yet occupied,
+  the classic frontier of exploration. The path runs through occupied cells (whose every move the perception
+  showed open or blocked when the vacuum stood there), ties broken by the moves' order; the target is kept
+  until it is occupied, then the next nearest is taken from there. All zero once no such cell is left.
 
 Why: the vacuum world's explorer (EXP) plans its moves on the map of the cells it has visited, and on a 32x32
 map that set is far beyond what |C| hidden states can hold. Its neighbours' "visited" bits are what its next
-move mostly depends on. Measured on development maps (``docs/feature_cpts.md``, "Covered cells").
+move mostly depends on; the frontier is where its plan leads (its own rule, on the map the learner rebuilt;
+with its order up, down, left, right it is the explorer's plan wherever that plan runs through visited cells).
+Measured on development maps (``docs/feature_cpts.md``, "Covered cells" and "The frontier").
 
 The same :class:`CoverageTracker` makes the offline columns (:meth:`FeatureSpec.with_history`, from the
 trace's executed actions: what ``lfo eval`` and training read) and the online ones
@@ -25,6 +34,7 @@ LfODBN's episode cache keys on x_t without them (``Trace.history_columns`` says 
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -32,6 +42,23 @@ from typing import Any
 import numpy as np
 
 from lfo_learner.data.errors import FeatureSpecError
+
+#: what a ``coverage`` history feature set says per move (the module docstring)
+OUTPUTS = ("covered", "frontier")
+
+# A cell (x, y) as one integer, x * _ROW + y offset to be non-negative: the frontier's search hashes integers
+# several times faster than tuples. Dead reckoning stays within +-2**19 cells of the start in any episode.
+_OFF, _ROW = 1 << 19, 1 << 20
+#: cells the forward search for a far target may reach before the distances from the target take over
+_FORWARD_CELLS = 48
+
+
+def _cell_id(cell: tuple[int, int]) -> int:
+    return (cell[0] + _OFF) * _ROW + cell[1] + _OFF
+
+
+def _cell_of(cid: int) -> tuple[int, int]:
+    return (cid // _ROW - _OFF, cid % _ROW - _OFF)
 
 
 @dataclass(frozen=True)
@@ -46,6 +73,8 @@ class Coverage:
     name: str
     moves: tuple[tuple[str, tuple[int, int]], ...]
     blocked: tuple[tuple[str, str, str | None], ...] = ()
+    #: what the features say per move: ``covered`` or ``frontier`` (the module docstring)
+    output: str = "covered"
 
     @property
     def feature_names(self) -> tuple[str, ...]:
@@ -65,10 +94,14 @@ class Coverage:
             raise FeatureSpecError(f"history feature {name!r}: unknown keys {', '.join(unknown)}")
         if not isinstance(cov, Mapping) or not isinstance(cov.get("moves"), Mapping) or not cov["moves"]:
             raise FeatureSpecError(f"history feature {name!r}: coverage needs moves: {{ACTION: [dx, dy], ...}}")
-        unknown = sorted(map(str, set(cov) - {"moves", "blocked"}))
+        unknown = sorted(map(str, set(cov) - {"moves", "blocked", "output"}))
         if unknown:
             raise FeatureSpecError(f"history feature {name!r}: unknown coverage keys {', '.join(unknown)} "
-                                   "(use moves, blocked)")
+                                   "(use moves, blocked, output)")
+        output = cov.get("output", "covered")
+        if output not in OUTPUTS:
+            raise FeatureSpecError(f"history feature {name!r}: output must be one of {', '.join(OUTPUTS)}, "
+                                   f"got {output!r}")
         moves = []
         for a, delta in cov["moves"].items():
             if (not isinstance(delta, (list, tuple)) or len(delta) != 2
@@ -96,12 +129,14 @@ class Coverage:
             if when == unless:
                 raise FeatureSpecError(f"history feature {name!r}: blocked {a!r} has when and unless both {when!r}")
             blocked.append((str(a), when, unless))
-        return cls(name, tuple(moves), tuple(blocked))
+        return cls(name, tuple(moves), tuple(blocked), str(output))
 
     def to_dict(self) -> dict[str, Any]:
         cov: dict[str, Any] = {"moves": {a: list(d) for a, d in self.moves}}
         if self.blocked:
             cov["blocked"] = {a: ({"when": w, "unless": u} if u else {"when": w}) for a, w, u in self.blocked}
+        if self.output != "covered":
+            cov["output"] = self.output
         return {"name": self.name, "coverage": cov}
 
     def check(self, action_names: Sequence[str], message_features: Sequence[str],
@@ -138,28 +173,198 @@ class CoverageTracker:
         self._moves = tuple((dx, dy, *rules.get(a, (-1, -1))) for a, (dx, dy) in cov.moves)
         #: action index -> position of its move in ``_moves`` (actions that are not moves stay put)
         self._of_action = {action_names.index(a): k for k, (a, _) in enumerate(cov.moves)}
+        #: how far past the known cells the frontier's way may run: one move
+        self._reach = max(max(abs(dx), abs(dy)) for _a, (dx, dy) in cov.moves)
+        self._steps = tuple((k, dx * _ROW + dy) for k, (_a, (dx, dy)) in enumerate(cov.moves))
         self.reset()
 
     def reset(self) -> None:
         self.pos = (0, 0)
         self.visited = {self.pos}
+        #: per occupied cell, which moves were blocked there (a bit per move), when the vacuum last stood there
+        self.blocked: dict[tuple[int, int], int] = {}
+        #: cells a move was seen blocked into: a blocked move on a grid means its cell cannot be entered
+        self.walls: set[tuple[int, int]] = set()
+        #: the frontier's target, kept until occupied (None: choose one)
+        self.goal: tuple[int, int] | None = None
+        #: (min x, min y, max x, max y) of the cells occupied or known to be walls
+        self.box = (0, 0, 0, 0)
+        self._last: tuple[tuple, tuple[tuple[int, int] | None, int | None]] | None = None
+        self._t = 0  # steps updated: what the frontier found at this step is kept for update()
+        # the same, with cells as integers (:func:`_cell_id`) for the search
+        self._visited_ids, self._wall_ids, self._blocked_ids = {_cell_id(self.pos)}, set(), {}
+        self._fence_box: tuple[int, int, int, int] | None = None
+        self._dist: dict[int, int] = {}
+        self._dist_key: tuple | None = None
+        self._fence_cells: set[int] = set()
+
+    def _is_blocked(self, k: int, x: Sequence[int]) -> bool:
+        _dx, _dy, when, unless = self._moves[k]
+        return when >= 0 and bool(x[when]) and not (unless >= 0 and x[unless])
 
     def _target(self, k: int, x: Sequence[int]) -> tuple[int, int]:
-        dx, dy, when, unless = self._moves[k]
-        if when >= 0 and x[when] and not (unless >= 0 and x[unless]):
+        if self._is_blocked(k, x):
             return self.pos
+        dx, dy = self._moves[k][:2]
         return (self.pos[0] + dx, self.pos[1] + dy)
 
     def row(self, x: Sequence[int]) -> tuple[int, ...]:
-        """The features at a step with message features ``x``: per move, was its target cell occupied?"""
+        """The features at a step with message features ``x``: per move, was its target cell occupied (output
+        ``covered``), or is it the first step toward the frontier (output ``frontier``)?"""
+        if self.cov.output == "frontier":
+            first = self._frontier(x)[1]
+            return tuple(int(k == first) for k in range(len(self._moves)))
         return tuple(int(self._target(k, x) in self.visited) for k in range(len(self._moves)))
+
+    def _blocked_here(self, x: Sequence[int]) -> int:
+        return sum(1 << k for k in range(len(self._moves)) if self._is_blocked(k, x))
+
+    def _frontier(self, x: Sequence[int]) -> tuple[tuple[int, int] | None, int | None]:
+        """(target, first move toward it) at this step, by breadth-first search over the occupied cells, the
+        current one's moves read from ``x``; (None, None) when no cell next to an occupied one is left."""
+        key = (self._t, tuple(x))
+        if self._last is not None and self._last[0] == key:  # row() then update() of one step: search once
+            return self._last[1]
+        self._last = (key, self._find(x))
+        return self._last[1]
+
+    def _find(self, x: Sequence[int]) -> tuple[tuple[int, int] | None, int | None]:
+        here = self._blocked_here(x)
+        if self.goal is not None and self.goal not in self.visited and self.goal not in self.walls:
+            found = self._search(here, self.goal)
+            if found[0] is not None:
+                return found
+        return self._search(here, None)  # no target, or it is occupied or cut off now: the nearest cell
+
+    def _search(self, here: int, goal: tuple[int, int] | None) -> tuple[tuple[int, int] | None, int | None]:
+        """Breadth-first from the current cell (``here``: its blocked moves). Without ``goal``: through
+        occupied cells to the first cell not occupied, the nearest target. With it: the shortest way there,
+        through any cell not known to be a wall (a cell not yet occupied is taken to be open on every side,
+        as a planner assumes of unknown space) within one move of the box of the cells known so far, which
+        keeps the search finite; the first move of that way is the feature.
+
+        Breadth-first with the moves in order finds, of all the shortest ways, the one whose moves come first
+        in that order. Cells are integers here (:func:`_cell_id`): the search runs at every step."""
+        start = _cell_id(self.pos)
+        first = {start: -1}
+        queue = [start]
+        walls, blocked, steps = self._wall_ids, self._blocked_ids, self._steps
+        if goal is None:
+            visited = self._visited_ids
+            for p in queue:
+                bits = here if p == start else blocked.get(p, 0)
+                fp = first[p]
+                for k, d in steps:
+                    if bits >> k & 1:
+                        continue
+                    q = p + d
+                    if q in first or q in walls:
+                        continue
+                    f = k if fp < 0 else fp
+                    if q not in visited:
+                        return _cell_of(q), f
+                    first[q] = f
+                    queue.append(q)
+            return None, None
+        target, fence = _cell_id(goal), self._fence()
+        for p in queue:
+            if len(queue) > _FORWARD_CELLS:  # far away: distances from the goal, kept while nothing changes
+                return self._by_distances(here, goal)
+            bits = here if p == start else blocked.get(p, 0)
+            fp = first[p]
+            for k, d in steps:
+                if bits >> k & 1:
+                    continue
+                q = p + d
+                if q in first or q in walls or q in fence:
+                    continue
+                f = k if fp < 0 else fp
+                if q == target:
+                    return goal, f
+                first[q] = f
+                queue.append(q)
+        return None, None
+
+    def _by_distances(self, here: int, goal: tuple[int, int]) -> tuple[tuple[int, int] | None, int | None]:
+        """The same first move as the forward search, from every cell's distance to ``goal``.
+
+        A blocked move means its cell cannot be entered (it is in ``walls`` once the step is over), so the way
+        runs over cells, not moves: the cells of the box that are not walls, neighbours of each other. The
+        forward search's first move is then the first move (in order) whose cell is nearest the goal. The
+        distances hold until the goal, the walls or the box change; the current cell's blocked moves whose
+        cells are not yet walls (a step not yet over) are walls for this search."""
+        start = _cell_id(self.pos)
+        new_walls = {start + d for k, d in self._steps if here >> k & 1} - self._wall_ids
+        key = (goal, len(self._wall_ids), self.box)
+        if new_walls or self._dist_key != key:
+            dist = self._distances(_cell_id(goal), self._wall_ids | new_walls)
+            if not new_walls:
+                self._dist, self._dist_key = dist, key
+        else:
+            dist = self._dist
+        best, move = None, None
+        for k, d in self._steps:
+            if here >> k & 1:
+                continue
+            v = dist.get(start + d)
+            if v is not None and (best is None or v < best):
+                best, move = v, k
+        return (goal, move) if move is not None else (None, None)
+
+    def _distances(self, target: int, walls: set[int]) -> dict[int, int]:
+        """Breadth-first distances to ``target`` over the box's cells that are not ``walls``."""
+        fence = self._fence()
+        dist = {target: 0}
+        queue = [target]
+        for p in queue:
+            dp = dist[p] + 1
+            for _k, d in self._steps:
+                q = p - d
+                if q in dist or q in walls or q in fence:
+                    continue
+                dist[q] = dp
+                queue.append(q)
+        return dist
+
+    def _fence(self) -> set[int]:
+        """The cells just outside the box the frontier's way may use (rebuilt when the box grows)."""
+        if self._fence_box != self.box:
+            r = self._reach
+            x0, y0, x1, y1 = self.box
+            x0, y0, x1, y1 = x0 - r, y0 - r, x1 + r, y1 + r
+            ring = set()
+            for t in range(1, r + 1):
+                for xx in range(x0 - t, x1 + t + 1):
+                    ring.add(_cell_id((xx, y0 - t)))
+                    ring.add(_cell_id((xx, y1 + t)))
+                for yy in range(y0 - t, y1 + t + 1):
+                    ring.add(_cell_id((x0 - t, yy)))
+                    ring.add(_cell_id((x1 + t, yy)))
+            self._fence_cells, self._fence_box = ring, self.box
+        return self._fence_cells
 
     def update(self, x: Sequence[int], action: int) -> None:
         """The step's executed ``action`` moves the tracked cell (unless ``x`` shows the move blocked)."""
+        if self.cov.output == "frontier":
+            self.goal = self._frontier(x)[0]
+            bits = self.blocked[self.pos] = self._blocked_ids[_cell_id(self.pos)] = self._blocked_here(x)
+            for k, (dx, dy, _w, _u) in enumerate(self._moves):
+                if bits >> k & 1:
+                    wall = (self.pos[0] + dx, self.pos[1] + dy)
+                    self._know(wall)
+                    self.walls.add(wall)
+                    self._wall_ids.add(_cell_id(wall))
         k = self._of_action.get(int(action))
         if k is not None:
             self.pos = self._target(k, x)
             self.visited.add(self.pos)
+            self._visited_ids.add(_cell_id(self.pos))
+            self._know(self.pos)
+        self._t += 1
+
+    def _know(self, cell: tuple[int, int]) -> None:
+        x0, y0, x1, y1 = self.box
+        self.box = (min(x0, cell[0]), min(y0, cell[1]), max(x1, cell[0]), max(y1, cell[1]))
 
 
 class History:
