@@ -377,12 +377,12 @@ def test_the_frontier_is_the_way_to_the_nearest_unoccupied_position_on_the_world
 def test_the_frontier_is_where_the_explorer_plans_to_go():
     """The explorer (EXP) plans on the true map, the frontier on the cells the learner has seen; where the
     explorer plans (no dirt in sight, not stopped: its 0.75 action), the frontier points the same way on
-    almost every step (they differ only where its shortest path crosses cells not yet visited)."""
+    almost every step (they can differ only where the explorer's way crosses walls the learner has not seen)."""
     tr = demonstration_traces(GridEnv, ["32x32"], "exp", FRONT, 600, seed=3)[0]
     planned = np.isclose(tr.oracle_probs.max(axis=1), 0.75)
     assert planned.sum() > 400
     agree = tr.x[planned, 8:].argmax(axis=1) == tr.oracle_probs[planned].argmax(axis=1)
-    assert agree.mean() > 0.97
+    assert agree.mean() > 0.99
 
 
 def test_the_frontier_target_is_kept_until_reached_and_a_walled_target_is_replaced():

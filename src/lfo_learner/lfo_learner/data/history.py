@@ -34,7 +34,6 @@ LfODBN's episode cache keys on x_t without them (``Trace.history_columns`` says 
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -248,27 +247,10 @@ class CoverageTracker:
         start = _cell_id(self.pos)
         first = {start: -1}
         queue = [start]
-        walls, blocked, steps = self._wall_ids, self._blocked_ids, self._steps
-        if goal is None:
-            visited = self._visited_ids
-            for p in queue:
-                bits = here if p == start else blocked.get(p, 0)
-                fp = first[p]
-                for k, d in steps:
-                    if bits >> k & 1:
-                        continue
-                    q = p + d
-                    if q in first or q in walls:
-                        continue
-                    f = k if fp < 0 else fp
-                    if q not in visited:
-                        return _cell_of(q), f
-                    first[q] = f
-                    queue.append(q)
-            return None, None
-        target, fence = _cell_id(goal), self._fence()
+        walls, blocked, steps, visited = self._wall_ids, self._blocked_ids, self._steps, self._visited_ids
+        target, fence = (None if goal is None else _cell_id(goal)), self._fence()  # the nearest: never the fence
         for p in queue:
-            if len(queue) > _FORWARD_CELLS:  # far away: distances from the goal, kept while nothing changes
+            if target is not None and len(queue) > _FORWARD_CELLS:  # far: distances from the goal, kept
                 return self._by_distances(here, goal)
             bits = here if p == start else blocked.get(p, 0)
             fp = first[p]
@@ -279,10 +261,14 @@ class CoverageTracker:
                 if q in first or q in walls or q in fence:
                     continue
                 f = k if fp < 0 else fp
-                if q == target:
+                if target is None:
+                    if q not in visited:
+                        return _cell_of(q), f
+                elif q == target:
                     return goal, f
-                first[q] = f
-                queue.append(q)
+                if target is not None or q in visited:
+                    first[q] = f
+                    queue.append(q)
         return None, None
 
     def _by_distances(self, here: int, goal: tuple[int, int]) -> tuple[tuple[int, int] | None, int | None]:
