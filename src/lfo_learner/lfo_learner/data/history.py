@@ -179,23 +179,37 @@ class CoverageTracker:
 
     def reset(self) -> None:
         self.pos = (0, 0)
-        self.visited = {self.pos}
+        # cells are integers (:func:`_cell_id`): the frontier's search hashes them at every step
+        self._visited = {_cell_id(self.pos)}
         #: per occupied cell, which moves were blocked there (a bit per move), when the vacuum last stood there
-        self.blocked: dict[tuple[int, int], int] = {}
+        self._blocked: dict[int, int] = {}
         #: cells a move was seen blocked into: a blocked move on a grid means its cell cannot be entered
-        self.walls: set[tuple[int, int]] = set()
+        self._walls: set[int] = set()
         #: the frontier's target, kept until occupied (None: choose one)
         self.goal: tuple[int, int] | None = None
         #: (min x, min y, max x, max y) of the cells occupied or known to be walls
         self.box = (0, 0, 0, 0)
         self._last: tuple[tuple, tuple[tuple[int, int] | None, int | None]] | None = None
         self._t = 0  # steps updated: what the frontier found at this step is kept for update()
-        # the same, with cells as integers (:func:`_cell_id`) for the search
-        self._visited_ids, self._wall_ids, self._blocked_ids = {_cell_id(self.pos)}, set(), {}
         self._fence_box: tuple[int, int, int, int] | None = None
         self._dist: dict[int, int] = {}
         self._dist_key: tuple | None = None
         self._fence_cells: set[int] = set()
+
+    @property
+    def visited(self) -> set[tuple[int, int]]:
+        """The cells occupied so far in the episode."""
+        return {_cell_of(c) for c in self._visited}
+
+    @property
+    def walls(self) -> set[tuple[int, int]]:
+        """The cells a move was seen blocked into (output ``frontier``)."""
+        return {_cell_of(c) for c in self._walls}
+
+    @property
+    def blocked(self) -> dict[tuple[int, int], int]:
+        """Per occupied cell, its blocked moves (a bit per move) when last stood there (output ``frontier``)."""
+        return {_cell_of(c): bits for c, bits in self._blocked.items()}
 
     def _is_blocked(self, k: int, x: Sequence[int]) -> bool:
         _dx, _dy, when, unless = self._moves[k]
@@ -213,7 +227,7 @@ class CoverageTracker:
         if self.cov.output == "frontier":
             first = self._frontier(x)[1]
             return tuple(int(k == first) for k in range(len(self._moves)))
-        return tuple(int(self._target(k, x) in self.visited) for k in range(len(self._moves)))
+        return tuple(int(_cell_id(self._target(k, x)) in self._visited) for k in range(len(self._moves)))
 
     def _blocked_here(self, x: Sequence[int]) -> int:
         return sum(1 << k for k in range(len(self._moves)) if self._is_blocked(k, x))
@@ -229,7 +243,8 @@ class CoverageTracker:
 
     def _find(self, x: Sequence[int]) -> tuple[tuple[int, int] | None, int | None]:
         here = self._blocked_here(x)
-        if self.goal is not None and self.goal not in self.visited and self.goal not in self.walls:
+        goal = None if self.goal is None else _cell_id(self.goal)
+        if goal is not None and goal not in self._visited and goal not in self._walls:
             found = self._search(here, self.goal)
             if found[0] is not None:
                 return found
@@ -247,7 +262,7 @@ class CoverageTracker:
         start = _cell_id(self.pos)
         first = {start: -1}
         queue = [start]
-        walls, blocked, steps, visited = self._wall_ids, self._blocked_ids, self._steps, self._visited_ids
+        walls, blocked, steps, visited = self._walls, self._blocked, self._steps, self._visited
         target, fence = (None if goal is None else _cell_id(goal)), self._fence()  # the nearest: never the fence
         for p in queue:
             if target is not None and len(queue) > _FORWARD_CELLS:  # far: distances from the goal, kept
@@ -280,10 +295,10 @@ class CoverageTracker:
         distances hold until the goal, the walls or the box change; the current cell's blocked moves whose
         cells are not yet walls (a step not yet over) are walls for this search."""
         start = _cell_id(self.pos)
-        new_walls = {start + d for k, d in self._steps if here >> k & 1} - self._wall_ids
-        key = (goal, len(self._wall_ids), self.box)
+        new_walls = {start + d for k, d in self._steps if here >> k & 1} - self._walls
+        key = (goal, len(self._walls), self.box)
         if new_walls or self._dist_key != key:
-            dist = self._distances(_cell_id(goal), self._wall_ids | new_walls)
+            dist = self._distances(_cell_id(goal), self._walls | new_walls)
             if not new_walls:
                 self._dist, self._dist_key = dist, key
         else:
@@ -333,18 +348,16 @@ class CoverageTracker:
         """The step's executed ``action`` moves the tracked cell (unless ``x`` shows the move blocked)."""
         if self.cov.output == "frontier":
             self.goal = self._frontier(x)[0]
-            bits = self.blocked[self.pos] = self._blocked_ids[_cell_id(self.pos)] = self._blocked_here(x)
+            bits = self._blocked[_cell_id(self.pos)] = self._blocked_here(x)
             for k, (dx, dy, _w, _u) in enumerate(self._moves):
                 if bits >> k & 1:
                     wall = (self.pos[0] + dx, self.pos[1] + dy)
                     self._know(wall)
-                    self.walls.add(wall)
-                    self._wall_ids.add(_cell_id(wall))
+                    self._walls.add(_cell_id(wall))
         k = self._of_action.get(int(action))
         if k is not None:
             self.pos = self._target(k, x)
-            self.visited.add(self.pos)
-            self._visited_ids.add(_cell_id(self.pos))
+            self._visited.add(_cell_id(self.pos))
             self._know(self.pos)
         self._t += 1
 
