@@ -51,6 +51,14 @@ def exp_coverage_model(tmp_path_factory):
     return _trained(tmp_path_factory, "exp-coverage.npz", ["exp-8x8-0.mcap", "exp-8x8-2-0.mcap"], "vacuum_coverage")
 
 
+@pytest.fixture(scope="module")
+def exp_blocked_model(tmp_path_factory):
+    """A model whose spec derives "blocked" from two scan features (helpers left out of x_t) and dead-reckons
+    the frontier along the derived bits."""
+    return _trained(tmp_path_factory, "exp-blocked.npz", ["exp-8x8-0.mcap", "exp-8x8-2-0.mcap"],
+                    "vacuum_blocked_frontier")
+
+
 def test_replayed_bag_gives_the_same_predictions_as_offline_eval(start, zz_model):
     _replay_equals_offline(start, zz_model, BAGS / "zz-8x8-3-0.mcap")
 
@@ -63,6 +71,11 @@ def test_a_spec_with_the_vacuums_size_from_the_episode_gives_offline_eval_live(s
 def test_a_spec_with_history_features_gives_offline_eval_live(start, exp_coverage_model):
     """The node's filter dead-reckons the covered cells from the scans and commands, as the loader does."""
     _replay_equals_offline(start, exp_coverage_model, BAGS / "exp-8x8-3-0.mcap")
+
+
+def test_a_spec_with_derived_features_gives_offline_eval_live(start, exp_blocked_model):
+    """The node reads the 8 scan features, derives x_t's message part and the frontier from it, as the loader."""
+    _replay_equals_offline(start, exp_blocked_model, BAGS / "exp-8x8-3-0.mcap")
 
 
 def _replay_equals_offline(start, model_path: Path, bag: Path, size: int | None = None) -> None:

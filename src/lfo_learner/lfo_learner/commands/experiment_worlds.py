@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from lfo_learner.commands.experiment import _bag_files  # one reading of --bags for every experiment
-from lfo_learner.learning.control_default import DEFAULT_POLICY
+from lfo_learner.learning.control_default import DEFAULT_GRID_SPEC, DEFAULT_POLICY
 
 #: Seeded closed-loop runs per map and policy by default (see ``--episodes``).
 EPISODES = 1
@@ -45,10 +45,11 @@ def register(esub: argparse._SubParsersAction) -> None:
     c.add_argument("--world", default="grid", choices=("grid", "diffdrive"))
     c.add_argument("--bags", default=None, help="bags to learn from (default bags/ or bags/diffdrive)")
     c.add_argument("--feature-spec", default=None,
-                   help="feature spec (default: the paper's vacuum spec on the grid, the shipped turtlebot3 on "
-                   "diffdrive; e.g. vacuum_size adds the vacuum's size from the episode description, "
-                   "vacuum_coverage the cells covered so far, vacuum_frontier the way to the nearest "
-                   "cell not yet covered)")
+                   help=f"feature spec (default: {DEFAULT_GRID_SPEC} on the grid, the paper's scan with 'blocked' "
+                   "for 'adjacent', chosen on development maps; the shipped turtlebot3 on diffdrive; e.g. default "
+                   "is the paper's, vacuum_size adds the vacuum's size from the episode description, "
+                   "vacuum_coverage the cells covered so far, vacuum_frontier the way to the nearest cell not yet "
+                   "covered, vacuum_blocked_frontier both blocked and the frontier)")
     c.add_argument("--experts", default=None, help="comma-separated (default: every expert with structure: "
                    "str,zz,seq,exp on the grid; all demonstrators on diffdrive)")
     c.add_argument("--policies", default=DEFAULT_POLICY[0],
@@ -72,8 +73,9 @@ def register(esub: argparse._SubParsersAction) -> None:
     k.add_argument("--test-maps", type=int, default=6, help="development maps it then drives (default 6)")
     k.add_argument("--steps", type=int, default=1000, help="steps of each demonstration and closed-loop run")
     k.add_argument("--seed", type=int, default=0, help="seed of the development maps and the controllers")
-    k.add_argument("--feature-spec", default="default",
-                   help="feature spec of the demonstrations and the driving model (default: the paper's)")
+    k.add_argument("--feature-spec", default=DEFAULT_GRID_SPEC,
+                   help=f"feature spec of the demonstrations and the driving model (default {DEFAULT_GRID_SPEC}, "
+                   "the closed loop's; default is the paper's)")
     k.add_argument("--workers", type=int, default=0, help="parallel processes (default: up to 2)")
     k.add_argument("--json", action="store_true", help="print one JSON object")
     k.set_defaults(func=controller)
@@ -137,7 +139,7 @@ def robot(args: argparse.Namespace) -> int:
 def closed_loop(args: argparse.Namespace) -> int:
     from lfo_learner.data.dataset import load_traces, spec_of
     from lfo_learner.data.errors import FeatureSpecError
-    from lfo_learner.data.spec import FeatureSpec, default_spec
+    from lfo_learner.data.spec import FeatureSpec
     from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning import closed_loop as cl
     from lfo_learner.learning.experiments import group_by_expert
@@ -162,7 +164,7 @@ def closed_loop(args: argparse.Namespace) -> int:
     try:
         cl.world_class(args.world)
         spec = (FeatureSpec.load(args.feature_spec) if args.feature_spec
-                else FeatureSpec.load("turtlebot3") if robot else default_spec())
+                else FeatureSpec.load("turtlebot3") if robot else FeatureSpec.load(DEFAULT_GRID_SPEC))
         traces = load_traces(files, spec, lenient=robot)  # supervised bins: candidates, chosen per fold
         spec = spec_of(traces, spec)
     except (LfoLearnerError, cl.WorldNotFoundError, ValueError, OSError) as exc:

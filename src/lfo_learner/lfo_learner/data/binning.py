@@ -108,7 +108,7 @@ def select_bins(spec: FeatureSpec, traces: Sequence[Trace]) -> FeatureSpec:
         edges = np.asarray(f.bins, dtype=np.float64)
         # cut c (1-based) is edge c - 1; of equal edges keep the first (the candidate bin between is empty)
         cands = [c for c in range(1, len(edges) + 1) if c == 1 or edges[c - 1] > edges[c - 2]]
-        cuts = _choose_cuts(x[:, i], len(edges) + 1, cands, y, prev, spec.n_actions, f.supervised - 1)
+        cuts = _choose_cuts(x[:, spec.x_column(i)], len(edges) + 1, cands, y, prev, spec.n_actions, f.supervised - 1)
         feats[i] = dataclasses.replace(f, bins=tuple(float(edges[c - 1]) for c in cuts), quantiles=0, supervised=0)
     return spec.learned(features=tuple(feats))
 
@@ -131,7 +131,8 @@ def recode(traces: Sequence[Trace], candidate: FeatureSpec, chosen: FeatureSpec)
         x = tr.x.copy()
         for i, cuts in enumerate(maps):
             if cuts is not None:
-                x[:, i] = np.searchsorted(cuts, tr.x[:, i], side="right")
+                c = chosen.x_column(i)
+                x[:, c] = np.searchsorted(cuts, tr.x[:, c], side="right")
         out.append(dataclasses.replace(tr, x=x, x_cards=chosen.x_cards, meta={**tr.meta, "fitted_spec": fitted}))
     return out
 

@@ -699,7 +699,7 @@ def _split(
                 m["dropped"] = counts
         if any(r is None for r in recs) and any(r is not None for r in recs):
             m["expert_state_missing"] = int(sum(r is None for r in recs))
-        x = xs[idx]
+        x = spec.derive(xs[idx])  # x_t's message part: derived features, helpers left out
         per_episode = [k for k, on in (("episode", spec.episode_features), ("history", spec.history_features)) if on]
         if per_episode and group_ep[g] is None and len(episodes) > 1:
             raise FeatureSpecError(f"{meta_base['bag']}: {' and '.join(per_episode)} features need the steps split "

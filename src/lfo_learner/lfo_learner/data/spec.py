@@ -30,6 +30,7 @@ import yaml
 
 from lfo_learner.bag.msgdefs import compile_field_reader, normalize_type
 from lfo_learner.data.actions import V2_RULES, ActionSpec, planar_actions
+from lfo_learner.data.derived import Derived, check_derived, derive_rows, row_deriver
 from lfo_learner.data.errors import FeatureSpecError, SpecVersionError, UnfittedSpecError, UnknownFeatureError
 from lfo_learner.data.fieldpath import FieldPath, stamp_value_ns
 from lfo_learner.data.history import Coverage, History
@@ -73,6 +74,8 @@ class Feature:
     #: size); ``default`` stands in where a description lacks the key (None: that is an error).
     episode: str = ""
     default: Any = None
+    #: A helper is read by derived features (:mod:`lfo_learner.data.derived`) and left out of x_t.
+    helper: bool = False
 
     @property
     def card(self) -> int:
@@ -99,6 +102,11 @@ class Feature:
             raise FeatureSpecError(f"a feature needs 'name' and 'field' (or 'episode'): {d!r}")
         if "default" in d:
             raise FeatureSpecError(f"feature {d['name']!r}: default is for episode features only")
+        if "helper" in d:
+            if not isinstance(d["helper"], bool):
+                raise FeatureSpecError(f"feature {d['name']!r}: helper must be true or false, not {d['helper']!r}")
+            plain = cls.from_dict({k: v for k, v in d.items() if k != "helper"})
+            return replace(plain, helper=True) if d["helper"] else plain
         name, path = str(d["name"]), FieldPath.parse(d["field"])
         rules = [k for k in ("threshold", "bins", "values") if k in d]
         if len(rules) != 1:
@@ -161,7 +169,7 @@ class Feature:
         if not isinstance(key, str) or not key or not all(p.isidentifier() for p in key.split(".")):
             raise FeatureSpecError(f"feature {name!r}: episode must be a key of the episode description such as "
                                    f"vacuum_size or robot.size, not {key!r}")
-        extra = sorted(set(d) - {"name", "episode", "threshold", "bins", "values", "default"})
+        extra = sorted(map(str, set(d) - {"name", "episode", "threshold", "bins", "values", "default"}))
         if extra:
             raise FeatureSpecError(f"feature {name!r}: an episode feature takes no {', '.join(map(str, extra))} "
                                    "(its keys: name, episode, threshold|bins|values, default)")
@@ -206,6 +214,8 @@ class Feature:
             d["topic"] = self.topic
         if self.reduction is not None:
             d.update(self.reduction.to_dict())
+        if self.helper:
+            d["helper"] = True
         if self.rule == "threshold":
             d["threshold"] = {"op": self.op, "value": self.value}
         elif self.rule == "bins":
@@ -287,6 +297,9 @@ class FeatureSpec:
     episode_features: tuple[Feature, ...] = ()
     #: Features computed from the episode so far (:mod:`lfo_learner.data.history`), last in x_t.
     history_features: tuple[Coverage, ...] = ()
+    #: Logical combinations of the message features (:mod:`lfo_learner.data.derived`), after the message
+    #: features that are not helpers in x_t.
+    derived_features: tuple[Derived, ...] = ()
     description: str = ""
     version: int = 1
     source: str = ""
@@ -347,7 +360,18 @@ class FeatureSpec:
                                    "last)")
         if not feats:
             raise FeatureSpecError(f"{where}: no features read from a message")
-        names = [f.name for f in all_feats]
+        der_raw = () if d.get("derived") is None else d["derived"]
+        if not isinstance(der_raw, (list, tuple)):
+            raise FeatureSpecError(f"{where}: derived must be a list of derived features")
+        try:
+            derived = tuple(Derived.from_dict(x) for x in der_raw)
+            check_derived(derived, [f.name for f in feats], [f.name for f in feats if f.helper],
+                          [f.name for f in feats if f.quantiles or f.supervised])
+        except FeatureSpecError as exc:
+            raise FeatureSpecError(f"{where}: {exc}") from None
+        if any(f.helper for f in ep_feats):
+            raise FeatureSpecError(f"{where}: episode features cannot be helpers")
+        names = [f.name for f in all_feats] + [x.name for x in derived]
         if len(set(names)) != len(names):
             raise FeatureSpecError(f"{where}: feature names repeat: {names}")
         topics = [s.topic for s in sources]
@@ -381,8 +405,9 @@ class FeatureSpec:
         try:
             hist = tuple(Coverage.from_dict(h) for h in hist_raw)
             learned = [f.name for f in feats if f.quantiles or f.supervised]
+            x_msg = [f.name for f in feats if not f.helper] + [x.name for x in derived]
             for h in hist:
-                h.check(action.names, [f.name for f in feats], learned, action.rule == "kmeans")
+                h.check(action.names, x_msg, learned, action.rule == "kmeans")
         except FeatureSpecError as exc:
             raise FeatureSpecError(f"{where}: {exc}") from None
         every = names + [n for h in hist for n in h.feature_names]
@@ -402,6 +427,7 @@ class FeatureSpec:
             label_topic=str(lb["topic"]) if isinstance(lb, Mapping) and lb.get("topic") else None,
             episode_features=ep_feats,
             history_features=hist,
+            derived_features=derived,
             description=str(d.get("description", "")),
             version=version,
             source=source,
@@ -427,6 +453,8 @@ class FeatureSpec:
             d["episodes"] = {"topic": self.episode_topic}
         if self.label_topic:
             d["label"] = {"topic": self.label_topic}
+        if self.derived_features:
+            d["derived"] = [x.to_dict() for x in self.derived_features]
         if self.history_features:
             d["history"] = [h.to_dict() for h in self.history_features]
         return d
@@ -448,16 +476,54 @@ class FeatureSpec:
         return s
 
     @property
+    def message_names(self) -> tuple[str, ...]:
+        """x_t's message part: the message features that are not helpers, then the derived features."""
+        return (*(f.name for f in self.features if not f.helper), *(x.name for x in self.derived_features))
+
+    @property
+    def message_cards(self) -> tuple[int, ...]:
+        return (*(f.card for f in self.features if not f.helper), *(x.card for x in self.derived_features))
+
+    @property
     def feature_names(self) -> tuple[str, ...]:
-        """Every feature of x_t: the message features, the episode features, then the history features."""
-        return (*(f.name for f in (*self.features, *self.episode_features)),
+        """Every feature of x_t: the message part (:attr:`message_names`), the episode features, then the
+        history features."""
+        return (*self.message_names, *(f.name for f in self.episode_features),
                 *(n for h in self.history_features for n in h.feature_names))
 
     @property
     def x_cards(self) -> tuple[int, ...]:
-        """The cardinalities of x_t's features (message, episode, then history features)."""
-        return (*(f.card for f in (*self.features, *self.episode_features)),
+        """The cardinalities of x_t's features (message part, episode, then history features)."""
+        return (*self.message_cards, *(f.card for f in self.episode_features),
                 *(c for h in self.history_features for c in h.cards))
+
+    def x_column(self, i: int) -> int:
+        """The column of x_t holding message feature ``i`` (not a helper: helpers are left out of x_t)."""
+        if self.features[i].helper:
+            raise FeatureSpecError(f"feature {self.features[i].name!r} is a helper: x_t has no column for it")
+        return sum(1 for f in self.features[:i] if not f.helper)
+
+    @property
+    def derives(self) -> bool:
+        """True if x_t's message part is not the message features as read (helpers or derived features)."""
+        return bool(self.derived_features) or any(f.helper for f in self.features)
+
+    def derive(self, x: np.ndarray) -> np.ndarray:
+        """(T, len(features)) discretised message features -> x_t's message part (itself without derived
+        features or helpers): what the loader does per episode before the episode and history features."""
+        if not self.derives:
+            return x
+        return derive_rows(np.asarray(x, dtype=np.int64).reshape(-1, len(self.features)), self.derived_features,
+                           [f.name for f in self.features], [f.helper for f in self.features])
+
+    def derive_row(self, x: tuple[int, ...]) -> tuple[int, ...]:
+        """:meth:`derive` of one step's row (the per-step paths: the learner's stepper, the closed loop)."""
+        fn = self.__dict__.get("_row_deriver")
+        if fn is None:
+            fn = row_deriver(self.derived_features, [f.name for f in self.features],
+                             [f.helper for f in self.features]) if self.derives else tuple
+            object.__setattr__(self, "_row_deriver", fn)
+        return fn(x)
 
     def episode_row(self, description: Mapping[str, Any] | None) -> tuple[int, ...]:
         """The episode features' values for an episode description (its JSON form); () without such features.
@@ -476,7 +542,7 @@ class FeatureSpec:
             return x
         row = np.asarray(self.episode_row(description), dtype=np.int64)
         if x.ndim != 2:
-            x = x.reshape(-1, len(self.features))
+            x = x.reshape(-1, len(self.message_names))
         return np.hstack([x, np.broadcast_to(row, (len(x), len(row)))])
 
     @property
@@ -486,7 +552,7 @@ class FeatureSpec:
 
     def history(self) -> History:
         """A fresh tracker of the history features over one episode (:mod:`lfo_learner.data.history`)."""
-        return History(self.history_features, self.action.names, [f.name for f in self.features])
+        return History(self.history_features, self.action.names, list(self.message_names))
 
     def with_history(self, x: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """One episode's rows (message, then episode features) with the history features' columns appended,
@@ -690,14 +756,18 @@ class FeatureSpec:
         return self.action_from_msg
 
     def features_from_msg(self, msg: Any) -> tuple[int, ...]:
-        """x_t of one perception message of a single-perception-topic spec (the closed loop's per-step call):
-        :meth:`message_reader` of the perception topic, compiled on the first call and kept."""
+        """x_t's message part of one perception message of a single-perception-topic spec (the closed loop's
+        per-step call): :meth:`message_reader` of the perception topic, compiled on the first call and kept,
+        then :meth:`derive_row`."""
         read = self.__dict__.get("_x_reader")
         if read is None:
             if len(self.sources) > 1:
                 raise FeatureSpecError("features_from_msg reads one message: this spec has several perception "
                                        "topics")
             read = self.message_reader(self.perception_topic)
+            if self.derives:
+                raw, derive = read, self.derive_row
+                read = lambda msg: derive(raw(msg))  # noqa: E731
             object.__setattr__(self, "_x_reader", read)
         return read(msg)
 
@@ -803,6 +873,10 @@ def _v2_keys(d: Mapping[str, Any], sources: Sequence[Source], feats: Sequence[Fe
         used.append("episode features")
     if d.get("history") is not None:
         used.append("history features")
+    if d.get("derived") is not None:
+        used.append("derived features")
+    if any(f.helper for f in feats):
+        used.append("helper features")
     if action.rule in V2_RULES:
         used.append(f"action rule {action.rule!r}")
     if action.rule == "planar_twist" and "threshold" in d.get("action", {}):

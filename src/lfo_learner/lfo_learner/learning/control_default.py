@@ -7,11 +7,19 @@ weights, its history init keeping repeats in one restart) sharpen at temperature
 sets, argmax 0.54 and 0.42, sample 0.46 and 0.38. The learner node's ``control_policy``/``temperature`` and
 ``lfo experiment closed-loop`` default to it. ``POLICIES`` are the controllers there are (the node's parameter
 choices and :class:`~lfo_learner.learning.closed_loop.Controller`'s).
+
+``DEFAULT_GRID_SPEC``: the feature spec a learner that drives the vacuum world learns with, the default of
+``lfo experiment closed-loop`` and ``lfo experiment controller`` on the grid. ``vacuum_blocked`` (the paper's
+scan, each beam's "adjacent" bit replaced by "blocked", a derived feature) scored 0.722 against the paper spec's
+0.611 (sharpen at 0.25, six seeded development sets, higher on five and level on one), the frontier 0.625;
+with it sharpen at 0.25 is still the best controller (0.750 and 0.667 on the two sets above).
+(``docs/feature_cpts.md``, "Blocked".)
 """
 
 from __future__ import annotations
 
 POLICIES: tuple[str, ...] = ("argmax", "sample", "sharpen")
 DEFAULT_POLICY: tuple[str, float] = ("sharpen", 0.25)
+DEFAULT_GRID_SPEC: str = "vacuum_blocked"
 
-__all__ = ["DEFAULT_POLICY", "POLICIES"]
+__all__ = ["DEFAULT_GRID_SPEC", "DEFAULT_POLICY", "POLICIES"]

@@ -236,6 +236,7 @@ class OnlineStepper:
         # the per-step path does as few numpy calls as it can: live, each costs several times what it costs in a
         # warm loop (the CPU idles between messages), and this path is the learner's added latency
         x_msg = x if type(x) is tuple else tuple(int(v) for v in np.asarray(x).ravel())
+        x_part = self.spec.derive_row(x_msg) if self.spec.derives else x_msg  # derived features, no helpers
         if self.spec.episode_features:
             row = self._episode_values()
             if row is None:
@@ -246,9 +247,9 @@ class OnlineStepper:
             if t in self._no_episode:  # it waited, and is predicted after all
                 self._no_episode.discard(t)
                 self.counts["no_episode"] -= 1
-            x_model = (*x_msg, *row)
+            x_model = (*x_part, *row)
         else:
-            x_model = x_msg
+            x_model = x_part
         self._open_x = x_msg
         probs = np.asarray(self.filter.predict(np.asarray(x_model, dtype=np.int64)), dtype=float)
         # Filter.belief is a copy already (or None); only taken where someone reads it (``beliefs``)
