@@ -165,3 +165,49 @@ def test_controller_choice_json_on_development_maps():
     assert set(out["scores"]) == {"argmax", "sample", "sharpen@0.5", "sharpen@0.25"} and out["best"] in out["scores"]
     assert {r["map"] for r in out["rows"]} == {"dev-8-2"}  # development maps only, after the training ones
     assert len(out["rows"]) == 2 * 4
+
+
+def test_expert_specs_parse_a_default_and_per_expert_choices():
+    from lfo_learner.data.errors import FeatureSpecError
+    from lfo_learner.learning.spec_choice import parse_expert_specs, specs_for
+
+    default = {"*": "vacuum_blocked", "exp": "vacuum_frontier"}
+    assert parse_expert_specs(None, default) == ("vacuum_blocked", {"exp": "vacuum_frontier"})
+    assert parse_expert_specs("default", default) == ("default", {})  # a plain spec is every expert's
+    assert parse_expert_specs("EXP=a", default) == ("vacuum_blocked", {"exp": "a"})
+    assert parse_expert_specs("b,zz=a", "turtlebot3") == ("b", {"zz": "a"})
+    assert specs_for(["STR", "ZZ"], "b", {"zz": "a"}) == {"str": "b", "zz": "a"}
+    for bad, match in [("a,b", "one spec for the other experts"), ("exp=", "is not EXPERT=SPEC"),
+                       ("zz=a,ZZ=b", "given twice"), ("a,,zz=b", "an empty entry")]:
+        with pytest.raises(FeatureSpecError, match=match):
+            parse_expert_specs(bad, default)
+    with pytest.raises(FeatureSpecError, match="names experts exp, which are not driven here"):
+        specs_for(["STR"], "b", {"exp": "a"})
+
+
+def test_closed_loop_drives_each_expert_with_its_own_spec(tmp_path):
+    res = subprocess.run([LFO, "experiment", "closed-loop", "--bags", str(BAGS / "*-8x8-[23]-0.mcap"), "--experts",
+                          "str,zz", "--feature-spec", "default,zz=vacuum_blocked", "--steps", "60", "--out",
+                          str(tmp_path), "--json"], capture_output=True, text=True, timeout=600, env=ros_env())
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["feature_specs"] == {"str": "default", "zz": "vacuum_blocked"}
+    assert {(r["expert"], r["feature_spec"]) for r in out["rows"]} == {("str", "default"), ("zz", "vacuum_blocked")}
+    assert [r["expert"] for r in out["rows"]] == ["str"] * 2 + ["zz"] * 2  # the experts' order, maps within
+    bad = subprocess.run([LFO, "experiment", "closed-loop", "--experts", "str", "--feature-spec", "zz=default"],
+                         capture_output=True, text=True, env=ros_env())
+    assert bad.returncode == 2 and "not driven here" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_choose_specs_ranks_the_specs_per_expert_on_development_maps():
+    from lfo_learner.learning.spec_choice import choose_specs
+
+    res = choose_specs(["str", "seq"], ["default", "vacuum_blocked"], seeds=(3, 4), n_train=2, n_test=2, steps=80,
+                       workers=1)
+    assert res["controller"] == "sharpen@0.25" and res["seeds"] == [3, 4]
+    for v in res["specs"].values():
+        assert len(v["scores"]) == 2 and v["score"] == pytest.approx(np.mean(v["scores"]))
+        assert v["experts"]["str"]["goal"] == "dirt" and v["experts"]["seq"]["goal"] == "path_match"
+    for e in ("str", "seq"):
+        best = res["specs"][res["best"][e]]["experts"][e]["share"]
+        assert best == max(v["experts"][e]["share"] for v in res["specs"].values())

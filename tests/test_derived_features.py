@@ -111,6 +111,12 @@ def test_drive_feeds_the_model_the_derived_row():
     assert BLOCKED.derive(np.asarray(seen)).tolist() != np.asarray(seen).tolist()
 
 
+def test_write_bag_refuses_traces_read_with_another_spec(tmp_path):
+    tr = demonstration_traces(GridEnv, ["8x8"], "str", BLOCKED, 20)[0]
+    with pytest.raises(ValueError, match="the paper's 8 binary features"):
+        write_bag(tmp_path / "x.mcap", [tr])
+
+
 def test_a_model_is_refused_with_a_spec_of_other_features_of_the_same_sizes():
     """The paper's 8 bits and vacuum_blocked's have the same cardinalities; the names tell them apart."""
     model = train(demonstration_traces(GridEnv, ["8x8"], "str", BLOCKED, 60), "lfodbn", SMALL)
@@ -119,7 +125,7 @@ def test_a_model_is_refused_with_a_spec_of_other_features_of_the_same_sizes():
         check_spec(model, default_spec(), "m.npz")
 
 
-def _spec_with(features=None, derived=None, version=2, **extra):
+def _spec_with(features=None, derived=None, version=3, **extra):
     d = BLOCKED.to_dict()
     d["version"] = version
     if features is not None:
@@ -155,9 +161,14 @@ def test_bad_derived_features_are_one_line_errors(features, derived, match):
     assert "\n" not in str(exc.value)
 
 
-def test_derived_features_and_helpers_need_version_2():
-    with pytest.raises(SpecVersionError, match="derived features, helper features need 'version: 2'"):
-        FeatureSpec.from_dict(_spec_with(version=1))
+@pytest.mark.parametrize("version", [1, 2])
+def test_derived_features_and_helpers_need_version_3(version):
+    """A version-2 reader ignores the keys and would read the message features as x_t (the same sizes): the
+    files say version 3, which such a reader refuses."""
+    with pytest.raises(SpecVersionError, match=f"derived features, helper features need 'version: 3' \\(the spec "
+                       f"says version {version}\\)"):
+        FeatureSpec.from_dict(_spec_with(version=version))
+    assert BLOCKED.version == 3 and FeatureSpec.load("vacuum_blocked_frontier").version == 3
 
 
 def test_history_reads_the_derived_features_and_not_the_helpers():
@@ -172,7 +183,7 @@ def test_history_reads_the_derived_features_and_not_the_helpers():
     cols = spec.history().columns(x, np.array([ACTIONS.index("up")] * 3))
     assert cols[:, 0].tolist() == [0, 1, 1]
     hist[0]["coverage"]["blocked"]["up"] = {"when": "up_near"}
-    with pytest.raises(FeatureSpecError, match="'up_near', which is not a message feature"):
+    with pytest.raises(FeatureSpecError, match="names 'up_near', a helper \\(left out of x_t\\)"):
         FeatureSpec.from_dict(_spec_with(history=hist))
 
 

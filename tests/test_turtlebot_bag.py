@@ -286,9 +286,11 @@ def test_spec_versions_and_headerless_stamps(tmp_path):
     d["version"] = 1
     with pytest.raises(Exception, match=r"need 'version: 2'"):
         FeatureSpec.from_dict(d)
-    d["version"] = 3
-    with pytest.raises(Exception, match="version 3 is not supported"):
+    d["version"] = 4
+    with pytest.raises(Exception, match="version 4 is not supported"):
         FeatureSpec.from_dict(d)
+    d["version"] = 3  # version 3 (derived features) reads every version-2 key
+    assert FeatureSpec.from_dict(d).feature_names == FeatureSpec.from_dict({**d, "version": 2}).feature_names
     d["version"] = 2
     d["action"]["time"] = "header.stamp"
     with pytest.raises(Exception, match=r"Twist has no field 'header'.*use 'time: log'"):

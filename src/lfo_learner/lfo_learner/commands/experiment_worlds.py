@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from lfo_learner.commands.experiment import _bag_files  # one reading of --bags for every experiment
-from lfo_learner.learning.control_default import DEFAULT_GRID_SPEC, DEFAULT_POLICY
+from lfo_learner.learning.control_default import DEFAULT_GRID_SPEC, DEFAULT_GRID_SPECS, DEFAULT_POLICY
 
 #: Seeded closed-loop runs per map and policy by default (see ``--episodes``).
 EPISODES = 1
@@ -44,12 +44,14 @@ def register(esub: argparse._SubParsersAction) -> None:
                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("--world", default="grid", choices=("grid", "diffdrive"))
     c.add_argument("--bags", default=None, help="bags to learn from (default bags/ or bags/diffdrive)")
-    c.add_argument("--feature-spec", default=None,
-                   help=f"feature spec (default: {DEFAULT_GRID_SPEC} on the grid, the paper's scan with 'blocked' "
-                   "for 'adjacent', chosen on development maps; the shipped turtlebot3 on diffdrive; e.g. default "
-                   "is the paper's, vacuum_size adds the vacuum's size from the episode description, "
-                   "vacuum_coverage the cells covered so far, vacuum_frontier the way to the nearest cell not yet "
-                   "covered, vacuum_blocked_frontier both blocked and the frontier)")
+    c.add_argument("--feature-spec", default=None, metavar="SPEC[,EXPERT=SPEC...]",
+                   help="feature spec, for every expert or per expert (default on the grid: "
+                   + ", ".join(f"{e}={n}" for e, n in DEFAULT_GRID_SPECS.items() if e != "*")
+                   + f" and {DEFAULT_GRID_SPECS['*']} for the others, chosen per expert on development maps by "
+                   "lfo experiment controller --feature-spec A,B,...; the shipped turtlebot3 on diffdrive). A plain "
+                   "SPEC is every expert's but those named; e.g. default is the paper's perception, vacuum_blocked "
+                   "has 'blocked' for 'adjacent', vacuum_size adds the vacuum's size from the episode description, "
+                   "vacuum_frontier the way to the nearest cell not yet covered")
     c.add_argument("--experts", default=None, help="comma-separated (default: every expert with structure: "
                    "str,zz,seq,exp on the grid; all demonstrators on diffdrive)")
     c.add_argument("--policies", default=DEFAULT_POLICY[0],
@@ -73,9 +75,13 @@ def register(esub: argparse._SubParsersAction) -> None:
     k.add_argument("--test-maps", type=int, default=6, help="development maps it then drives (default 6)")
     k.add_argument("--steps", type=int, default=1000, help="steps of each demonstration and closed-loop run")
     k.add_argument("--seed", type=int, default=0, help="seed of the development maps and the controllers")
+    k.add_argument("--seeds", default=None, metavar="LIST",
+                   help="with several specs: the seeds to average over, e.g. 0-5 or 0,2 (default: --seed)")
     k.add_argument("--feature-spec", default=DEFAULT_GRID_SPEC,
                    help=f"feature spec of the demonstrations and the driving model (default {DEFAULT_GRID_SPEC}, "
-                   "the closed loop's; default is the paper's)")
+                   "the closed loop's for the experts it chooses no other for; default is the paper's). Several, "
+                   "comma-separated: compare the specs with the default controller and choose one per expert (lfo "
+                   "experiment closed-loop --feature-spec SPEC,EXPERT=SPEC drives with such a choice)")
     k.add_argument("--workers", type=int, default=0, help="parallel processes (default: up to 2)")
     k.add_argument("--json", action="store_true", help="print one JSON object")
     k.set_defaults(func=controller)
@@ -143,6 +149,7 @@ def closed_loop(args: argparse.Namespace) -> int:
     from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning import closed_loop as cl
     from lfo_learner.learning.experiments import group_by_expert
+    from lfo_learner.learning.spec_choice import parse_expert_specs, specs_for
     from lfo_learner.tools.progress import progress_bar
 
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
@@ -161,35 +168,62 @@ def closed_loop(args: argparse.Namespace) -> int:
         print(f"lfo experiment closed-loop: no bags in {args.bags}", file=sys.stderr)
         return 2
     t0 = time.monotonic()
+    loaded: dict[str, tuple[Any, dict[str, list]]] = {}  # spec name -> (spec, traces by expert)
     try:
         cl.world_class(args.world)
-        spec = (FeatureSpec.load(args.feature_spec) if args.feature_spec
-                else FeatureSpec.load("turtlebot3") if robot else FeatureSpec.load(DEFAULT_GRID_SPEC))
-        traces = load_traces(files, spec, lenient=robot)  # supervised bins: candidates, chosen per fold
-        spec = spec_of(traces, spec)
+        base, per = parse_expert_specs(args.feature_spec, "turtlebot3" if robot else DEFAULT_GRID_SPECS)
+
+        def read(name: str) -> tuple[Any, dict[str, list]]:
+            if name not in loaded:
+                spec = FeatureSpec.load(name)
+                traces = load_traces(files, spec, lenient=robot)  # supervised bins: candidates, chosen per fold
+                loaded[name] = (spec_of(traces, spec), group_by_expert(traces))
+            return loaded[name]
+
+        by_expert = read(base)[1]
+        wanted = ([e.strip().upper() for e in args.experts.split(",") if e.strip()] if args.experts
+                  else (list(by_expert) if robot else ["STR", "ZZ", "SEQ", "EXP"]))
+        missing = [e for e in wanted if e not in by_expert]
+        if missing:
+            print(f"lfo experiment closed-loop: no bags of {', '.join(missing)} (have {', '.join(by_expert)})",
+                  file=sys.stderr)
+            return 2
+        if not args.feature_spec:  # the default's per-expert choices, for the experts driven here
+            per = {e: v for e, v in per.items() if e.upper() in wanted}
+        spec_of_expert = specs_for(wanted, base, per)
+        groups: dict[str, list[str]] = {}
+        for e, name in spec_of_expert.items():
+            groups.setdefault(name, []).append(e)
+        for name in groups:
+            read(name)
     except (LfoLearnerError, cl.WorldNotFoundError, ValueError, OSError) as exc:
         print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
         return 2
-    by_expert = group_by_expert(traces)
-    wanted = ([e.strip().upper() for e in args.experts.split(",") if e.strip()] if args.experts
-              else (list(by_expert) if robot else ["STR", "ZZ", "SEQ", "EXP"]))
-    missing = [e for e in wanted if e not in by_expert]
-    if missing:
-        print(f"lfo experiment closed-loop: no bags of {', '.join(missing)} (have {', '.join(by_expert)})",
-              file=sys.stderr)
-        return 2
-    chosen = {e.lower(): by_expert[e] for e in wanted}
+    rows = []
     try:
         with progress_bar("closed loop", enabled=not args.json) as bar:
-            rows = cl.run_closed_loop(chosen, spec, world=args.world, steps=args.steps, policies=policies,
-                                      temperature=args.temperature, workers=args.workers or None,
-                                      teach_rounds=args.teach_rounds, episodes=args.episodes, progress=bar)
+            done = 0.0
+            for name, experts in groups.items():
+                spec, traces_by = loaded[name]
+                share = len(experts) / len(wanted)
+
+                def part(label: str, frac: float, done: float = done, share: float = share) -> None:
+                    bar(label, done + share * frac)
+
+                got = cl.run_closed_loop({e: traces_by[e.upper()] for e in experts}, spec, world=args.world,
+                                         steps=args.steps, policies=policies, temperature=args.temperature,
+                                         workers=args.workers or None, teach_rounds=args.teach_rounds,
+                                         episodes=args.episodes, progress=part)
+                rows += [{**r, "feature_spec": name} for r in got]
+                done += share
     except FeatureSpecError as exc:  # a spec the world cannot drive with (checked before any fold runs)
         print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
         return 2
+    order = {e.lower(): i for i, e in enumerate(wanted)}
+    rows.sort(key=lambda r: order[r["expert"]])  # stable: each expert's rows keep their order
     seconds = time.monotonic() - t0
     summary = cl.summarise(rows, args.steps)
-    result = {"rows": rows, "summary": summary, "seconds": round(seconds, 2)}
+    result = {"rows": rows, "summary": summary, "feature_specs": spec_of_expert, "seconds": round(seconds, 2)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "rows.json").write_text(json.dumps(result, indent=1))
@@ -215,6 +249,9 @@ def controller(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     t0 = time.monotonic()
+    names = [n.strip() for n in str(args.feature_spec).split(",") if n.strip()]
+    if len(names) > 1 or args.seeds:
+        return _choose_specs(args, experts, names, t0)
     try:
         spec = FeatureSpec.load(args.feature_spec)
         res = choose_policy(experts, spec, n_train=args.train_maps, n_test=args.test_maps,
@@ -237,6 +274,55 @@ def controller(args: argparse.Namespace) -> int:
         print(f"| {key} | " + " | ".join(cells) + f" | {v['score']:.3f} |")
     print(f"best on development maps: {res['best']} ({res['seconds']:.0f} s; share of held-out development maps "
           "where the goal is met: path followed >= 95 % of the steps, or all the expert's dirt cleaned)")
+    return 0
+
+
+def _seed_list(text: str) -> list[int]:
+    """``"0-5"`` / ``"0,2,4"`` / ``"1"`` -> seeds (ValueError on anything else)."""
+    out: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        lo, sep, hi = part.partition("-")
+        if not part or not lo.isdigit() or (sep and not hi.isdigit()):
+            raise ValueError(f"--seeds {text!r}: give seeds like 0-5 or 0,2,4")
+        out += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+    if not out or len(set(out)) != len(out):
+        raise ValueError(f"--seeds {text!r}: give seeds like 0-5 or 0,2,4, each once")
+    return out
+
+
+def _choose_specs(args: argparse.Namespace, experts: list[str], names: list[str], t0: float) -> int:
+    """``lfo experiment controller --feature-spec A,B,...``: the specs compared with the default controller on
+    the development maps of every seed, and the best per expert (:func:`~lfo_learner.learning.spec_choice.
+    choose_specs`)."""
+    from lfo_learner.errors import LfoLearnerError
+    from lfo_learner.learning.spec_choice import choose_specs
+
+    try:
+        seeds = _seed_list(args.seeds) if args.seeds else [args.seed]
+        if len(set(names)) != len(names):
+            raise ValueError(f"--feature-spec {args.feature_spec!r}: a spec is listed twice")
+        res = choose_specs(experts, names, seeds=seeds, n_train=args.train_maps, n_test=args.test_maps,
+                           steps=args.steps, workers=args.workers or None)
+    except (LfoLearnerError, ValueError) as exc:
+        print(f"lfo experiment controller: {exc}", file=sys.stderr)
+        return 2
+    res["seconds"] = round(time.monotonic() - t0, 2)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"| spec ({res['controller']}, seeds {','.join(map(str, seeds))}) | " + " | ".join(experts)
+          + " | score |\n|---|" + "---:|" * (len(experts) + 1))
+    for name, v in res["specs"].items():
+        cells = []
+        for e in experts:
+            x = v["experts"][e]
+            ratio = f", steps x{x['steps_ratio']:.2f}" if x.get("steps_ratio") is not None else ""
+            mark = "**" if res["best"][e] == name else ""
+            cells.append(f"{mark}{100 * x['share']:.0f} % {x['goal']}{ratio}{mark}")
+        print(f"| {name} | " + " | ".join(cells) + f" | {v['score']:.3f} |")
+    choice = ",".join(f"{e}={n}" for e, n in res["best"].items())
+    print(f"best spec per expert on development maps: {choice} ({res['seconds']:.0f} s; "
+          f"lfo experiment closed-loop --feature-spec {choice} drives with it)")
     return 0
 
 

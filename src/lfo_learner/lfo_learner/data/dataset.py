@@ -788,8 +788,10 @@ def write_bag(
         if any(tr.executed is not None for tr in traces):
             w.add_topic(C.TOPIC_EXPERT_LABEL, "geometry_msgs/msg/TwistStamped")
         for k, tr in enumerate(traces):
-            if tr.x.shape[1] != len(C.FEATURE_NAMES) or tr.n_actions != len(C.ACTIONS):
-                raise ValueError("write_bag writes vacuum-world traces: 8 binary features and 5 actions")
+            if tr.x.shape[1] != len(C.FEATURE_NAMES) or tr.n_actions != len(C.ACTIONS) or (
+                    tr.feature_names and tuple(tr.feature_names) != tuple(C.FEATURE_NAMES)):
+                raise ValueError("write_bag writes vacuum-world traces: the paper's 8 binary features (read with the "
+                                 "default spec) and 5 actions")
             start = step_stamp_ns(global_step, step_period)
             ep = Episode(
                 id=str(tr.meta.get("id", f"ep{k:04d}")),

@@ -39,7 +39,7 @@ from lfo_learner.data.reduce import ANGLE_FIELDS, Reduction, clean_rows, corrido
 from lfo_learner.data.traces import Trace
 
 SPEC_DIR = Path(__file__).resolve().parent / "feature_specs"
-VERSIONS = (1, 2)
+VERSIONS = (1, 2, 3)
 _OPS: dict[str, Callable[[Any, Any], Any]] = {
     ">=": operator.ge,
     ">": operator.gt,
@@ -360,6 +360,9 @@ class FeatureSpec:
                                    "last)")
         if not feats:
             raise FeatureSpecError(f"{where}: no features read from a message")
+        used3 = _v3_keys(d, all_feats)
+        if version < 3 and used3:
+            raise SpecVersionError(f"{where}: {', '.join(used3)} need 'version: 3' (the spec says version {version})")
         der_raw = () if d.get("derived") is None else d["derived"]
         if not isinstance(der_raw, (list, tuple)):
             raise FeatureSpecError(f"{where}: derived must be a list of derived features")
@@ -406,7 +409,13 @@ class FeatureSpec:
             hist = tuple(Coverage.from_dict(h) for h in hist_raw)
             learned = [f.name for f in feats if f.quantiles or f.supervised]
             x_msg = [f.name for f in feats if not f.helper] + [x.name for x in derived]
+            helpers = {f.name for f in feats if f.helper}
             for h in hist:
+                for a, w, u in h.blocked:
+                    named = [f for f in (w, u) if f in helpers]
+                    if named:
+                        raise FeatureSpecError(f"history feature {h.name!r}: blocked {a!r} names {named[0]!r}, a "
+                                               "helper (left out of x_t): name a feature of x_t, such as a derived one")
                 h.check(action.names, x_msg, learned, action.rule == "kmeans")
         except FeatureSpecError as exc:
             raise FeatureSpecError(f"{where}: {exc}") from None
@@ -851,6 +860,17 @@ class FeatureSpec:
         return stamp_value_ns(self.action.stamp.getter()(msg))
 
 
+def _v3_keys(d: Mapping[str, Any], feats: Sequence[Feature]) -> list[str]:
+    """What a spec uses that version 2 lacks. Why a new version: a version-2 reader ignores these keys and would
+    read x_t as the message features themselves, with the same cardinalities, so it must refuse the file."""
+    used = []
+    if d.get("derived") is not None:
+        used.append("derived features")
+    if any(f.helper for f in feats):
+        used.append("helper features")
+    return used
+
+
 def _v2_keys(d: Mapping[str, Any], sources: Sequence[Source], feats: Sequence[Feature], action: ActionSpec,
              pairing: Pairing) -> list[str]:
     """What a spec uses that version 1 lacks (so a version-1 file using it is refused, naming it)."""
@@ -873,10 +893,6 @@ def _v2_keys(d: Mapping[str, Any], sources: Sequence[Source], feats: Sequence[Fe
         used.append("episode features")
     if d.get("history") is not None:
         used.append("history features")
-    if d.get("derived") is not None:
-        used.append("derived features")
-    if any(f.helper for f in feats):
-        used.append("helper features")
     if action.rule in V2_RULES:
         used.append(f"action rule {action.rule!r}")
     if action.rule == "planar_twist" and "threshold" in d.get("action", {}):

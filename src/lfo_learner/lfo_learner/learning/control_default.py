@@ -9,7 +9,8 @@ sets, argmax 0.54 and 0.42, sample 0.46 and 0.38. The learner node's ``control_p
 choices and :class:`~lfo_learner.learning.closed_loop.Controller`'s).
 
 ``DEFAULT_GRID_SPEC``: the feature spec a learner that drives the vacuum world learns with, the default of
-``lfo experiment closed-loop`` and ``lfo experiment controller`` on the grid. ``vacuum_blocked`` (the paper's
+``lfo experiment controller`` and, for the experts ``DEFAULT_GRID_SPECS`` does not name, of ``lfo experiment
+closed-loop`` on the grid. ``vacuum_blocked`` (the paper's
 scan, each beam's "adjacent" bit replaced by "blocked", a derived feature) scored 0.722 against the paper spec's
 0.611 (sharpen at 0.25, six seeded development sets, higher on five and level on one), the frontier 0.625;
 with it sharpen at 0.25 is still the best controller (0.750 and 0.667 on the two sets above).
@@ -21,5 +22,10 @@ from __future__ import annotations
 POLICIES: tuple[str, ...] = ("argmax", "sample", "sharpen")
 DEFAULT_POLICY: tuple[str, float] = ("sharpen", 0.25)
 DEFAULT_GRID_SPEC: str = "vacuum_blocked"
+#: Per expert, the spec ``lfo experiment closed-loop`` drives with on the grid ("*": every other expert), as
+#: :func:`lfo_learner.learning.spec_choice.choose_specs` chose it on development maps (``lfo experiment
+#: controller --feature-spec default,vacuum_blocked,vacuum_frontier,vacuum_blocked_frontier,vacuum_blocked_size
+#: --seeds 0-5``; docs/feature_cpts.md, "Which spec each behaviour drives with").
+DEFAULT_GRID_SPECS: dict[str, str] = {"*": DEFAULT_GRID_SPEC, "zz": "vacuum_blocked_size", "exp": "vacuum_frontier"}
 
-__all__ = ["DEFAULT_GRID_SPEC", "DEFAULT_POLICY", "POLICIES"]
+__all__ = ["DEFAULT_GRID_SPEC", "DEFAULT_GRID_SPECS", "DEFAULT_POLICY", "POLICIES"]

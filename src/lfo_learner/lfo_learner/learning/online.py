@@ -122,7 +122,9 @@ class OnlineStepper:
         return self._after(steps)
 
     def scan(self, stamp_ns: int, x: Any) -> tuple[list[Prediction], list[Outcome]]:
-        """An already discretised perception x_t stamped ``stamp_ns`` (single perception topic)."""
+        """An already discretised perception stamped ``stamp_ns`` (single perception topic): the message
+        features as :meth:`FeatureSpec.message_reader` gives them, helpers included; the stepper derives x_t's
+        message part itself (:meth:`FeatureSpec.derive_row`), as it does for :meth:`message`."""
         return self._part(self._perception_topic, stamp_ns, tuple(int(v) for v in np.asarray(x).ravel()))
 
     def action(self, stamp_ns: int, y: int) -> tuple[list[Prediction], list[Outcome]]:

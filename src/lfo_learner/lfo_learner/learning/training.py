@@ -213,9 +213,12 @@ def check_spec(model: Model, spec: FeatureSpec, where: str) -> None:
     names = tuple(getattr(model, "feature_names_", ()) or ())
     if names and spec.feature_names and names != tuple(spec.feature_names):
         # equal cardinalities are not enough: the paper's 8 bits and vacuum_blocked's are both (2,) * 8
-        diff = next(i for i, (a, b) in enumerate(zip(names, spec.feature_names)) if a != b)
-        raise ValueError(f"{where}: the model's feature {diff} is {names[diff]!r}, the feature spec's is "
-                         f"{spec.feature_names[diff]!r}: use the spec the model was trained with")
+        theirs = tuple(spec.feature_names)
+        diff = next((i for i, (a, b) in enumerate(zip(names, theirs)) if a != b), min(len(names), len(theirs)))
+        mine = repr(names[diff]) if diff < len(names) else "missing"
+        other = repr(theirs[diff]) if diff < len(theirs) else "missing"
+        raise ValueError(f"{where}: the model's feature {diff} is {mine}, the feature spec's is {other}: use the "
+                         "spec the model was trained with")
 
 
 def _dropped(traces: Sequence[Trace]) -> dict[str, int]:

@@ -9,11 +9,12 @@
 #
 # A feature with `helper: true` is read by derived features and left out of x_t. A derived feature is
 # `{name, all: [F...], none: [G...]}`: 1 where every F is non-zero and no G is (F, G: message features of
-# fixed rules). x_t lists the message features that are not helpers, then the derived ones. Needs `version: 2`.
+# fixed rules). x_t lists the message features that are not helpers, then the derived ones. Needs `version: 3`
+# (a version-2 reader would ignore these keys and misread x_t).
 name: vacuum-blocked
 description: "Per beam right, up, left, down: sees dirt, and is blocked (adjacent, no dirt): 8 binary features
   from the paper's scan, and the paper's 5 actions."
-version: 2
+version: 3
 
 perception:
   topic: /lfo/scan

@@ -4,12 +4,12 @@
 #
 # A feature with `helper: true` is read by derived features and left out of x_t. A derived feature is
 # `{name, all: [F...], none: [G...]}`: 1 where every F is non-zero and no G is. History rules name features of
-# x_t (here the derived ones). Needs `version: 2`.
+# x_t (here the derived ones). Needs `version: 3` (a version-2 reader would ignore these keys and misread x_t).
 name: vacuum-blocked-frontier
 description: "Per beam right, up, left, down: sees dirt, and is blocked (adjacent, no dirt): 8 binary features
   from the paper's scan; 4 history features (per move: is it the first step toward the nearest cell not yet
   covered in this episode?); and the paper's 5 actions."
-version: 2
+version: 3
 
 perception:
   topic: /lfo/scan
