@@ -238,10 +238,13 @@ def closed_loop(args: argparse.Namespace) -> int:
 
 
 def controller(args: argparse.Namespace) -> int:
-    """``lfo experiment controller``: every candidate controller on development maps, and the best."""
+    """``lfo experiment controller``: every candidate controller on development maps, and the best; with several
+    specs, the specs compared with the default controller and the best per expert
+    (:func:`~lfo_learner.learning.spec_choice.choose_specs`)."""
     from lfo_learner.data.spec import FeatureSpec
     from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning.closed_loop import choose_policy
+    from lfo_learner.learning.spec_choice import choose_specs
 
     experts = [e.strip().lower() for e in args.experts.split(",") if e.strip()]
     if not experts or min(args.train_maps, args.test_maps, args.steps) < 1:
@@ -250,31 +253,55 @@ def controller(args: argparse.Namespace) -> int:
         return 2
     t0 = time.monotonic()
     names = [n.strip() for n in str(args.feature_spec).split(",") if n.strip()]
-    if len(names) > 1 or args.seeds:
-        return _choose_specs(args, experts, names, t0)
+    several = len(names) > 1 or bool(args.seeds)
     try:
-        spec = FeatureSpec.load(args.feature_spec)
-        res = choose_policy(experts, spec, n_train=args.train_maps, n_test=args.test_maps,
-                            steps=args.steps, seed=args.seed, workers=args.workers or None)
+        if several:
+            seeds = _seed_list(args.seeds) if args.seeds else [args.seed]
+            if len(set(names)) != len(names):
+                raise ValueError(f"--feature-spec {args.feature_spec!r}: a spec is listed twice")
+            res = choose_specs(experts, names, seeds=seeds, n_train=args.train_maps, n_test=args.test_maps,
+                               steps=args.steps, workers=args.workers or None)
+        else:
+            res = choose_policy(experts, FeatureSpec.load(args.feature_spec), n_train=args.train_maps,
+                                n_test=args.test_maps, steps=args.steps, seed=args.seed, workers=args.workers or None)
     except (LfoLearnerError, ValueError) as exc:
         print(f"lfo experiment controller: {exc}", file=sys.stderr)
         return 2
     res["seconds"] = round(time.monotonic() - t0, 2)
     if args.json:
         print(json.dumps(res))
-        return 0
+    elif several:
+        _print_spec_choice(res, experts)
+    else:
+        _print_controller_choice(res)
+    return 0
+
+
+def _print_controller_choice(res: dict) -> None:
     names = sorted({e for v in res["scores"].values() for e in v["experts"]})
     print("| controller | " + " | ".join(names) + " | score |\n|---|" + "---:|" * (len(names) + 1))
     for key, v in res["scores"].items():
-        cells = []
-        for e in names:
-            x = v["experts"].get(e, {})
-            ratio = f", steps x{x['steps_ratio']:.2f}" if x.get("steps_ratio") is not None else ""
-            cells.append(f"{100 * x.get('share', 0):.0f} % {x.get('goal', '')}{ratio}")
+        cells = [_goal_cell(v["experts"].get(e, {})) for e in names]
         print(f"| {key} | " + " | ".join(cells) + f" | {v['score']:.3f} |")
     print(f"best on development maps: {res['best']} ({res['seconds']:.0f} s; share of held-out development maps "
           "where the goal is met: path followed >= 95 % of the steps, or all the expert's dirt cleaned)")
-    return 0
+
+
+def _print_spec_choice(res: dict, experts: list[str]) -> None:
+    print(f"| spec ({res['controller']}, seeds {','.join(map(str, res['seeds']))}) | " + " | ".join(experts)
+          + " | score |\n|---|" + "---:|" * (len(experts) + 1))
+    for name, v in res["specs"].items():
+        cells = [_goal_cell(v["experts"][e], "**" if res["best"][e] == name else "") for e in experts]
+        print(f"| {name} | " + " | ".join(cells) + f" | {v['score']:.3f} |")
+    choice = ",".join(f"{e}={n}" for e, n in res["best"].items())
+    print(f"best spec per expert on development maps: {choice} ({res['seconds']:.0f} s; "
+          f"lfo experiment closed-loop --feature-spec {choice} drives with it)")
+
+
+def _goal_cell(x: dict, mark: str = "") -> str:
+    """One expert's goal measure in a controller table: the share of maps (and the steps ratio, if any)."""
+    ratio = f", steps x{x['steps_ratio']:.2f}" if x.get("steps_ratio") is not None else ""
+    return f"{mark}{100 * x.get('share', 0):.0f} % {x.get('goal', '')}{ratio}{mark}"
 
 
 def _seed_list(text: str) -> list[int]:
@@ -288,42 +315,6 @@ def _seed_list(text: str) -> list[int]:
     if not out or len(set(out)) != len(out):
         raise ValueError(f"--seeds {text!r}: give seeds like 0-5 or 0,2,4, each once")
     return out
-
-
-def _choose_specs(args: argparse.Namespace, experts: list[str], names: list[str], t0: float) -> int:
-    """``lfo experiment controller --feature-spec A,B,...``: the specs compared with the default controller on
-    the development maps of every seed, and the best per expert (:func:`~lfo_learner.learning.spec_choice.
-    choose_specs`)."""
-    from lfo_learner.errors import LfoLearnerError
-    from lfo_learner.learning.spec_choice import choose_specs
-
-    try:
-        seeds = _seed_list(args.seeds) if args.seeds else [args.seed]
-        if len(set(names)) != len(names):
-            raise ValueError(f"--feature-spec {args.feature_spec!r}: a spec is listed twice")
-        res = choose_specs(experts, names, seeds=seeds, n_train=args.train_maps, n_test=args.test_maps,
-                           steps=args.steps, workers=args.workers or None)
-    except (LfoLearnerError, ValueError) as exc:
-        print(f"lfo experiment controller: {exc}", file=sys.stderr)
-        return 2
-    res["seconds"] = round(time.monotonic() - t0, 2)
-    if args.json:
-        print(json.dumps(res))
-        return 0
-    print(f"| spec ({res['controller']}, seeds {','.join(map(str, seeds))}) | " + " | ".join(experts)
-          + " | score |\n|---|" + "---:|" * (len(experts) + 1))
-    for name, v in res["specs"].items():
-        cells = []
-        for e in experts:
-            x = v["experts"][e]
-            ratio = f", steps x{x['steps_ratio']:.2f}" if x.get("steps_ratio") is not None else ""
-            mark = "**" if res["best"][e] == name else ""
-            cells.append(f"{mark}{100 * x['share']:.0f} % {x['goal']}{ratio}{mark}")
-        print(f"| {name} | " + " | ".join(cells) + f" | {v['score']:.3f} |")
-    choice = ",".join(f"{e}={n}" for e, n in res["best"].items())
-    print(f"best spec per expert on development maps: {choice} ({res['seconds']:.0f} s; "
-          f"lfo experiment closed-loop --feature-spec {choice} drives with it)")
-    return 0
 
 
 def _closed_loop_table(rows: list[dict]) -> str:
