@@ -194,6 +194,12 @@ def test_closed_loop_drives_each_expert_with_its_own_spec(tmp_path):
     assert out["feature_specs"] == {"str": "default", "zz": "vacuum_blocked"}
     assert {(r["expert"], r["feature_spec"]) for r in out["rows"]} == {("str", "default"), ("zz", "vacuum_blocked")}
     assert [r["expert"] for r in out["rows"]] == ["str"] * 2 + ["zz"] * 2  # the experts' order, maps within
+    # EXPERT=SPEC alone keeps the default's choices for the others, and those of experts not driven do not count
+    one = subprocess.run([LFO, "experiment", "closed-loop", "--bags", str(BAGS / "str-8x8-[23]-0.mcap"), "--experts",
+                          "str", "--feature-spec", "str=default", "--steps", "30", "--out", str(tmp_path / "one"),
+                          "--json"], capture_output=True, text=True, timeout=600, env=ros_env())
+    assert one.returncode == 0, one.stderr
+    assert json.loads(one.stdout)["feature_specs"] == {"str": "default"}
     bad = subprocess.run([LFO, "experiment", "closed-loop", "--experts", "str", "--feature-spec", "zz=default"],
                          capture_output=True, text=True, env=ros_env())
     assert bad.returncode == 2 and "not driven here" in bad.stderr and "Traceback" not in bad.stderr

@@ -181,21 +181,30 @@ def closed_loop(args: argparse.Namespace) -> int:
             return loaded[name]
 
         by_expert = read(base)[1]
-        wanted = ([e.strip().upper() for e in args.experts.split(",") if e.strip()] if args.experts
-                  else (list(by_expert) if robot else ["STR", "ZZ", "SEQ", "EXP"]))
+        wanted = list(dict.fromkeys(  # the experts in the order given, each once
+            [e.strip().upper() for e in args.experts.split(",") if e.strip()] if args.experts
+            else (list(by_expert) if robot else ["STR", "ZZ", "SEQ", "EXP"])))
         missing = [e for e in wanted if e not in by_expert]
         if missing:
             print(f"lfo experiment closed-loop: no bags of {', '.join(missing)} (have {', '.join(by_expert)})",
                   file=sys.stderr)
             return 2
-        if not args.feature_spec:  # the default's per-expert choices, for the experts driven here
-            per = {e: v for e, v in per.items() if e.upper() in wanted}
+        # the default's per-expert choices apply to the experts driven here; only experts the user named and
+        # does not drive are an error
+        named = parse_expert_specs(args.feature_spec, base)[1]
+        per = {e: v for e, v in per.items() if e.upper() in wanted or e in named}
         spec_of_expert = specs_for(wanted, base, per)
         groups: dict[str, list[str]] = {}
         for e, name in spec_of_expert.items():
             groups.setdefault(name, []).append(e)
-        for name in groups:
-            read(name)
+        env_cls = cl.world_class(args.world)
+        for name, experts in groups.items():
+            spec, traces_by = read(name)
+            lost = [e for e in experts if e.upper() not in traces_by]
+            if lost:
+                raise FeatureSpecError(f"no steps of {', '.join(lost)} read through {name}")
+            first = traces_by[experts[0].upper()][0]
+            cl.check_spec(spec, env_cls(str(first.meta.get("map")), experts[0]))  # before any fold runs
     except (LfoLearnerError, cl.WorldNotFoundError, ValueError, OSError) as exc:
         print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
         return 2
@@ -216,7 +225,7 @@ def closed_loop(args: argparse.Namespace) -> int:
                                          episodes=args.episodes, progress=part)
                 rows += [{**r, "feature_spec": name} for r in got]
                 done += share
-    except FeatureSpecError as exc:  # a spec the world cannot drive with (checked before any fold runs)
+    except FeatureSpecError as exc:  # a spec the world cannot drive with (checked above, and per fold)
         print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
         return 2
     order = {e.lower(): i for i, e in enumerate(wanted)}
@@ -227,7 +236,8 @@ def closed_loop(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "rows.json").write_text(json.dumps(result, indent=1))
-    text = _closed_loop_table(rows) + "\n" + _summary_table(summary)
+    text = ("feature specs: " + ", ".join(f"{e} {n}" for e, n in spec_of_expert.items()) + "\n\n"
+            + _closed_loop_table(rows) + "\n" + _summary_table(summary))
     (out / "closed-loop.md").write_text(text)
     try:
         _closed_loop_plot(rows, out / "closed-loop.png")
@@ -262,7 +272,9 @@ def controller(args: argparse.Namespace) -> int:
             res = choose_specs(experts, names, seeds=seeds, n_train=args.train_maps, n_test=args.test_maps,
                                steps=args.steps, workers=args.workers or None)
         else:
-            res = choose_policy(experts, FeatureSpec.load(args.feature_spec), n_train=args.train_maps,
+            if not names:
+                raise ValueError("--feature-spec names no spec")
+            res = choose_policy(experts, FeatureSpec.load(names[0]), n_train=args.train_maps,
                                 n_test=args.test_maps, steps=args.steps, seed=args.seed, workers=args.workers or None)
     except (LfoLearnerError, ValueError) as exc:
         print(f"lfo experiment controller: {exc}", file=sys.stderr)
@@ -309,7 +321,8 @@ def _seed_list(text: str) -> list[int]:
     out: list[int] = []
     for part in (p.strip() for p in text.split(",")):
         lo, sep, hi = part.partition("-")
-        if not part or not lo.isdigit() or (sep and not hi.isdigit()):
+        if not (lo.isascii() and lo.isdigit()) or (sep and not (hi.isascii() and hi.isdigit())) or (
+                sep and int(hi) < int(lo)):
             raise ValueError(f"--seeds {text!r}: give seeds like 0-5 or 0,2,4")
         out += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
     if not out or len(set(out)) != len(out):

@@ -10,9 +10,10 @@ features and 5 actions and agrees with :func:`lfo_msgs_py.codecs.scan_features` 
 Field paths look like ``twist.linear.x``, ``ranges[0]`` or ``ranges[350:10]`` (a slice, reduced by ``reduce``);
 they are checked against the message type's definition (from the bag, or rosbags' Jazzy typestore) and a
 name the type lacks raises :class:`~lfo_learner.data.errors.UnknownFeatureError` naming it. Specs are YAML
-or JSON, ``version: 1`` (one perception topic, exact-stamp pairing) or ``version: 2`` (see the README beside
-the specs). Bins and clusters learned from data are written back by :meth:`FeatureSpec.fit`, so
-``FeatureSpec.from_dict(spec.to_dict())`` (what a model file stores) discretises the same way.
+or JSON, ``version: 1`` (one perception topic, exact-stamp pairing), ``version: 2`` or ``version: 3`` (derived
+features and helpers, :mod:`lfo_learner.data.derived`; see the README beside the specs). Bins and clusters
+learned from data are written back by :meth:`FeatureSpec.fit`, so ``FeatureSpec.from_dict(spec.to_dict())``
+(what a model file stores) discretises the same way.
 """
 
 from __future__ import annotations

@@ -25,8 +25,10 @@ from lfo_learner.learning.control_default import DEFAULT_POLICY
 
 def parse_expert_specs(text: str | None, default: str | Mapping[str, str]) -> tuple[str, dict[str, str]]:
     """``"SPEC"`` or ``"SPEC,EXPERT=SPEC,..."`` (either part optional) -> (the spec for every other expert,
-    {expert (lower case): spec}). ``default`` (a spec name, or a mapping with the key ``"*"`` for the others)
-    fills what ``text`` leaves out; None or "" is ``default`` itself."""
+    {expert (lower case): spec}). ``default`` is a spec name, or a mapping with the key ``"*"`` for the others;
+    None or "" is ``default`` itself. A plain SPEC replaces the default entirely (every expert not named gets
+    it); ``EXPERT=SPEC`` entries alone change those experts and keep the default's other choices. An entry is
+    ``EXPERT=SPEC`` when the part before ``=`` is a plain name (so a spec path may hold ``=``)."""
     if isinstance(default, str):
         base, per = default, {}
     else:
@@ -38,8 +40,8 @@ def parse_expert_specs(text: str | None, default: str | Mapping[str, str]) -> tu
     for part in (p.strip() for p in str(text).split(",")):
         if not part:
             raise FeatureSpecError(f"--feature-spec {text!r}: an empty entry")
-        if "=" in part:
-            expert, _, name = (s.strip() for s in part.partition("="))
+        expert, eq, name = (s.strip() for s in part.partition("="))
+        if eq and (expert.isidentifier() or not expert):
             if not expert or not name:
                 raise FeatureSpecError(f"--feature-spec {text!r}: {part!r} is not EXPERT=SPEC")
             if expert.lower() in given:
@@ -72,11 +74,17 @@ def choose_specs(experts: Sequence[str], specs: Sequence[str], *, seeds: Sequenc
     maps of every seed (:func:`~lfo_learner.learning.closed_loop.choose_policy`): per spec and expert the mean
     share of held-out maps where the goal is met (and the mean steps ratio), per seed the score, and per
     expert the best spec (the highest share; ties: the lower steps ratio, then the earlier spec)."""
-    from lfo_learner.learning.closed_loop import choose_policy
+    from lfo_learner.learning.closed_loop import check_spec, choose_policy, world_class
 
+    if not specs or not seeds or not experts:
+        raise ValueError("choose_specs needs experts, specs and seeds")
     key = candidate[0] if candidate[0] != "sharpen" else f"sharpen@{candidate[1]:g}"
     table: dict[str, dict[str, Any]] = {}
-    loaded = [FeatureSpec.load(name) for name in specs]  # every name checked before any run
+    loaded = [FeatureSpec.load(name) for name in specs]  # every name, and the world's use of it, checked first
+    env_cls = world_class(world)
+    probe = env_cls(env_cls.development_maps(1, int(seeds[0]))[0], experts[0], seed=int(seeds[0]))
+    for spec in loaded:
+        check_spec(spec, probe)
     for name, spec in zip(specs, loaded):
         per_seed = [choose_policy(experts, spec, world=world, n_train=n_train, n_test=n_test, steps=steps,
                                   seed=int(s), candidates=(candidate,), workers=workers)["scores"][key]
@@ -85,7 +93,8 @@ def choose_specs(experts: Sequence[str], specs: Sequence[str], *, seeds: Sequenc
         for e in experts:
             got = [p["experts"][e] for p in per_seed if e in p["experts"]]
             ratios = [g["steps_ratio"] for g in got if g.get("steps_ratio") is not None]
-            experts_out[e] = {"goal": got[0]["goal"], "share": float(np.mean([g["share"] for g in got])),
+            # rounded: the same shares in another seed order must tie exactly (the tie-break below)
+            experts_out[e] = {"goal": got[0]["goal"], "share": round(float(np.mean([g["share"] for g in got])), 9),
                               "steps_ratio": float(np.mean(ratios)) if ratios else None}
         table[name] = {"experts": experts_out, "scores": [float(p["score"]) for p in per_seed],
                             "score": float(np.mean([p["score"] for p in per_seed]))}
