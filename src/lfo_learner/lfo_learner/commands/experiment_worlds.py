@@ -170,7 +170,7 @@ def closed_loop(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     loaded: dict[str, tuple[Any, dict[str, list]]] = {}  # spec name -> (spec, traces by expert)
     try:
-        cl.world_class(args.world)
+        cl.world_class(args.world)  # an unknown world: refused before any bag is read
         base, per = parse_expert_specs(args.feature_spec, "turtlebot3" if robot else DEFAULT_GRID_SPECS)
 
         def read(name: str) -> tuple[Any, dict[str, list]]:
@@ -194,42 +194,24 @@ def closed_loop(args: argparse.Namespace) -> int:
         named = parse_expert_specs(args.feature_spec, base)[1]
         per = {e: v for e, v in per.items() if e.upper() in wanted or e in named}
         spec_of_expert = specs_for(wanted, base, per)
-        groups: dict[str, list[str]] = {}
-        for e, name in spec_of_expert.items():
-            groups.setdefault(name, []).append(e)
-        env_cls = cl.world_class(args.world)
-        for name, experts in groups.items():
-            spec, traces_by = read(name)
-            lost = [e for e in experts if e.upper() not in traces_by]
-            if lost:
-                raise FeatureSpecError(f"no steps of {', '.join(lost)} read through {name}")
-            first = traces_by[experts[0].upper()][0]
-            cl.check_spec(spec, env_cls(str(first.meta.get("map")), experts[0]))  # before any fold runs
+        lost = [e for e, name in spec_of_expert.items() if e.upper() not in read(name)[1]]
+        if lost:
+            raise FeatureSpecError(f"no steps of {', '.join(lost)} read through "
+                                   f"{', '.join(sorted({spec_of_expert[e] for e in lost}))}")
     except (LfoLearnerError, cl.WorldNotFoundError, ValueError, OSError) as exc:
         print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
         return 2
-    rows = []
+    chosen = {e: loaded[name][1][e.upper()] for e, name in spec_of_expert.items()}
     try:
         with progress_bar("closed loop", enabled=not args.json) as bar:
-            done = 0.0
-            for name, experts in groups.items():
-                spec, traces_by = loaded[name]
-                share = len(experts) / len(wanted)
-
-                def part(label: str, frac: float, done: float = done, share: float = share) -> None:
-                    bar(label, done + share * frac)
-
-                got = cl.run_closed_loop({e: traces_by[e.upper()] for e in experts}, spec, world=args.world,
-                                         steps=args.steps, policies=policies, temperature=args.temperature,
-                                         workers=args.workers or None, teach_rounds=args.teach_rounds,
-                                         episodes=args.episodes, progress=part)
-                rows += [{**r, "feature_spec": name} for r in got]
-                done += share
-    except FeatureSpecError as exc:  # a spec the world cannot drive with (checked above, and per fold)
+            rows = cl.run_closed_loop(chosen, {e: loaded[n][0] for e, n in spec_of_expert.items()},
+                                      world=args.world, steps=args.steps, policies=policies,
+                                      temperature=args.temperature, workers=args.workers or None,
+                                      teach_rounds=args.teach_rounds, episodes=args.episodes, progress=bar)
+    except FeatureSpecError as exc:  # a spec the world cannot drive with (checked before any fold runs)
         print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
         return 2
-    order = {e.lower(): i for i, e in enumerate(wanted)}
-    rows.sort(key=lambda r: order[r["expert"]])  # stable: each expert's rows keep their order
+    rows = [{**r, "feature_spec": spec_of_expert[r["expert"]]} for r in rows]
     seconds = time.monotonic() - t0
     summary = cl.summarise(rows, args.steps)
     result = {"rows": rows, "summary": summary, "feature_specs": spec_of_expert, "seconds": round(seconds, 2)}

@@ -139,11 +139,11 @@ class Coverage:
         return {"name": self.name, "coverage": cov}
 
     def check(self, action_names: Sequence[str], message_features: Sequence[str],
-              learned: Sequence[str] = (), learned_actions: bool = False) -> None:
+              learned: Sequence[str] = (), learned_actions: bool = False, helpers: Sequence[str] = ()) -> None:
         """Refuse moves that are not actions or name learned actions (k-means clusters, whose names are given
-        to clusters when the spec is fitted), and blocked rules naming no message feature or one whose bins
-        are learned from the data (its values change when the bins are fitted or chosen, after the loader
-        reckoned along them)."""
+        to clusters when the spec is fitted), and blocked rules naming no message feature of x_t (``helpers``
+        are message features left out of x_t: named as such) or one whose bins are learned from the data (its
+        values change when the bins are fitted or chosen, after the loader reckoned along them)."""
         if learned_actions:
             raise FeatureSpecError(f"history feature {self.name!r}: moves need actions of a fixed rule, not "
                                    "k-means clusters")
@@ -153,6 +153,9 @@ class Coverage:
                                    f"({', '.join(action_names)})")
         for a, w, u in self.blocked:
             for f in (w, u):
+                if f is not None and f in helpers:
+                    raise FeatureSpecError(f"history feature {self.name!r}: blocked {a!r} names {f!r}, a helper "
+                                           "(left out of x_t): name a feature of x_t, such as a derived one")
                 if f is not None and f not in message_features:
                     raise FeatureSpecError(f"history feature {self.name!r}: blocked {a!r} names {f!r}, which is "
                                            "not a message feature")

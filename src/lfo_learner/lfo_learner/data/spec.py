@@ -364,13 +364,13 @@ class FeatureSpec:
         used3 = _v3_keys(d, all_feats)
         if version < 3 and used3:
             raise SpecVersionError(f"{where}: {', '.join(used3)} need 'version: 3' (the spec says version {version})")
+        learned = [f.name for f in feats if f.quantiles or f.supervised]  # values change when bins are fitted
         der_raw = () if d.get("derived") is None else d["derived"]
         if not isinstance(der_raw, (list, tuple)):
             raise FeatureSpecError(f"{where}: derived must be a list of derived features")
         try:
             derived = tuple(Derived.from_dict(x) for x in der_raw)
-            check_derived(derived, [f.name for f in feats], [f.name for f in feats if f.helper],
-                          [f.name for f in feats if f.quantiles or f.supervised])
+            check_derived(derived, [f.name for f in feats], [f.name for f in feats if f.helper], learned)
         except FeatureSpecError as exc:
             raise FeatureSpecError(f"{where}: {exc}") from None
         if any(f.helper for f in ep_feats):
@@ -408,16 +408,10 @@ class FeatureSpec:
             raise FeatureSpecError(f"{where}: history must be a list of history features")
         try:
             hist = tuple(Coverage.from_dict(h) for h in hist_raw)
-            learned = [f.name for f in feats if f.quantiles or f.supervised]
             x_msg = [f.name for f in feats if not f.helper] + [x.name for x in derived]
-            helpers = {f.name for f in feats if f.helper}
+            helpers = [f.name for f in feats if f.helper]
             for h in hist:
-                for a, w, u in h.blocked:
-                    named = [f for f in (w, u) if f in helpers]
-                    if named:
-                        raise FeatureSpecError(f"history feature {h.name!r}: blocked {a!r} names {named[0]!r}, a "
-                                               "helper (left out of x_t): name a feature of x_t, such as a derived one")
-                h.check(action.names, x_msg, learned, action.rule == "kmeans")
+                h.check(action.names, x_msg, learned, action.rule == "kmeans", helpers)
         except FeatureSpecError as exc:
             raise FeatureSpecError(f"{where}: {exc}") from None
         every = names + [n for h in hist for n in h.feature_names]

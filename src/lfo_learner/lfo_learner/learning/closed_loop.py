@@ -20,7 +20,7 @@ a deterministic expert, the number of steps before the learned run first leaves 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -401,14 +401,18 @@ def _fold_job(args: tuple) -> list[dict[str, Any]]:
     return [r.to_dict() for r in rows]
 
 
-def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureSpec, *, world: str = "grid",
+def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureSpec | Mapping[str, FeatureSpec], *,
+                    world: str = "grid",
                     steps: int = 1000, policies: Sequence[str] = (DEFAULT_POLICY[0],), kind: str = "lfodbn",
                     config: dict[str, Any] | None = None, seed: int = 0, temperature: float = DEFAULT_POLICY[1],
                     workers: int | None = None, progress: Callable[[str, float], None] | None = None,
                     teach_rounds: int = 0, episodes: int = 1) -> list[dict[str, Any]]:
     """Leave-one-map-out closed loop per expert: every map is held out once (folds in parallel processes),
-    driven ``episodes`` times per policy (see :func:`run_fold`). A spec with supervised bins (traces read with
-    its candidate edges) has them chosen per fold on the training traces, and the fold drives with them."""
+    driven ``episodes`` times per policy (see :func:`run_fold`). ``spec``: one for every expert, or one per
+    expert (:mod:`lfo_learner.learning.spec_choice`; each expert's traces read through its own); every spec is
+    checked against the world before any fold runs, and the folds of all experts share one pool. A spec with
+    supervised bins (traces read with its candidate edges) has them chosen per fold on the training traces,
+    and the fold drives with them."""
     import os
     from concurrent.futures import ProcessPoolExecutor
 
@@ -416,13 +420,15 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
 
     jobs = []
     env_cls = world_class(world)
+    specs = {e: spec[e] if isinstance(spec, Mapping) else spec for e in traces_by_expert}
+    for expert, traces in traces_by_expert.items():  # every spec, before any fold's bins are chosen
+        if traces:
+            check_spec(specs[expert], env_cls(str(traces[0].meta.get("map")), expert, seed=seed))
     for expert, traces in traces_by_expert.items():
         maps = [str(t.meta.get("map")) for t in traces]
-        if maps:
-            check_spec(spec, env_cls(maps[0], expert, seed=seed))
         for test_map in maps:
             train_tr = [t for t, m in zip(traces, maps) if m != test_map]
-            fold_spec, train_tr, _ = fold_bins(spec, train_tr, [])
+            fold_spec, train_tr, _ = fold_bins(specs[expert], train_tr, [])
             jobs.append((world, expert, test_map, train_tr, fold_spec.to_dict(), steps, tuple(policies), kind,
                          config, seed, temperature, int(teach_rounds), int(episodes)))
     n_workers = workers or min(len(jobs), os.cpu_count() or 1) or 1

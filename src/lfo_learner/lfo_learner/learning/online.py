@@ -100,6 +100,8 @@ class OnlineStepper:
         self.aligner = StepAligner(self.spec, self.store, max_pending=max(self.max_queue or 50, 1) * 4)
         self._perception_topic = self.spec.perception_topic
         self._action_topic = self.spec.action.topic
+        # x_t's message part from the features as read (derived features, no helpers); None: they are the same
+        self._derive = self.spec.derive_row if self.spec.derives else None
         self._open: Prediction | None = None  # predicted, waiting to be resolved
         self._guessed: set[int] = set()  # steps closed by flush_missing: the aligner's verdict is ignored
         self._resolved_upto: int | None = None  # time of the last resolved step
@@ -238,7 +240,7 @@ class OnlineStepper:
         # the per-step path does as few numpy calls as it can: live, each costs several times what it costs in a
         # warm loop (the CPU idles between messages), and this path is the learner's added latency
         x_msg = x if type(x) is tuple else tuple(int(v) for v in np.asarray(x).ravel())
-        x_part = self.spec.derive_row(x_msg) if self.spec.derives else x_msg  # derived features, no helpers
+        x_part = x_msg if self._derive is None else self._derive(x_msg)
         if self.spec.episode_features:
             row = self._episode_values()
             if row is None:
