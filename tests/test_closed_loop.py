@@ -183,6 +183,12 @@ def test_expert_specs_parse_a_default_and_per_expert_choices():
             parse_expert_specs(bad, default)
     with pytest.raises(FeatureSpecError, match="names experts exp, which are not driven here"):
         specs_for(["STR"], "b", {"exp": "a"})
+    # the same form for the state weights, with the values it allows
+    w = dict(flag="--cpt-state-weights", value="W", choices=("features", "bias"))
+    assert parse_expert_specs(None, {"*": "features", "str": "bias"}, **w) == ("features", {"str": "bias"})
+    assert parse_expert_specs("bias,zz=features", "features", **w) == ("bias", {"zz": "features"})
+    with pytest.raises(FeatureSpecError, match="--cpt-state-weights 'zz=own': 'own' is not one of features, bias"):
+        parse_expert_specs("zz=own", "features", **w)
 
 
 def test_closed_loop_drives_each_expert_with_its_own_spec(tmp_path):
@@ -193,6 +199,8 @@ def test_closed_loop_drives_each_expert_with_its_own_spec(tmp_path):
     out = json.loads(res.stdout)
     assert out["feature_specs"] == {"str": "default", "zz": "vacuum_blocked"}
     assert {(r["expert"], r["feature_spec"]) for r in out["rows"]} == {("str", "default"), ("zz", "vacuum_blocked")}
+    assert out["cpt_state_weights"] == {"str": "bias", "zz": "features"}  # the default's choice for STR
+    assert {(r["expert"], r["cpt_state_weights"]) for r in out["rows"]} == {("str", "bias"), ("zz", "features")}
     assert [r["expert"] for r in out["rows"]] == ["str"] * 2 + ["zz"] * 2  # the experts' order, maps within
     # EXPERT=SPEC alone keeps the default's choices for the others, and those of experts not driven do not count
     one = subprocess.run([LFO, "experiment", "closed-loop", "--bags", str(BAGS / "str-8x8-[23]-0.mcap"), "--experts",
@@ -200,20 +208,49 @@ def test_closed_loop_drives_each_expert_with_its_own_spec(tmp_path):
                           "--json"], capture_output=True, text=True, timeout=600, env=ros_env())
     assert one.returncode == 0, one.stderr
     assert json.loads(one.stdout)["feature_specs"] == {"str": "default"}
-    bad = subprocess.run([LFO, "experiment", "closed-loop", "--experts", "str", "--feature-spec", "zz=default"],
-                         capture_output=True, text=True, env=ros_env())
-    assert bad.returncode == 2 and "not driven here" in bad.stderr and "Traceback" not in bad.stderr
+    for args, msg in [(["--feature-spec", "zz=default"], "not driven here"),
+                      (["--cpt-state-weights", "zz=bias"], "not driven here"),
+                      (["--cpt-state-weights", "str=own"], "is not one of features, bias")]:
+        bad = subprocess.run([LFO, "experiment", "closed-loop", "--experts", "str", *args],
+                             capture_output=True, text=True, env=ros_env())
+        assert bad.returncode == 2 and msg in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
+
+
+def test_a_bias_per_state_changes_the_fit_and_only_for_the_expert_it_is_given():
+    """``expert_configs`` reaches the fold's fit: STR with a bias per state drives other steps than with its
+    own feature weights (the same seed, spec and maps), and an expert without an entry drives as before."""
+    from lfo_learner.data.dataset import load_traces
+    from lfo_learner.data.spec import FeatureSpec
+    from lfo_learner.learning.closed_loop import run_closed_loop
+    from lfo_learner.learning.experiments import group_by_expert
+
+    spec = FeatureSpec.load("vacuum_blocked")
+    by = group_by_expert(load_traces(sorted(BAGS.glob("*-8x8-[23]-0.mcap")), spec))
+    traces = {"str": by["STR"], "seq": by["SEQ"]}
+    kw = dict(steps=60, workers=1, config={"n_restarts": 1, "n_iter": 10})
+    plain = run_closed_loop(traces, spec, **kw)
+    biased = run_closed_loop(traces, spec, expert_configs={"str": {"cpt_state_weights": "bias"}}, **kw)
+    key = [(r["expert"], r["map"]) for r in plain]
+    assert key == [(r["expert"], r["map"]) for r in biased]
+    runs = {(r["expert"], r["map"]): r["learned_run"] for r in plain}
+    runs_b = {(r["expert"], r["map"]): r["learned_run"] for r in biased}
+    assert all(runs[k] == runs_b[k] for k in key if k[0] == "seq")
+    assert any(runs[k]["agreement"] != runs_b[k]["agreement"] for k in key if k[0] == "str")
 
 
 def test_choose_specs_ranks_the_specs_per_expert_on_development_maps():
-    from lfo_learner.learning.spec_choice import choose_specs
+    from lfo_learner.learning.spec_choice import choose_specs, setting_label
 
     res = choose_specs(["str", "seq"], ["default", "vacuum_blocked"], seeds=(3, 4), n_train=2, n_test=2, steps=80,
-                       workers=1)
+                       workers=1, state_weights=("features", "bias"))
     assert res["controller"] == "sharpen@0.25" and res["seeds"] == [3, 4]
+    assert list(res["specs"]) == ["default", "default+bias", "vacuum_blocked", "vacuum_blocked+bias"]
     for v in res["specs"].values():
         assert len(v["scores"]) == 2 and v["score"] == pytest.approx(np.mean(v["scores"]))
         assert v["experts"]["str"]["goal"] == "dirt" and v["experts"]["seq"]["goal"] == "path_match"
     for e in ("str", "seq"):
-        best = res["specs"][res["best"][e]]["experts"][e]["share"]
-        assert best == max(v["experts"][e]["share"] for v in res["specs"].values())
+        won = res["specs"][setting_label(res["best"][e], res["best_state_weights"][e])]
+        assert won["spec"] == res["best"][e] and won["cpt_state_weights"] == res["best_state_weights"][e]
+        assert won["experts"][e]["share"] == max(v["experts"][e]["share"] for v in res["specs"].values())
+    with pytest.raises(ValueError, match="each once"):
+        choose_specs(["str"], ["default"], state_weights=("bias", "bias"))

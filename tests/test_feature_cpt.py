@@ -143,6 +143,60 @@ def test_shared_weights_carry_a_rule_to_a_state_that_never_met_its_perception() 
     assert p[False] == pytest.approx(0.5, abs=0.05) and p[True] > 0.8
 
 
+def test_bias_rows_m_step_equals_scikit_learn_on_state_one_hots_and_shared_features() -> None:
+    """Rows that keep only their constant column (``row_features=False``): p(o | r, x) = softmax(b[r, o] +
+    S[o] . phi(x)) is one multinomial logistic regression on [one-hot(r), phi(x)] with every weight under the
+    same L2, so sklearn's optimum on the (context, row) pairs weighted by the counts is ours; the rows' feature
+    columns stay exactly zero and Q never decreases."""
+    sklearn_lm = pytest.importorskip("sklearn.linear_model")
+    rng = np.random.default_rng(4)
+    n_x, R, n_out, l2 = 8, 3, 4, 0.7
+    phi = fc.design(np.arange(n_x), X_CARDS)
+    group = np.zeros(n_x, dtype=np.int64)
+    cnt = rng.gamma(1.0, 3.0, (n_x, R, n_out))
+    cpt = fc.LogLinearCPT.zeros(1, R, n_out, phi.shape[1], n_x, residual=False, shared=True)
+    q0 = fc.objective(cpt, cnt, phi, group, l2, 0.0)
+    fitted, q = fc.m_step(cpt, cnt, phi, group, l2, 0.0, maxiter=500, row_features=False)
+    assert q >= q0 and q == pytest.approx(fc.objective(fitted, cnt, phi, group, l2, 0.0))
+    assert not np.any(fitted.W[..., 1:]) and np.abs(fitted.W[..., 0]).max() > 0.05
+    Z = np.concatenate([np.repeat(np.eye(R)[None], n_x, axis=0), np.repeat(phi[:, None, :], R, axis=1)], axis=2)
+    Z = Z.reshape(n_x * R, -1)  # one sample per (context, row)
+    X = np.repeat(Z, n_out, axis=0)
+    y = np.tile(np.arange(n_out), n_x * R)
+    ref = sklearn_lm.LogisticRegression(C=1.0 / l2, fit_intercept=False, tol=1e-12, max_iter=10_000)
+    ref.fit(X, y, sample_weight=cnt.reshape(-1))
+    ours = fc.rows(fitted, phi, group).reshape(n_x * R, n_out)
+    np.testing.assert_allclose(ours, ref.predict_proba(Z), atol=1e-5)
+    with pytest.raises(ValueError, match="shared part"):
+        fc.m_step(fc.LogLinearCPT.zeros(1, R, n_out, phi.shape[1], n_x, residual=False), cnt, phi, group, l2, 0.0,
+                  row_features=False)
+    moved = fitted.copy()
+    moved.W[0, 0, 0, 2] = 0.3
+    with pytest.raises(ValueError, match="start at zero"):
+        fc.m_step(moved, cnt, phi, group, l2, 0.0, row_features=False)
+
+
+def test_bias_rows_carry_every_rule_of_the_perception_to_every_state() -> None:
+    """Row 0 saw feature 0 = 1 (say "right is blocked") many times and never took output 1 there; row 1 saw it
+    on two steps, both with output 1, and otherwise always took output 1. With feature weights of its own row 1
+    learns from those two steps that it keeps output 1 where feature 0 = 1 (0.9); with a bias alone the rule
+    learned in row 0 holds in row 1 too, and pulls that output well down (0.7)."""
+    phi = fc.design(np.arange(8), X_CARDS)
+    f0 = np.array(np.unravel_index(np.arange(8), X_CARDS))[0]
+    cnt = np.zeros((8, 2, 2))
+    cnt[f0 == 1, 0, 0] = 30.0
+    cnt[f0 == 0, 0, :] = 15.0
+    cnt[f0 == 0, 1, 1] = 30.0
+    cnt[np.nonzero(f0 == 1)[0][:2], 1, 1] = 1.0
+    group = np.zeros(8, dtype=np.int64)
+    p = {}
+    for own in (True, False):
+        cpt = fc.LogLinearCPT.zeros(1, 2, 2, phi.shape[1], 8, residual=False, shared=True)
+        fitted, _ = fc.m_step(cpt, cnt, phi, group, 1.0, 0.0, maxiter=500, row_features=own)
+        p[own] = fc.rows(fitted, phi, group)[f0 == 1, 1, 1].mean()
+    assert p[True] > 0.85 and p[False] < p[True] - 0.15
+
+
 def test_m_step_never_decreases_q_even_with_one_iteration() -> None:
     rng = np.random.default_rng(2)
     phi = fc.design(np.arange(8), X_CARDS)
@@ -171,6 +225,19 @@ def test_generalised_em_never_decreases_the_penalised_loglik(cpt: str, init: str
     # J = data log-likelihood + the L2 log prior: the recorded data part is what score() says
     assert m.data_loglik_history_[-1] == pytest.approx(m.score(traces), rel=1e-9)
     assert m.loglik_history_[-1] <= m.data_loglik_history_[-1] + 1e-9
+
+
+@pytest.mark.parametrize("cpt", ["features", "emission"])
+def test_generalised_em_with_a_bias_per_state_never_decreases_the_penalised_loglik(cpt: str) -> None:
+    traces = _traces(3, 6, 150)
+    m = DBNModel(n_states=3, n_iter=25, tol=0.0, n_restarts=2, cpt=cpt, combine="best", cpt_shared=True,
+                 cpt_state_weights="bias").fit(traces)
+    for hist in m.restart_histories_:
+        assert np.all(np.diff(hist) >= -1e-7 * np.abs(hist[:-1])), np.diff(hist).min()
+    assert m.data_loglik_history_[-1] == pytest.approx(m.score(traces), rel=1e-9)
+    # the stored (folded) rows: every state's feature weights are the shared ones
+    W = m.emit_weights_
+    np.testing.assert_array_equal(W[:, 1:, :, 1:], np.broadcast_to(W[:, :1, :, 1:], W[:, 1:, :, 1:].shape))
 
 
 def test_custom_estep_is_injectable_and_gives_the_same_fit() -> None:
@@ -330,6 +397,11 @@ def test_config_validation_auto_states_and_the_paper_setting() -> None:
         DBNModel(cpt="neural")._validate()
     with pytest.raises(ModelConfigError):
         DBNModel(cpt="features", cpt_l2=0.0)._validate()
+    for bad in (dict(cpt_state_weights="none", cpt="emission", cpt_shared=True),
+                dict(cpt_state_weights="bias", cpt="tabular", cpt_shared=True),
+                dict(cpt_state_weights="bias", cpt="emission", cpt_shared=False)):
+        with pytest.raises(ModelConfigError, match="cpt_state_weights"):
+            DBNModel(**bad)._validate()
     assert paper_config()["cpt"] == "tabular" and paper_config()["n_states"] == 4
     traces = _traces(7, 4, 120)
     m = DBNModel(n_states="auto", state_candidates=(1, 2), n_iter=10, n_restarts=1, cpt="features").fit(traces)
@@ -366,8 +438,13 @@ def test_lfo_train_cpt_option(tmp_path) -> None:
 
     assert model_config("lfodbn")["cpt"] == DEFAULTS["lfodbn"]["cpt"]  # no --cpt: the best setting's
     assert model_config("lfodbn", setting="paper")["cpt"] == "tabular"
+    res = _lfo("train", bag, "-o", str(out), "--cpt-state-weights", "bias", "--iterations", "3", "--restarts", "1",
+               "--json")
+    assert res.returncode == 0, res.stderr
+    assert load_model(out)[0].cpt_state_weights == "bias"
     for bad in (["--cpt", "neural"], ["--model", "bn", "--cpt", "features"], ["--states", "many"],
-                ["--setting", "paper", "--cpt", "features"]):
+                ["--setting", "paper", "--cpt", "features"], ["--cpt", "tabular", "--cpt-state-weights", "bias"],
+                ["--model", "bn", "--cpt-state-weights", "bias"], ["--cpt-state-weights", "own"]):
         res = _lfo("train", bag, "-o", str(tmp_path / "x.npz"), *bad)
         assert res.returncode == 2, (bad, res.stderr)
         assert "Traceback" not in res.stderr and res.stderr.strip()
@@ -384,13 +461,13 @@ def test_files_from_before_the_cpt_parameter_load_as_tabular(tmp_path) -> None:
     with np.load(path, allow_pickle=False) as npz:
         arrays = {k: npz[k] for k in npz.files}
     meta = json.loads(arrays["__meta__"].tobytes().decode())
-    for key in ("cpt", "cpt_l2", "cpt_context_l2", "cpt_pairs"):
+    for key in ("cpt", "cpt_l2", "cpt_context_l2", "cpt_pairs", "cpt_state_weights"):
         del meta["config"][key]
     arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     old = tmp_path / "old-format.npz"
     np.savez_compressed(old, **arrays)
     loaded, _ = load_model(old)
-    assert loaded.cpt == "tabular"
+    assert loaded.cpt == "tabular" and loaded.cpt_state_weights == "features"
     np.testing.assert_allclose(loaded.predict_proba_trace(traces[0]), m.predict_proba_trace(traces[0]), rtol=1e-12,
                                atol=0)  # to rounding (memory alignment)
 

@@ -21,7 +21,15 @@ from pathlib import Path
 from typing import Any
 
 from lfo_learner.commands.experiment import _bag_files  # one reading of --bags for every experiment
-from lfo_learner.learning.control_default import DEFAULT_GRID_SPEC, DEFAULT_GRID_SPECS, DEFAULT_POLICY
+from lfo_learner.learning.control_default import (
+    DEFAULT_GRID_SPEC,
+    DEFAULT_GRID_SPECS,
+    DEFAULT_GRID_STATE_WEIGHTS,
+    DEFAULT_POLICY,
+)
+
+#: ``cpt_state_weights`` values (models/dbn.py CPT_STATE_WEIGHTS, repeated here so that --help imports no numba).
+_STATE_WEIGHTS = ("features", "bias")
 
 #: Seeded closed-loop runs per map and policy by default (see ``--episodes``).
 EPISODES = 1
@@ -52,6 +60,13 @@ def register(esub: argparse._SubParsersAction) -> None:
                    "SPEC is every expert's but those named; e.g. default is the paper's perception, vacuum_blocked "
                    "has 'blocked' for 'adjacent', vacuum_size adds the vacuum's size from the episode description, "
                    "vacuum_frontier the way to the nearest cell not yet covered")
+    c.add_argument("--cpt-state-weights", default=None, metavar="W[,EXPERT=W...]",
+                   help="LfODBN's emission rows per hidden state, for every expert or per expert: features (each "
+                   "state weighs the perception) or bias (a bias per action; the perception's weights shared by "
+                   "every state). Default on the grid: "
+                   + ", ".join(f"{e}={n}" for e, n in DEFAULT_GRID_STATE_WEIGHTS.items() if e != "*")
+                   + f" and {DEFAULT_GRID_STATE_WEIGHTS['*']} for the others, chosen with the specs by lfo "
+                   "experiment controller --cpt-state-weights features,bias; features on diffdrive")
     c.add_argument("--experts", default=None, help="comma-separated (default: every expert with structure: "
                    "str,zz,seq,exp on the grid; all demonstrators on diffdrive)")
     c.add_argument("--policies", default=DEFAULT_POLICY[0],
@@ -82,6 +97,10 @@ def register(esub: argparse._SubParsersAction) -> None:
                    "the closed loop's for the experts it chooses no other for; default is the paper's). Several, "
                    "comma-separated: compare the specs with the default controller and choose one per expert (lfo "
                    "experiment closed-loop --feature-spec SPEC,EXPERT=SPEC drives with such a choice)")
+    k.add_argument("--cpt-state-weights", default="features", metavar="LIST",
+                   help="LfODBN's emission rows per hidden state: features (default) or bias; both, "
+                   "comma-separated: compare every spec with each and choose one pair per expert (lfo experiment "
+                   "closed-loop --cpt-state-weights W,EXPERT=W drives with the choice)")
     k.add_argument("--workers", type=int, default=0, help="parallel processes (default: up to 2)")
     k.add_argument("--json", action="store_true", help="print one JSON object")
     k.set_defaults(func=controller)
@@ -172,6 +191,9 @@ def closed_loop(args: argparse.Namespace) -> int:
     try:
         cl.world_class(args.world)  # an unknown world: refused before any bag is read
         base, per = parse_expert_specs(args.feature_spec, "turtlebot3" if robot else DEFAULT_GRID_SPECS)
+        w_flag = "--cpt-state-weights"
+        w_base, w_per = parse_expert_specs(args.cpt_state_weights, "features" if robot else DEFAULT_GRID_STATE_WEIGHTS,
+                                           flag=w_flag, value="W", choices=_STATE_WEIGHTS)
 
         def read(name: str) -> tuple[Any, dict[str, list]]:
             if name not in loaded:
@@ -194,6 +216,9 @@ def closed_loop(args: argparse.Namespace) -> int:
         named = parse_expert_specs(args.feature_spec, base)[1]
         per = {e: v for e, v in per.items() if e.upper() in wanted or e in named}
         spec_of_expert = specs_for(wanted, base, per)
+        w_named = parse_expert_specs(args.cpt_state_weights, w_base, flag=w_flag, value="W")[1]
+        w_per = {e: v for e, v in w_per.items() if e.upper() in wanted or e in w_named}
+        weights_of_expert = specs_for(wanted, w_base, w_per, flag=w_flag)
         lost = [e for e, name in spec_of_expert.items() if e.upper() not in read(name)[1]]
         if lost:
             raise FeatureSpecError(f"no steps of {', '.join(lost)} read through "
@@ -207,18 +232,23 @@ def closed_loop(args: argparse.Namespace) -> int:
             rows = cl.run_closed_loop(chosen, {e: loaded[n][0] for e, n in spec_of_expert.items()},
                                       world=args.world, steps=args.steps, policies=policies,
                                       temperature=args.temperature, workers=args.workers or None,
-                                      teach_rounds=args.teach_rounds, episodes=args.episodes, progress=bar)
+                                      teach_rounds=args.teach_rounds, episodes=args.episodes, progress=bar,
+                                      expert_configs={e: {"cpt_state_weights": w} for e, w in
+                                                      weights_of_expert.items() if w != "features"})
     except FeatureSpecError as exc:  # a spec the world cannot drive with (checked before any fold runs)
         print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
         return 2
-    rows = [{**r, "feature_spec": spec_of_expert[r["expert"]]} for r in rows]
+    rows = [{**r, "feature_spec": spec_of_expert[r["expert"]], "cpt_state_weights": weights_of_expert[r["expert"]]}
+            for r in rows]
     seconds = time.monotonic() - t0
     summary = cl.summarise(rows, args.steps)
-    result = {"rows": rows, "summary": summary, "feature_specs": spec_of_expert, "seconds": round(seconds, 2)}
+    result = {"rows": rows, "summary": summary, "feature_specs": spec_of_expert,
+              "cpt_state_weights": weights_of_expert, "seconds": round(seconds, 2)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "rows.json").write_text(json.dumps(result, indent=1))
-    text = ("feature specs: " + ", ".join(f"{e} {n}" for e, n in spec_of_expert.items()) + "\n\n"
+    text = ("feature specs: " + ", ".join(f"{e} {n}" for e, n in spec_of_expert.items())
+            + "; LfODBN state weights: " + ", ".join(f"{e} {w}" for e, w in weights_of_expert.items()) + "\n\n"
             + _closed_loop_table(rows) + "\n" + _summary_table(summary))
     (out / "closed-loop.md").write_text(text)
     try:
@@ -245,19 +275,26 @@ def controller(args: argparse.Namespace) -> int:
         return 2
     t0 = time.monotonic()
     names = [n.strip() for n in str(args.feature_spec).split(",") if n.strip()]
-    several = len(names) > 1 or bool(args.seeds)
+    weights = [w.strip() for w in str(args.cpt_state_weights).split(",") if w.strip()]
+    several = len(names) > 1 or len(weights) > 1 or bool(args.seeds)
     try:
+        bad = [w for w in weights if w not in _STATE_WEIGHTS]
+        if bad or not weights or len(set(weights)) != len(weights):
+            raise ValueError(f"--cpt-state-weights {args.cpt_state_weights!r}: each once, of "
+                             f"{', '.join(_STATE_WEIGHTS)}")
         if several:
             seeds = _seed_list(args.seeds) if args.seeds else [args.seed]
             if len(set(names)) != len(names):
                 raise ValueError(f"--feature-spec {args.feature_spec!r}: a spec is listed twice")
             res = choose_specs(experts, names, seeds=seeds, n_train=args.train_maps, n_test=args.test_maps,
-                               steps=args.steps, workers=args.workers or None)
+                               steps=args.steps, workers=args.workers or None, state_weights=weights)
         else:
             if not names:
                 raise ValueError("--feature-spec names no spec")
+            config = None if weights[0] == "features" else {"cpt_state_weights": weights[0]}
             res = choose_policy(experts, FeatureSpec.load(names[0]), n_train=args.train_maps,
-                                n_test=args.test_maps, steps=args.steps, seed=args.seed, workers=args.workers or None)
+                                n_test=args.test_maps, steps=args.steps, seed=args.seed, workers=args.workers or None,
+                                config=config)
     except (LfoLearnerError, ValueError) as exc:
         print(f"lfo experiment controller: {exc}", file=sys.stderr)
         return 2
@@ -285,11 +322,14 @@ def _print_spec_choice(res: dict, experts: list[str]) -> None:
     print(f"| spec ({res['controller']}, seeds {','.join(map(str, res['seeds']))}) | " + " | ".join(experts)
           + " | score |\n|---|" + "---:|" * (len(experts) + 1))
     for name, v in res["specs"].items():
-        cells = [_goal_cell(v["experts"][e], "**" if res["best"][e] == name else "") for e in experts]
+        setting = (v["spec"], v["cpt_state_weights"])
+        won = {e for e in experts if (res["best"][e], res["best_state_weights"][e]) == setting}
+        cells = [_goal_cell(v["experts"][e], "**" if e in won else "") for e in experts]
         print(f"| {name} | " + " | ".join(cells) + f" | {v['score']:.3f} |")
     choice = ",".join(f"{e}={n}" for e, n in res["best"].items())
-    print(f"best spec per expert on development maps: {choice} ({res['seconds']:.0f} s; "
-          f"lfo experiment closed-loop --feature-spec {choice} drives with it)")
+    w_choice = ",".join(f"{e}={w}" for e, w in res["best_state_weights"].items())
+    print(f"best spec per expert on development maps: {choice}, state weights {w_choice} ({res['seconds']:.0f} s; "
+          f"lfo experiment closed-loop --feature-spec {choice} --cpt-state-weights {w_choice} drives with it)")
 
 
 def _goal_cell(x: dict, mark: str = "") -> str:

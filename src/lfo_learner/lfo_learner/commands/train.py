@@ -30,6 +30,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="lfodbn / iohmm CPTs: tabular (per perception value), features (both conditionals "
                         "log-linear in the perception's features) or emission (only p(Y|C,X) over features); "
                         "default: the setting's")
+    p.add_argument("--cpt-state-weights", choices=("features", "bias"), default=None,
+                   help="lfodbn / iohmm feature CPTs with shared weights (the best setting's emission): features "
+                        "(default; each hidden state also weighs the perception) or bias (a state's row is a bias "
+                        "per action, the perception's weights shared by every state: how STR drives best)")
     p.add_argument("--k", type=int, default=None, help="window length for bnk / nnk")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--setting", choices=("best", "paper"), default="best",
@@ -75,6 +79,11 @@ def run(args: argparse.Namespace) -> int:
             print("lfo train: the paper setting is tabular; use --setting best for --cpt " + args.cpt, file=sys.stderr)
             return 2
         overrides["cpt"] = args.cpt
+    if args.cpt_state_weights is not None:
+        if args.model not in ("lfodbn", "iohmm"):
+            print(f"lfo train: --cpt-state-weights applies to lfodbn and iohmm, not {args.model}", file=sys.stderr)
+            return 2
+        overrides["cpt_state_weights"] = args.cpt_state_weights
     if args.seed is not None:
         from lfo_learner.models.registry import model_params
 

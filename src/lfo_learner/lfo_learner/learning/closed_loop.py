@@ -406,13 +406,15 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
                     steps: int = 1000, policies: Sequence[str] = (DEFAULT_POLICY[0],), kind: str = "lfodbn",
                     config: dict[str, Any] | None = None, seed: int = 0, temperature: float = DEFAULT_POLICY[1],
                     workers: int | None = None, progress: Callable[[str, float], None] | None = None,
-                    teach_rounds: int = 0, episodes: int = 1) -> list[dict[str, Any]]:
+                    teach_rounds: int = 0, episodes: int = 1,
+                    expert_configs: Mapping[str, dict[str, Any]] | None = None) -> list[dict[str, Any]]:
     """Leave-one-map-out closed loop per expert: every map is held out once (folds in parallel processes),
     driven ``episodes`` times per policy (see :func:`run_fold`). ``spec``: one for every expert, or one per
     expert (:mod:`lfo_learner.learning.spec_choice`; each expert's traces read through its own); every spec is
     checked against the world before any fold runs, and the folds of all experts share one pool. A spec with
     supervised bins (traces read with its candidate edges) has them chosen per fold on the training traces,
-    and the fold drives with them."""
+    and the fold drives with them. ``expert_configs``: per expert, model options on top of ``config`` (e.g.
+    STR's ``cpt_state_weights``, :data:`~lfo_learner.learning.control_default.DEFAULT_GRID_STATE_WEIGHTS`)."""
     import os
     from concurrent.futures import ProcessPoolExecutor
 
@@ -426,11 +428,12 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
             check_spec(specs[expert], env_cls(str(traces[0].meta.get("map")), expert, seed=seed))
     for expert, traces in traces_by_expert.items():
         maps = [str(t.meta.get("map")) for t in traces]
+        cfg = {**(config or {}), **((expert_configs or {}).get(expert) or {})} or None
         for test_map in maps:
             train_tr = [t for t, m in zip(traces, maps) if m != test_map]
             fold_spec, train_tr, _ = fold_bins(specs[expert], train_tr, [])
             jobs.append((world, expert, test_map, train_tr, fold_spec.to_dict(), steps, tuple(policies), kind,
-                         config, seed, temperature, int(teach_rounds), int(episodes)))
+                         cfg, seed, temperature, int(teach_rounds), int(episodes)))
     n_workers = workers or min(len(jobs), os.cpu_count() or 1) or 1
     rows: list[dict[str, Any]] = []
     if n_workers <= 1:

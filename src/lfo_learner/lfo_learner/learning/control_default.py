@@ -27,5 +27,10 @@ DEFAULT_GRID_SPEC: str = "vacuum_blocked"
 #: controller --feature-spec default,vacuum_blocked,vacuum_frontier,vacuum_blocked_frontier,vacuum_blocked_size
 #: --seeds 0-5``; docs/feature_cpts.md, "Which spec each behaviour drives with").
 DEFAULT_GRID_SPECS: dict[str, str] = {"*": DEFAULT_GRID_SPEC, "zz": "vacuum_blocked_size", "exp": "vacuum_frontier"}
+#: Per expert, the LfODBN ``cpt_state_weights`` a driving model is fitted with on the grid ("*": every other
+#: expert): "bias" (each hidden state's emission row a bias per action, the perception's weights shared by every
+#: state) for STR, chosen with the specs by the same command with ``--cpt-state-weights features,bias``
+#: (docs/feature_cpts.md, "A bias per state"). Table 1 keeps the recommended "features".
+DEFAULT_GRID_STATE_WEIGHTS: dict[str, str] = {"*": "features", "str": "bias"}
 
-__all__ = ["DEFAULT_GRID_SPEC", "DEFAULT_GRID_SPECS", "DEFAULT_POLICY", "POLICIES"]
+__all__ = ["DEFAULT_GRID_SPEC", "DEFAULT_GRID_SPECS", "DEFAULT_GRID_STATE_WEIGHTS", "DEFAULT_POLICY", "POLICIES"]

@@ -23,12 +23,15 @@ from lfo_learner.data.spec import FeatureSpec
 from lfo_learner.learning.control_default import DEFAULT_POLICY
 
 
-def parse_expert_specs(text: str | None, default: str | Mapping[str, str]) -> tuple[str, dict[str, str]]:
+def parse_expert_specs(text: str | None, default: str | Mapping[str, str], flag: str = "--feature-spec",
+                       value: str = "SPEC", choices: Sequence[str] | None = None) -> tuple[str, dict[str, str]]:
     """``"SPEC"`` or ``"SPEC,EXPERT=SPEC,..."`` (either part optional) -> (the spec for every other expert,
     {expert (lower case): spec}). ``default`` is a spec name, or a mapping with the key ``"*"`` for the others;
     None or "" is ``default`` itself. A plain SPEC replaces the default entirely (every expert not named gets
     it); ``EXPERT=SPEC`` entries alone change those experts and keep the default's other choices. An entry is
-    ``EXPERT=SPEC`` when the part before ``=`` is a plain name (so a spec path may hold ``=``)."""
+    ``EXPERT=SPEC`` when the part before ``=`` is a plain name (so a spec path may hold ``=``). The same form
+    serves other per-expert options (``--cpt-state-weights``): ``flag`` and ``value`` name it in errors, and
+    ``choices``, if given, are the values it allows."""
     if isinstance(default, str):
         base, per = default, {}
     else:
@@ -39,45 +42,63 @@ def parse_expert_specs(text: str | None, default: str | Mapping[str, str]) -> tu
     given: dict[str, str] = {}
     for part in (p.strip() for p in str(text).split(",")):
         if not part:
-            raise FeatureSpecError(f"--feature-spec {text!r}: an empty entry")
+            raise FeatureSpecError(f"{flag} {text!r}: an empty entry")
         expert, eq, name = (s.strip() for s in part.partition("="))
         if eq and (expert.isidentifier() or not expert):
             if not expert or not name:
-                raise FeatureSpecError(f"--feature-spec {text!r}: {part!r} is not EXPERT=SPEC")
+                raise FeatureSpecError(f"{flag} {text!r}: {part!r} is not EXPERT={value}")
             if expert.lower() in given:
-                raise FeatureSpecError(f"--feature-spec {text!r}: expert {expert!r} is given twice")
+                raise FeatureSpecError(f"{flag} {text!r}: expert {expert!r} is given twice")
             given[expert.lower()] = name
         else:
             plain.append(part)
     if len(plain) > 1:
-        raise FeatureSpecError(f"--feature-spec {text!r}: one spec for the other experts, not {len(plain)} "
-                               "(per expert: EXPERT=SPEC)")
+        raise FeatureSpecError(f"{flag} {text!r}: one {value.lower()} for the other experts, not {len(plain)} "
+                               f"(per expert: EXPERT={value})")
+    if choices is not None:
+        for v in (*plain, *given.values()):
+            if v not in choices:
+                raise FeatureSpecError(f"{flag} {text!r}: {v!r} is not one of {', '.join(choices)}")
     if plain:  # a plain spec is every expert's but the named ones: the default's per-expert choices go
         return plain[0], given
     return base, {**per, **given}
 
 
-def specs_for(experts: Sequence[str], base: str, per: Mapping[str, str]) -> dict[str, str]:
+def specs_for(experts: Sequence[str], base: str, per: Mapping[str, str],
+              flag: str = "--feature-spec") -> dict[str, str]:
     """{expert: spec name} for ``experts`` (FeatureSpecError naming experts ``per`` gives that are not there)."""
     wanted = [e.lower() for e in experts]
     extra = sorted(set(per) - set(wanted))
     if extra:
-        raise FeatureSpecError(f"--feature-spec names experts {', '.join(extra)}, which are not driven here "
+        raise FeatureSpecError(f"{flag} names experts {', '.join(extra)}, which are not driven here "
                                f"({', '.join(wanted)})")
     return {e: per.get(e, base) for e in wanted}
 
 
+def setting_label(spec: str, state_weights: str) -> str:
+    """The name of a (spec, ``cpt_state_weights``) pair in :func:`choose_specs`' table: the spec's own name for
+    the recommended "features", ``SPEC+bias`` otherwise."""
+    return spec if state_weights == "features" else f"{spec}+{state_weights}"
+
+
 def choose_specs(experts: Sequence[str], specs: Sequence[str], *, seeds: Sequence[int] = (0,),
                  world: str = "grid", n_train: int = 6, n_test: int = 6, steps: int = 1000,
-                 candidate: tuple[str, float] = DEFAULT_POLICY, workers: int | None = None) -> dict[str, Any]:
-    """Every spec (a name or path, as ``--feature-spec`` takes it), driven by ``candidate`` on the development
-    maps of every seed (:func:`~lfo_learner.learning.closed_loop.choose_policy`): per spec and expert the mean
-    share of held-out maps where the goal is met (and the mean steps ratio), per seed the score, and per
-    expert the best spec (the highest share; ties: the lower steps ratio, then the earlier spec)."""
+                 candidate: tuple[str, float] = DEFAULT_POLICY, workers: int | None = None,
+                 state_weights: Sequence[str] = ("features",)) -> dict[str, Any]:
+    """Every spec (a name or path, as ``--feature-spec`` takes it) with every LfODBN ``cpt_state_weights`` in
+    ``state_weights``, driven by ``candidate`` on the development maps of every seed
+    (:func:`~lfo_learner.learning.closed_loop.choose_policy`): per setting (:func:`setting_label`) and expert the
+    mean share of held-out maps where the goal is met (and the mean steps ratio), per seed the score, and per
+    expert the best setting (the highest share; ties: the lower steps ratio, then the earlier setting, specs
+    in the outer loop): its spec in ``best``, its state weights in ``best_state_weights``."""
     from lfo_learner.learning.closed_loop import check_spec, choose_policy, world_class
+    from lfo_learner.models.dbn import CPT_STATE_WEIGHTS
 
-    if not specs or not seeds or not experts:
-        raise ValueError("choose_specs needs experts, specs and seeds")
+    if not specs or not seeds or not experts or not state_weights:
+        raise ValueError("choose_specs needs experts, specs, state weights and seeds")
+    bad = [w for w in state_weights if w not in CPT_STATE_WEIGHTS]
+    if bad or len(set(state_weights)) != len(state_weights):
+        raise ValueError(f"state weights {', '.join(state_weights)}: each once, of {', '.join(CPT_STATE_WEIGHTS)}")
     key = candidate[0] if candidate[0] != "sharpen" else f"sharpen@{candidate[1]:g}"
     table: dict[str, dict[str, Any]] = {}
     loaded = [FeatureSpec.load(name) for name in specs]  # every name, and the world's use of it, checked first
@@ -85,9 +106,12 @@ def choose_specs(experts: Sequence[str], specs: Sequence[str], *, seeds: Sequenc
     probe = env_cls(env_cls.development_maps(1, int(seeds[0]))[0], experts[0], seed=int(seeds[0]))
     for spec in loaded:
         check_spec(spec, probe)
-    for name, spec in zip(specs, loaded):
+    settings = [(name, spec, w) for name, spec in zip(specs, loaded) for w in state_weights]
+    for name, spec, w in settings:
+        config = None if w == "features" else {"cpt_state_weights": w}
         per_seed = [choose_policy(experts, spec, world=world, n_train=n_train, n_test=n_test, steps=steps,
-                                  seed=int(s), candidates=(candidate,), workers=workers)["scores"][key]
+                                  seed=int(s), candidates=(candidate,), workers=workers,
+                                  config=config)["scores"][key]
                     for s in seeds]
         experts_out: dict[str, dict[str, Any]] = {}
         for e in experts:
@@ -96,18 +120,22 @@ def choose_specs(experts: Sequence[str], specs: Sequence[str], *, seeds: Sequenc
             # rounded: the same shares in another seed order must tie exactly (the tie-break below)
             experts_out[e] = {"goal": got[0]["goal"], "share": round(float(np.mean([g["share"] for g in got])), 9),
                               "steps_ratio": float(np.mean(ratios)) if ratios else None}
-        table[name] = {"experts": experts_out, "scores": [float(p["score"]) for p in per_seed],
-                            "score": float(np.mean([p["score"] for p in per_seed]))}
-    names = list(specs)
+        table[setting_label(name, w)] = {"spec": name, "cpt_state_weights": w, "experts": experts_out,
+                                         "scores": [float(p["score"]) for p in per_seed],
+                                         "score": float(np.mean([p["score"] for p in per_seed]))}
+    names = list(table)
     best: dict[str, str] = {}
+    best_w: dict[str, str] = {}
     for e in experts:
         def rank(i: int, e: str = e) -> tuple[float, float, int]:
             x = table[names[i]]["experts"][e]
             ratio = x["steps_ratio"] if x["steps_ratio"] is not None else 0.0
             return (-x["share"], ratio, i)
 
-        best[e] = names[min(range(len(names)), key=rank)]
-    return {"specs": table, "best": best, "controller": key, "seeds": [int(s) for s in seeds]}
+        won = table[names[min(range(len(names)), key=rank)]]
+        best[e], best_w[e] = won["spec"], won["cpt_state_weights"]
+    return {"specs": table, "best": best, "best_state_weights": best_w, "controller": key,
+            "seeds": [int(s) for s in seeds]}
 
 
-__all__ = ["choose_specs", "parse_expert_specs", "specs_for"]
+__all__ = ["choose_specs", "parse_expert_specs", "setting_label", "specs_for"]

@@ -141,13 +141,15 @@ from lfo_learner.models.base import (
 )
 from lfo_learner.models.tables import lookup
 
-__all__ = ["DBNModel", "IOHMM", "DBNFilter", "paper_config", "CPT_KINDS"]
+__all__ = ["DBNModel", "IOHMM", "DBNFilter", "paper_config", "CPT_KINDS", "CPT_STATE_WEIGHTS"]
 
 #: The E-step of :meth:`DBNModel._fit_em`: params -> (loglik, start counts, transition counts, emission counts).
 EStep = Callable[[dict[str, Any]], tuple[float, np.ndarray, np.ndarray, np.ndarray]]
 
 #: Parameterisations of the two conditionals (hyper-parameter ``cpt``).
 CPT_KINDS: tuple[str, ...] = ("tabular", "features", "emission")
+#: Whether a feature CPT's rows weigh the features per hidden state (hyper-parameter ``cpt_state_weights``).
+CPT_STATE_WEIGHTS: tuple[str, ...] = ("features", "bias")
 #: How trace clusters start (``trace_cluster_init``): k-means on action histograms, or split off the worst-fit traces.
 TRACE_CLUSTER_INITS: tuple[str, ...] = ("kmeans", "split")
 #: L-BFGS iterations of one feature-CPT M-step (warm-started; the first, from zero weights, gets more).
@@ -680,6 +682,13 @@ class DBNModel(TraceModelMixin, Model):
         feature CPTs only: every row also gets weights shared by all the rows of its group (all hidden
         states), so a rule of the perception learned in some states applies in the others
         (:mod:`lfo_learner.models.feature_cpt`).
+    cpt_state_weights:
+        feature CPTs with ``cpt_shared`` only: ``"features"`` (each hidden state's rows weigh the features with
+        weights of their own, on top of the shared ones) or ``"bias"`` (a state's rows have a bias per output
+        only; the perception acts through the shared weights and the per-context residuals). Why "bias": a
+        state then says which open move it prefers and the perception's rules ("a blocked move is never
+        taken") hold in every state, which drove STR better on development maps (docs/feature_cpts.md,
+        "A bias per state").
     tabular_component:
         ``cpt="emission"`` only (ignored otherwise, as the feature options are by tabular CPTs): a component
         with tabular CPTs (this configuration's |C| per restart; its emission rows for unseen perceptions are
@@ -705,7 +714,8 @@ class DBNModel(TraceModelMixin, Model):
     kind = "lfodbn"
     _fitted_attributes = ("x_cards_", "n_actions_", "emit_table_")
     #: Hyper-parameters added after model format 1, with the value a file written before them meant.
-    _legacy_params: dict[str, Any] = {"cpt": "tabular", "cpt_shared": False, "trace_clusters": 0,
+    _legacy_params: dict[str, Any] = {"cpt": "tabular", "cpt_shared": False, "cpt_state_weights": "features",
+                                     "trace_clusters": 0,
                                      "trace_cluster_init": "kmeans", "trace_cluster_iter": None,
                                      "tabular_component": False, "episode_cache": None,
                                      "episode_cache_order": 3}
@@ -732,6 +742,7 @@ class DBNModel(TraceModelMixin, Model):
         cpt_context_l2: float | None = 1.0,
         cpt_pairs: bool = False,
         cpt_shared: bool = False,
+        cpt_state_weights: str = "features",
         trace_clusters: int = 0,
         trace_cluster_init: str = "kmeans",
         trace_cluster_iter: int | None = None,
@@ -760,6 +771,7 @@ class DBNModel(TraceModelMixin, Model):
         self.cpt_context_l2 = cpt_context_l2
         self.cpt_pairs = cpt_pairs
         self.cpt_shared = cpt_shared
+        self.cpt_state_weights = cpt_state_weights
         self.trace_clusters = trace_clusters
         self.trace_cluster_init = trace_cluster_init
         self.trace_cluster_iter = trace_cluster_iter
@@ -806,6 +818,12 @@ class DBNModel(TraceModelMixin, Model):
         for name in ("cpt_pairs", "cpt_shared"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ModelConfigError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        if self.cpt_state_weights not in CPT_STATE_WEIGHTS:
+            raise ModelConfigError(f"cpt_state_weights must be one of {', '.join(CPT_STATE_WEIGHTS)}, "
+                                   f"got {self.cpt_state_weights!r}")
+        if self.cpt_state_weights == "bias" and not (self._features and self.cpt_shared):
+            raise ModelConfigError("cpt_state_weights='bias' needs feature CPTs (cpt 'features' or 'emission') "
+                                   "with cpt_shared: the rows would ignore the perception")
         if (isinstance(self.trace_clusters, (bool, np.bool_)) or not isinstance(self.trace_clusters, (int, np.integer))
                 or self.trace_clusters < 0 or self.trace_clusters == 1):
             raise ModelConfigError(f"trace_clusters must be 0 (off) or an integer >= 2, got {self.trace_clusters!r}")
@@ -894,7 +912,8 @@ class DBNModel(TraceModelMixin, Model):
                 if fit_progress is not None:
                     fit_progress("tabular component", float(shares[2]))
                 comps.append(self._component(source, [(i, 0, None) for i in range(int(source.n_traces))], K,
-                                             cpt="tabular", unseen="backoff", tabular_component=False))
+                                             cpt="tabular", unseen="backoff", tabular_component=False,
+                                             cpt_state_weights="features"))
             self._merge_components(comps)
         self.fit_stats_ = {
             "n_traces": source.n_traces,
@@ -1241,11 +1260,14 @@ class DBNModel(TraceModelMixin, Model):
         l2, l2c = float(self.cpt_l2), float(self.cpt_context_l2 or 0.0)
         n_e = len(ce)
         e_group = np.zeros(n_e, dtype=np.int64)
-        fe, _ = feature_cpt.m_step(params["fe"], ce.transpose(0, 2, 1), self._phi_e, e_group, l2, l2c, lbfgs_iter)
+        own = self.cpt_state_weights == "features"
+        fe, _ = feature_cpt.m_step(params["fe"], ce.transpose(0, 2, 1), self._phi_e, e_group, l2, l2c, lbfgs_iter,
+                                   row_features=own)
         params["fe"] = fe
         pen = feature_cpt.penalty(fe, l2, l2c)
         if self._feature_trans:
-            ft, _ = feature_cpt.m_step(params["ft"], ct, self._phi_t, tgroup, l2, l2c, lbfgs_iter)
+            ft, _ = feature_cpt.m_step(params["ft"], ct, self._phi_t, tgroup, l2, l2c, lbfgs_iter,
+                                       row_features=own)
             params["ft"] = ft
             pen += feature_cpt.penalty(ft, l2, l2c)
         else:

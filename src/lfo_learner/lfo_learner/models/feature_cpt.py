@@ -17,6 +17,10 @@ ahead on the left: go left") is then learned from every state's steps, and appli
 that perception in training, which is what a learner meets when *it* drives (its own slips lead it to
 (state, perception) pairs the expert never visits). Both parts have the L2 penalty ``l2``; the rows are the
 sum, so the stored weights (:meth:`LogLinearCPT.folded`) keep the file layout and the filter unchanged.
+A row may also keep only its constant column (``m_step(row_features=False)``): a bias per state and output,
+so every feature's effect is the shared one, ``softmax_o(b[r, o] + S[o] . phi(x) + U)``. Why: a rule such as
+"a blocked move is never taken" is then learned once for every state, and a state's own evidence decides
+only which open move it prefers, which is what a straight-line driver's memory is.
 
 ``phi(x)`` is a constant plus a one-hot column per feature value (and, with ``pairs``, one per value pair
 of two features). ``U`` is an optional per-context residual for the contexts present in training (None =
@@ -228,13 +232,26 @@ def _lbfgs(fun, x0: np.ndarray, maxiter: int, memory: int = 8, gtol: float = 1e-
 
 
 def m_step(cpt: LogLinearCPT, cnt: np.ndarray, phi: np.ndarray, group: np.ndarray, l2: float,
-           l2_context: float, maxiter: int = 20) -> tuple[LogLinearCPT, float]:
+           l2_context: float, maxiter: int = 20, row_features: bool = True) -> tuple[LogLinearCPT, float]:
     """Weighted penalised multinomial logistic regression of every row on the expected counts.
 
     ``cnt`` (n_ctx, R, n_out) are expected counts per context, ``phi`` (n_ctx, D) the contexts' designs, ``group``
     (n_ctx,) their row groups. L-BFGS warm-started at ``cpt``; a step is taken only if it increases Q, so the
-    result never has a lower Q than ``cpt`` (generalised EM). Returns (parameters, Q)."""
+    result never has a lower Q than ``cpt`` (generalised EM). Returns (parameters, Q).
+
+    ``row_features=False`` (needs the shared part): each row's own weights are its constant column alone, a
+    bias per row and output; the features act through ``S`` (and the residual ``U``) only. Those columns of
+    ``W`` must be zero on entry (every fit starts from :meth:`LogLinearCPT.zeros`) and their gradient is
+    masked, so L-BFGS never moves them: the same concave Q over a subspace, still never decreased."""
     G, R, n_out, D = cpt.W.shape
+    if not row_features:
+        if cpt.S is None:
+            raise ValueError("row_features=False needs the shared part (S): the rows would ignore the features")
+        if np.any(cpt.W[..., 1:]):
+            raise ValueError("row_features=False: the rows' feature weights must start at zero")
+        keep = np.zeros((R * n_out, G, D))
+        keep[:, :, 0] = 1.0
+        keep = keep.reshape(R * n_out, G * D)
     n = len(phi)
     X = _expand(phi, group, G)  # (n, G D)
     cnt = np.asarray(cnt, dtype=np.float64)
@@ -261,7 +278,8 @@ def m_step(cpt: LogLinearCPT, cnt: np.ndarray, phi: np.ndarray, group: np.ndarra
         logp = _log_softmax(z.reshape(n, R, n_out))
         f += float(np.sum(cnt * logp))
         res = (cnt - tot * np.exp(logp)).reshape(n, R * n_out)  # d Q / d logits
-        grads = [(res.T @ X - l2 * Wf).reshape(-1)]
+        gW = res.T @ X - l2 * Wf
+        grads = [(gW if row_features else gW * keep).reshape(-1)]
         if has_s:
             grads.append((_sum_rows(res.reshape(n, R, n_out)).T @ X - l2 * Sf).reshape(-1))
         if has_u:
