@@ -161,7 +161,8 @@ def test_controller_choice_json_on_development_maps():
                          timeout=300, env=ros_env())
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
-    assert set(out) == {"rows", "scores", "best", "seconds"}
+    assert set(out) == {"rows", "scores", "best", "cpt_state_weights", "seconds"}
+    assert out["cpt_state_weights"] == "features"
     assert set(out["scores"]) == {"argmax", "sample", "sharpen@0.5", "sharpen@0.25"} and out["best"] in out["scores"]
     assert {r["map"] for r in out["rows"]} == {"dev-8-2"}  # development maps only, after the training ones
     assert len(out["rows"]) == 2 * 4
@@ -236,6 +237,18 @@ def test_a_bias_per_state_changes_the_fit_and_only_for_the_expert_it_is_given():
     runs_b = {(r["expert"], r["map"]): r["learned_run"] for r in biased}
     assert all(runs[k] == runs_b[k] for k in key if k[0] == "seq")
     assert any(runs[k]["agreement"] != runs_b[k]["agreement"] for k in key if k[0] == "str")
+    # the keys are experts in any case; one that is not driven is an error, not silently ignored
+    upper = run_closed_loop({"str": by["STR"][:2]}, spec, expert_configs={"STR": {"cpt_state_weights": "bias"}}, **kw)
+    assert [r["learned_run"] for r in upper] == [runs_b[("str", r["map"])] for r in upper]
+    with pytest.raises(ValueError, match="not driven: zz"):
+        run_closed_loop(traces, spec, expert_configs={"zz": {"cpt_state_weights": "bias"}}, **kw)
+
+
+def test_the_commands_offer_the_models_state_weights():
+    from lfo_learner.commands.experiment_worlds import _STATE_WEIGHTS
+    from lfo_learner.models.dbn import CPT_STATE_WEIGHTS
+
+    assert _STATE_WEIGHTS == CPT_STATE_WEIGHTS  # a copy, so that --help needs no numba
 
 
 def test_choose_specs_ranks_the_specs_per_expert_on_development_maps():

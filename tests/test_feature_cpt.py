@@ -444,7 +444,9 @@ def test_lfo_train_cpt_option(tmp_path) -> None:
     assert load_model(out)[0].cpt_state_weights == "bias"
     for bad in (["--cpt", "neural"], ["--model", "bn", "--cpt", "features"], ["--states", "many"],
                 ["--setting", "paper", "--cpt", "features"], ["--cpt", "tabular", "--cpt-state-weights", "bias"],
-                ["--model", "bn", "--cpt-state-weights", "bias"], ["--cpt-state-weights", "own"]):
+                ["--model", "bn", "--cpt-state-weights", "bias"], ["--cpt-state-weights", "own"],
+                ["--model", "iohmm", "--cpt-state-weights", "bias"], ["--setting", "paper", "--cpt-state-weights",
+                                                                       "bias"]):
         res = _lfo("train", bag, "-o", str(tmp_path / "x.npz"), *bad)
         assert res.returncode == 2, (bad, res.stderr)
         assert "Traceback" not in res.stderr and res.stderr.strip()
@@ -468,6 +470,7 @@ def test_files_from_before_the_cpt_parameter_load_as_tabular(tmp_path) -> None:
     np.savez_compressed(old, **arrays)
     loaded, _ = load_model(old)
     assert loaded.cpt == "tabular" and loaded.cpt_state_weights == "features"
+    assert DBNModel._legacy_params["cpt_state_weights"] == "features"  # what a file without the key meant
     np.testing.assert_allclose(loaded.predict_proba_trace(traces[0]), m.predict_proba_trace(traces[0]), rtol=1e-12,
                                atol=0)  # to rounding (memory alignment)
 

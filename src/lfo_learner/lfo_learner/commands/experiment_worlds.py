@@ -295,6 +295,7 @@ def controller(args: argparse.Namespace) -> int:
             res = choose_policy(experts, FeatureSpec.load(names[0]), n_train=args.train_maps,
                                 n_test=args.test_maps, steps=args.steps, seed=args.seed, workers=args.workers or None,
                                 config=config)
+            res["cpt_state_weights"] = weights[0]
     except (LfoLearnerError, ValueError) as exc:
         print(f"lfo experiment controller: {exc}", file=sys.stderr)
         return 2
@@ -314,7 +315,8 @@ def _print_controller_choice(res: dict) -> None:
     for key, v in res["scores"].items():
         cells = [_goal_cell(v["experts"].get(e, {})) for e in names]
         print(f"| {key} | " + " | ".join(cells) + f" | {v['score']:.3f} |")
-    print(f"best on development maps: {res['best']} ({res['seconds']:.0f} s; share of held-out development maps "
+    print(f"best on development maps: {res['best']} (LfODBN state weights {res['cpt_state_weights']}; "
+          f"{res['seconds']:.0f} s; share of held-out development maps "
           "where the goal is met: path followed >= 95 % of the steps, or all the expert's dirt cleaned)")
 
 

@@ -31,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "log-linear in the perception's features) or emission (only p(Y|C,X) over features); "
                         "default: the setting's")
     p.add_argument("--cpt-state-weights", choices=("features", "bias"), default=None,
-                   help="lfodbn / iohmm feature CPTs with shared weights (the best setting's emission): features "
+                   help="lfodbn's feature CPTs with shared weights (the best setting's emission): features "
                         "(default; each hidden state also weighs the perception) or bias (a state's row is a bias "
                         "per action, the perception's weights shared by every state: how STR drives best)")
     p.add_argument("--k", type=int, default=None, help="window length for bnk / nnk")
@@ -80,8 +80,8 @@ def run(args: argparse.Namespace) -> int:
             return 2
         overrides["cpt"] = args.cpt
     if args.cpt_state_weights is not None:
-        if args.model not in ("lfodbn", "iohmm"):
-            print(f"lfo train: --cpt-state-weights applies to lfodbn and iohmm, not {args.model}", file=sys.stderr)
+        if args.model != "lfodbn":
+            print(f"lfo train: --cpt-state-weights applies to lfodbn, not {args.model}", file=sys.stderr)
             return 2
         overrides["cpt_state_weights"] = args.cpt_state_weights
     if args.seed is not None:
@@ -90,6 +90,11 @@ def run(args: argparse.Namespace) -> int:
         name = "random_state" if "random_state" in model_params(args.model) else "seed"
         overrides[name] = args.seed
     config = model_config(args.model, overrides, setting=args.setting)
+    if config.get("cpt_state_weights", "features") != "features" and (
+            config.get("cpt", "tabular") == "tabular" or not config.get("cpt_shared")):
+        print("lfo train: --cpt-state-weights bias needs the shared feature weights of the best setting's "
+              "emission (not --setting paper or --cpt tabular)", file=sys.stderr)
+        return 2
     if args.cluster is not None and args.model not in ("lfodbn", "iohmm"):
         print(f"lfo train: --cluster trains lfodbn and iohmm (EM), not {args.model}", file=sys.stderr)
         return 2

@@ -423,12 +423,16 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
     jobs = []
     env_cls = world_class(world)
     specs = {e: spec[e] if isinstance(spec, Mapping) else spec for e in traces_by_expert}
+    extra = sorted(set(k.lower() for k in (expert_configs or {})) - {e.lower() for e in traces_by_expert})
+    if extra:
+        raise ValueError(f"expert_configs names experts that are not driven: {', '.join(extra)}")
+    by_lower = {k.lower(): v for k, v in (expert_configs or {}).items()}
     for expert, traces in traces_by_expert.items():  # every spec, before any fold's bins are chosen
         if traces:
             check_spec(specs[expert], env_cls(str(traces[0].meta.get("map")), expert, seed=seed))
     for expert, traces in traces_by_expert.items():
         maps = [str(t.meta.get("map")) for t in traces]
-        cfg = {**(config or {}), **((expert_configs or {}).get(expert) or {})} or None
+        cfg = {**(config or {}), **(by_lower.get(expert.lower()) or {})} or None
         for test_map in maps:
             train_tr = [t for t, m in zip(traces, maps) if m != test_map]
             fold_spec, train_tr, _ = fold_bins(specs[expert], train_tr, [])

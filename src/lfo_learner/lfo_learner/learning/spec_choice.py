@@ -53,7 +53,8 @@ def parse_expert_specs(text: str | None, default: str | Mapping[str, str], flag:
         else:
             plain.append(part)
     if len(plain) > 1:
-        raise FeatureSpecError(f"{flag} {text!r}: one {value.lower()} for the other experts, not {len(plain)} "
+        noun = "spec" if value == "SPEC" else "value"
+        raise FeatureSpecError(f"{flag} {text!r}: one {noun} for the other experts, not {len(plain)} "
                                f"(per expert: EXPERT={value})")
     if choices is not None:
         for v in (*plain, *given.values()):
