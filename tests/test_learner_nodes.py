@@ -120,6 +120,28 @@ def test_bad_model_file_stops_the_node_with_a_clear_message(start, tmp_path):
     assert missing.wait(60) == 2 and "nope.npz" in missing.output()
 
 
+def test_the_node_trains_with_the_state_weights_it_is_given(start, tmp_path):
+    """``train_bags`` with ``cpt_state_weights:=bias`` writes a model whose rows keep a bias per state (how STR
+    drives); the option on another kind stops the node with a one-line message."""
+    import time
+
+    from lfo_learner.models.io import load_model
+
+    out = tmp_path / "str-bias.npz"
+    bag = str(BAGS / "str-8x8-2-0.mcap")
+    proc = start("learner", "lfo_learner", "learner", {"train_bags": [bag], "model_path": str(out), "states": 4,
+                                                       "cpt_state_weights": "bias"})
+    deadline = time.monotonic() + 120
+    while not out.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert out.exists(), proc.output()
+    assert load_model(out)[0].cpt_state_weights == "bias"
+    bad = start("learner2", "lfo_learner", "learner", {"train_bags": [bag], "model_path": str(tmp_path / "bn.npz"),
+                                                       "model": "bn", "cpt_state_weights": "bias"})
+    assert bad.wait(60) == 2 and "cpt_state_weights bias is LfODBN's, not bn's" in bad.output()
+    assert "Traceback" not in bad.output()
+
+
 def test_live_prediction_and_closed_loop_control(start, zz_model):
     steps = 150
     with Probe([C.TOPIC_LEARNER_STATUS, *PRED_TOPICS]) as probe:

@@ -1,7 +1,8 @@
 """``lfo demo``: the main job, end to end, every node a real process over DDS.
 
 1. record: simulator + expert + recorder on six maps (one 1000-step demonstration each);
-2. train: LfODBN with the recommended setting on those six bags;
+2. train: LfODBN with the recommended setting on those six bags, through the perception the closed loop drives
+   that expert with (``DEFAULT_GRID_SPECS``; for STR with a bias per state, ``DEFAULT_GRID_STATE_WEIGHTS``);
 3. predict: simulator + expert + learner on the seventh, held-out map; live and final accuracy next to the
    Oracle (the expert's own action distribution), and ``lfo eval`` of the recorded bag (the same numbers);
 4. control: the learned model drives the vacuum on the held-out map; what it achieves next to the expert.
@@ -40,7 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--control-steps", type=int, default=1000, help="steps of the closed-loop run")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--feature-spec", default=None,
-                   help="grid: the spec the model learns and predicts with (default: the paper's; vacuum_size adds "
+                   help="grid: the spec the model learns and predicts with (default: the one lfo experiment "
+                   "closed-loop drives the expert with, e.g. vacuum_blocked_size for zz; default is the paper's; "
+                   "vacuum_size adds "
                    "the vacuum's size, which the live learner reads from /lfo/episode; vacuum_coverage the cells "
                    "covered, which it dead-reckons from the scans and commands; vacuum_frontier the "
                    "way to the nearest cell not yet covered)")
@@ -65,21 +68,25 @@ def run(args: argparse.Namespace) -> int:
         print(f"lfo demo: --test-map must be one of {', '.join(maps)}", file=sys.stderr)
         return 2
     expert = (args.expert or "zz").lower()
-    spec = None
-    if args.feature_spec:
-        from lfo_learner.data.errors import FeatureSpecError
-        from lfo_learner.data.spec import FeatureSpec
+    from lfo_learner.data.errors import FeatureSpecError
+    from lfo_learner.data.spec import FeatureSpec
+    from lfo_learner.learning.control_default import DEFAULT_GRID_SPECS, DEFAULT_GRID_STATE_WEIGHTS
 
-        try:
-            spec = FeatureSpec.load(args.feature_spec)
-        except FeatureSpecError as exc:
-            print(f"lfo demo: {exc}", file=sys.stderr)
-            return 2
+    # the closed loop's per-expert choice (development maps): the spec, and for STR a bias per state
+    spec_name = args.feature_spec or DEFAULT_GRID_SPECS.get(expert, DEFAULT_GRID_SPECS["*"])
+    weights = DEFAULT_GRID_STATE_WEIGHTS.get(expert, DEFAULT_GRID_STATE_WEIGHTS["*"])
+    config = None if weights == "features" else {"cpt_state_weights": weights}
+    try:
+        spec = FeatureSpec.load(spec_name)
+    except FeatureSpecError as exc:
+        print(f"lfo demo: {exc}", file=sys.stderr)
+        return 2
     out, domain, env, shm_before = _prepare(args)
     train_maps = [m for m in maps if m != args.test_map]
     t_start = time.monotonic()
     _say(f"ROS_DOMAIN_ID={domain}; expert {expert}; training maps {', '.join(train_maps)}; "
-         f"held-out map {args.test_map}; output in {out}/")
+         f"held-out map {args.test_map}; feature spec {spec_name}"
+         + (f", LfODBN state weights {weights}" if config else "") + f"; output in {out}/")
 
     # 1. record ------------------------------------------------------------------------------------------------
     t0 = time.monotonic()
@@ -97,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     model_path = out / "model.npz"
     with progress_bar("train LfODBN") as bar:
-        model, meta = train_from_bags(rec.files, model_path, kind="lfodbn", spec=spec, progress=bar)
+        model, meta = train_from_bags(rec.files, model_path, kind="lfodbn", config=config, spec=spec,
+                                      progress=bar)
     _say(f"2/4 trained LfODBN (|C| = {getattr(model, 'n_states_', '?')}) on {meta['steps']} steps in "
          f"{time.monotonic() - t0:.1f} s -> {model_path}")
 

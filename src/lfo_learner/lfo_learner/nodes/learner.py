@@ -65,6 +65,9 @@ PARAMS: tuple[Param, ...] = (
     Param("train_bags", [""], "bags to train on at start-up (then model_path is written)"),
     Param("model", "lfodbn", "model kind to train (lfodbn, iohmm, bn, bnk, nn, nnk, gru)"),
     Param("states", 0, "hidden states |C| when training (0 = the recommended default)", int_range=(0, 256)),
+    Param("cpt_state_weights", "features", "LfODBN's emission rows per hidden state when training: features (the "
+          "recommended) or bias (a bias per action, the perception's weights shared by every state: how STR drives "
+          "best, lfo experiment closed-loop)", choices=("features", "bias")),
     Param("feature_spec", "", "feature spec file or name; empty = the one stored in the model"),
     Param("mode", "predict", "predict: publish predictions of the expert; control: drive the vacuum",
           choices=("predict", "control")),
@@ -200,6 +203,11 @@ class LearnerNode(Node):
             if bags:
                 spec = FeatureSpec.load(self.p["feature_spec"] or "default")
                 config = {"n_states": self.p["states"]} if self.p["states"] else {}
+                if self.p["cpt_state_weights"] != "features":
+                    if self.p["model"] != "lfodbn":
+                        raise ParameterError(f"cpt_state_weights {self.p['cpt_state_weights']} is LfODBN's, "
+                                             f"not {self.p['model']}'s")
+                    config["cpt_state_weights"] = self.p["cpt_state_weights"]
                 last = [-1.0]
 
                 def progress(msg: str, frac: float) -> None:
