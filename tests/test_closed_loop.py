@@ -173,11 +173,17 @@ def test_expert_specs_parse_a_default_and_per_expert_choices():
     from lfo_learner.learning.spec_choice import parse_expert_specs, specs_for
 
     default = {"*": "vacuum_blocked", "exp": "vacuum_frontier"}
-    assert parse_expert_specs(None, default) == ("vacuum_blocked", {"exp": "vacuum_frontier"})
-    assert parse_expert_specs("default", default) == ("default", {})  # a plain spec is every expert's
-    assert parse_expert_specs("EXP=a", default) == ("vacuum_blocked", {"exp": "a"})
-    assert parse_expert_specs("b,zz=a", "turtlebot3") == ("b", {"zz": "a"})
+    assert parse_expert_specs(None, default)[:3] == ("vacuum_blocked", {"exp": "vacuum_frontier"}, frozenset())
+    assert parse_expert_specs("default", default)[:2] == ("default", {})  # a plain spec is every expert's
+    assert parse_expert_specs("EXP=a", default)[:3] == ("vacuum_blocked", {"exp": "a"}, {"exp"})
+    assert parse_expert_specs("b,zz=a", "turtlebot3")[:2] == ("b", {"zz": "a"})
     assert specs_for(["STR", "ZZ"], "b", {"zz": "a"}) == {"str": "b", "zz": "a"}
+    # the default's choices for experts not driven are dropped; an expert the text names must be driven
+    assert parse_expert_specs("str=a", default).for_experts(["STR"]) == {"str": "a"}
+    assert parse_expert_specs(None, default).for_experts(["STR", "EXP"]) == {"str": "vacuum_blocked",
+                                                                             "exp": "vacuum_frontier"}
+    with pytest.raises(FeatureSpecError, match="names experts zz, which are not driven here"):
+        parse_expert_specs("zz=a", default).for_experts(["STR"])
     for bad, match in [("a,b", "one spec for the other experts"), ("exp=", "is not EXPERT=SPEC"),
                        ("zz=a,ZZ=b", "given twice"), ("a,,zz=b", "an empty entry")]:
         with pytest.raises(FeatureSpecError, match=match):
@@ -186,8 +192,10 @@ def test_expert_specs_parse_a_default_and_per_expert_choices():
         specs_for(["STR"], "b", {"exp": "a"})
     # the same form for the state weights, with the values it allows
     w = dict(flag="--cpt-state-weights", value="W", choices=("features", "bias"))
-    assert parse_expert_specs(None, {"*": "features", "str": "bias"}, **w) == ("features", {"str": "bias"})
-    assert parse_expert_specs("bias,zz=features", "features", **w) == ("bias", {"zz": "features"})
+    assert parse_expert_specs(None, {"*": "features", "str": "bias"}, **w)[:2] == ("features", {"str": "bias"})
+    assert parse_expert_specs("bias,zz=features", "features", **w)[:2] == ("bias", {"zz": "features"})
+    with pytest.raises(FeatureSpecError, match="--cpt-state-weights names experts zz"):
+        parse_expert_specs("zz=bias", "features", **w).for_experts(["STR"])
     with pytest.raises(FeatureSpecError, match="--cpt-state-weights 'zz=own': 'own' is not one of features, bias"):
         parse_expert_specs("zz=own", "features", **w)
 

@@ -168,7 +168,7 @@ def closed_loop(args: argparse.Namespace) -> int:
     from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning import closed_loop as cl
     from lfo_learner.learning.experiments import group_by_expert
-    from lfo_learner.learning.spec_choice import parse_expert_specs, specs_for
+    from lfo_learner.learning.spec_choice import parse_expert_specs
     from lfo_learner.tools.progress import progress_bar
 
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
@@ -190,10 +190,10 @@ def closed_loop(args: argparse.Namespace) -> int:
     loaded: dict[str, tuple[Any, dict[str, list]]] = {}  # spec name -> (spec, traces by expert)
     try:
         cl.world_class(args.world)  # an unknown world: refused before any bag is read
-        base, per = parse_expert_specs(args.feature_spec, "turtlebot3" if robot else DEFAULT_GRID_SPECS)
-        w_flag = "--cpt-state-weights"
-        w_base, w_per = parse_expert_specs(args.cpt_state_weights, "features" if robot else DEFAULT_GRID_STATE_WEIGHTS,
-                                           flag=w_flag, value="W", choices=_STATE_WEIGHTS)
+        spec_choice = parse_expert_specs(args.feature_spec, "turtlebot3" if robot else DEFAULT_GRID_SPECS)
+        weight_choice = parse_expert_specs(args.cpt_state_weights,
+                                           "features" if robot else DEFAULT_GRID_STATE_WEIGHTS,
+                                           flag="--cpt-state-weights", value="W", choices=_STATE_WEIGHTS)
 
         def read(name: str) -> tuple[Any, dict[str, list]]:
             if name not in loaded:
@@ -202,7 +202,7 @@ def closed_loop(args: argparse.Namespace) -> int:
                 loaded[name] = (spec_of(traces, spec), group_by_expert(traces))
             return loaded[name]
 
-        by_expert = read(base)[1]
+        by_expert = read(spec_choice.base)[1]
         wanted = list(dict.fromkeys(  # the experts in the order given, each once
             [e.strip().upper() for e in args.experts.split(",") if e.strip()] if args.experts
             else (list(by_expert) if robot else ["STR", "ZZ", "SEQ", "EXP"])))
@@ -213,12 +213,8 @@ def closed_loop(args: argparse.Namespace) -> int:
             return 2
         # the default's per-expert choices apply to the experts driven here; only experts the user named and
         # does not drive are an error
-        named = parse_expert_specs(args.feature_spec, base)[1]
-        per = {e: v for e, v in per.items() if e.upper() in wanted or e in named}
-        spec_of_expert = specs_for(wanted, base, per)
-        w_named = parse_expert_specs(args.cpt_state_weights, w_base, flag=w_flag, value="W")[1]
-        w_per = {e: v for e, v in w_per.items() if e.upper() in wanted or e in w_named}
-        weights_of_expert = specs_for(wanted, w_base, w_per, flag=w_flag)
+        spec_of_expert = spec_choice.for_experts(wanted)
+        weights_of_expert = weight_choice.for_experts(wanted)
         lost = [e for e, name in spec_of_expert.items() if e.upper() not in read(name)[1]]
         if lost:
             raise FeatureSpecError(f"no steps of {', '.join(lost)} read through "

@@ -14,7 +14,7 @@ Pure Python (no rclpy).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -23,10 +23,27 @@ from lfo_learner.data.spec import FeatureSpec
 from lfo_learner.learning.control_default import DEFAULT_POLICY
 
 
+class ExpertChoice(NamedTuple):
+    """A per-expert option as :func:`parse_expert_specs` read it."""
+
+    base: str  #: the value of every expert not in ``per``
+    per: dict[str, str]  #: {expert (lower case): value}, the default's entries with the text's on top
+    named: frozenset[str] = frozenset()  #: the experts the text itself names
+    flag: str = "--feature-spec"
+
+    def for_experts(self, experts: Sequence[str]) -> dict[str, str]:
+        """{expert (lower case): value} for the experts driven. The default's entries for experts not driven
+        are dropped; an expert the text names and that is not driven is an error (:func:`specs_for`)."""
+        wanted = {e.lower() for e in experts}
+        per = {e: v for e, v in self.per.items() if e in wanted or e in self.named}
+        return specs_for(experts, self.base, per, self.flag)
+
+
 def parse_expert_specs(text: str | None, default: str | Mapping[str, str], flag: str = "--feature-spec",
-                       value: str = "SPEC", choices: Sequence[str] | None = None) -> tuple[str, dict[str, str]]:
+                       value: str = "SPEC", choices: Sequence[str] | None = None) -> ExpertChoice:
     """``"SPEC"`` or ``"SPEC,EXPERT=SPEC,..."`` (either part optional) -> (the spec for every other expert,
-    {expert (lower case): spec}). ``default`` is a spec name, or a mapping with the key ``"*"`` for the others;
+    {expert (lower case): spec}, the experts the text names). ``default`` is a spec name, or a mapping with the
+    key ``"*"`` for the others;
     None or "" is ``default`` itself. A plain SPEC replaces the default entirely (every expert not named gets
     it); ``EXPERT=SPEC`` entries alone change those experts and keep the default's other choices. An entry is
     ``EXPERT=SPEC`` when the part before ``=`` is a plain name (so a spec path may hold ``=``). The same form
@@ -37,7 +54,7 @@ def parse_expert_specs(text: str | None, default: str | Mapping[str, str], flag:
     else:
         base, per = str(default["*"]), {str(k).lower(): str(v) for k, v in default.items() if k != "*"}
     if not text:
-        return base, per
+        return ExpertChoice(base, per, frozenset(), flag)
     plain: list[str] = []
     given: dict[str, str] = {}
     for part in (p.strip() for p in str(text).split(",")):
@@ -60,9 +77,10 @@ def parse_expert_specs(text: str | None, default: str | Mapping[str, str], flag:
         for v in (*plain, *given.values()):
             if v not in choices:
                 raise FeatureSpecError(f"{flag} {text!r}: {v!r} is not one of {', '.join(choices)}")
+    named = frozenset(given)
     if plain:  # a plain spec is every expert's but the named ones: the default's per-expert choices go
-        return plain[0], given
-    return base, {**per, **given}
+        return ExpertChoice(plain[0], given, named, flag)
+    return ExpertChoice(base, {**per, **given}, named, flag)
 
 
 def specs_for(experts: Sequence[str], base: str, per: Mapping[str, str],
@@ -139,4 +157,4 @@ def choose_specs(experts: Sequence[str], specs: Sequence[str], *, seeds: Sequenc
             "seeds": [int(s) for s in seeds]}
 
 
-__all__ = ["choose_specs", "parse_expert_specs", "setting_label", "specs_for"]
+__all__ = ["ExpertChoice", "choose_specs", "parse_expert_specs", "setting_label", "specs_for"]
