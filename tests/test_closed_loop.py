@@ -253,10 +253,10 @@ def test_a_bias_per_state_changes_the_fit_and_only_for_the_expert_it_is_given():
 
 
 def test_the_commands_offer_the_models_state_weights():
-    from lfo_learner.commands.experiment_worlds import _STATE_WEIGHTS
+    from lfo_learner.learning.control_default import STATE_WEIGHTS
     from lfo_learner.models.dbn import CPT_STATE_WEIGHTS
 
-    assert _STATE_WEIGHTS == CPT_STATE_WEIGHTS  # a copy, so that --help needs no numba
+    assert STATE_WEIGHTS == CPT_STATE_WEIGHTS  # a copy, so that --help needs no numba
 
 
 def test_choose_specs_ranks_the_specs_per_expert_on_development_maps():

@@ -75,7 +75,6 @@ def run(args: argparse.Namespace) -> int:
     # the closed loop's per-expert choice (development maps): the spec, and for STR a bias per state
     spec_name = args.feature_spec or DEFAULT_GRID_SPECS.get(expert, DEFAULT_GRID_SPECS["*"])
     weights = DEFAULT_GRID_STATE_WEIGHTS.get(expert, DEFAULT_GRID_STATE_WEIGHTS["*"])
-    config = None if weights == "features" else {"cpt_state_weights": weights}
     try:
         spec = FeatureSpec.load(spec_name)
     except FeatureSpecError as exc:
@@ -86,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.monotonic()
     _say(f"ROS_DOMAIN_ID={domain}; expert {expert}; training maps {', '.join(train_maps)}; "
          f"held-out map {args.test_map}; feature spec {spec_name}"
-         + (f", LfODBN state weights {weights}" if config else "") + f"; output in {out}/")
+         + (f", LfODBN state weights {weights}" if weights != "features" else "") + f"; output in {out}/")
 
     # 1. record ------------------------------------------------------------------------------------------------
     t0 = time.monotonic()
@@ -104,8 +103,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     model_path = out / "model.npz"
     with progress_bar("train LfODBN") as bar:
-        model, meta = train_from_bags(rec.files, model_path, kind="lfodbn", config=config, spec=spec,
-                                      progress=bar)
+        model, meta = train_from_bags(rec.files, model_path, kind="lfodbn", config={"cpt_state_weights": weights},
+                                      spec=spec, progress=bar)
     _say(f"2/4 trained LfODBN (|C| = {getattr(model, 'n_states_', '?')}) on {meta['steps']} steps in "
          f"{time.monotonic() - t0:.1f} s -> {model_path}")
 

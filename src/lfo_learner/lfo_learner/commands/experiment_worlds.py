@@ -26,10 +26,8 @@ from lfo_learner.learning.control_default import (
     DEFAULT_GRID_SPECS,
     DEFAULT_GRID_STATE_WEIGHTS,
     DEFAULT_POLICY,
+    STATE_WEIGHTS,
 )
-
-#: ``cpt_state_weights`` values (models/dbn.py CPT_STATE_WEIGHTS, repeated here so that --help imports no numba).
-_STATE_WEIGHTS = ("features", "bias")
 
 #: Seeded closed-loop runs per map and policy by default (see ``--episodes``).
 EPISODES = 1
@@ -193,7 +191,7 @@ def closed_loop(args: argparse.Namespace) -> int:
         spec_choice = parse_expert_specs(args.feature_spec, "turtlebot3" if robot else DEFAULT_GRID_SPECS)
         weight_choice = parse_expert_specs(args.cpt_state_weights,
                                            "features" if robot else DEFAULT_GRID_STATE_WEIGHTS,
-                                           flag="--cpt-state-weights", value="W", choices=_STATE_WEIGHTS)
+                                           flag="--cpt-state-weights", value="W", choices=STATE_WEIGHTS)
 
         def read(name: str) -> tuple[Any, dict[str, list]]:
             if name not in loaded:
@@ -230,7 +228,7 @@ def closed_loop(args: argparse.Namespace) -> int:
                                       temperature=args.temperature, workers=args.workers or None,
                                       teach_rounds=args.teach_rounds, episodes=args.episodes, progress=bar,
                                       expert_configs={e: {"cpt_state_weights": w} for e, w in
-                                                      weights_of_expert.items() if w != "features"})
+                                                      weights_of_expert.items()})
     except FeatureSpecError as exc:  # a spec the world cannot drive with (checked before any fold runs)
         print(f"lfo experiment closed-loop: {exc}", file=sys.stderr)
         return 2
@@ -262,7 +260,7 @@ def controller(args: argparse.Namespace) -> int:
     from lfo_learner.data.spec import FeatureSpec
     from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning.closed_loop import choose_policy
-    from lfo_learner.learning.spec_choice import choose_specs
+    from lfo_learner.learning.spec_choice import check_state_weights, choose_specs
 
     experts = [e.strip().lower() for e in args.experts.split(",") if e.strip()]
     if not experts or min(args.train_maps, args.test_maps, args.steps) < 1:
@@ -274,10 +272,7 @@ def controller(args: argparse.Namespace) -> int:
     weights = [w.strip() for w in str(args.cpt_state_weights).split(",") if w.strip()]
     several = len(names) > 1 or len(weights) > 1 or bool(args.seeds)
     try:
-        bad = [w for w in weights if w not in _STATE_WEIGHTS]
-        if bad or not weights or len(set(weights)) != len(weights):
-            raise ValueError(f"--cpt-state-weights {args.cpt_state_weights!r}: each once, of "
-                             f"{', '.join(_STATE_WEIGHTS)}")
+        check_state_weights(weights, f"--cpt-state-weights {args.cpt_state_weights!r}")
         if several:
             seeds = _seed_list(args.seeds) if args.seeds else [args.seed]
             if len(set(names)) != len(names):
@@ -287,10 +282,9 @@ def controller(args: argparse.Namespace) -> int:
         else:
             if not names:
                 raise ValueError("--feature-spec names no spec")
-            config = None if weights[0] == "features" else {"cpt_state_weights": weights[0]}
             res = choose_policy(experts, FeatureSpec.load(names[0]), n_train=args.train_maps,
                                 n_test=args.test_maps, steps=args.steps, seed=args.seed, workers=args.workers or None,
-                                config=config)
+                                config={"cpt_state_weights": weights[0]})
             res["cpt_state_weights"] = weights[0]
     except (LfoLearnerError, ValueError) as exc:
         print(f"lfo experiment controller: {exc}", file=sys.stderr)

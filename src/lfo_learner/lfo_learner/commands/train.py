@@ -16,6 +16,8 @@ import argparse
 import json
 import sys
 
+from lfo_learner.learning.control_default import STATE_WEIGHTS
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a model on bags", description=__doc__,
@@ -30,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="lfodbn / iohmm CPTs: tabular (per perception value), features (both conditionals "
                         "log-linear in the perception's features) or emission (only p(Y|C,X) over features); "
                         "default: the setting's")
-    p.add_argument("--cpt-state-weights", choices=("features", "bias"), default=None,
+    p.add_argument("--cpt-state-weights", choices=STATE_WEIGHTS, default=None,
                    help="lfodbn's feature CPTs with shared weights (the best setting's emission): features "
                         "(default; each hidden state also weighs the perception) or bias (a state's row is a bias "
                         "per action, the perception's weights shared by every state: how STR drives best)")
@@ -57,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from lfo_learner.bag.errors import BagError
     from lfo_learner.errors import LfoLearnerError
     from lfo_learner.learning.training import model_config, train_from_bags
+    from lfo_learner.models.registry import make_model
     from lfo_learner.tools.progress import progress_bar
 
     overrides: dict = {}
@@ -90,10 +93,10 @@ def run(args: argparse.Namespace) -> int:
         name = "random_state" if "random_state" in model_params(args.model) else "seed"
         overrides[name] = args.seed
     config = model_config(args.model, overrides, setting=args.setting)
-    if config.get("cpt_state_weights", "features") != "features" and (
-            config.get("cpt", "tabular") == "tabular" or not config.get("cpt_shared")):
-        print("lfo train: --cpt-state-weights bias needs the shared feature weights of the best setting's "
-              "emission (not --setting paper or --cpt tabular)", file=sys.stderr)
+    try:  # the model's own check of its configuration, before any bag is read
+        make_model(args.model, **config)
+    except LfoLearnerError as exc:
+        print(f"lfo train: {exc}", file=sys.stderr)
         return 2
     if args.cluster is not None and args.model not in ("lfodbn", "iohmm"):
         print(f"lfo train: --cluster trains lfodbn and iohmm (EM), not {args.model}", file=sys.stderr)

@@ -423,10 +423,10 @@ def run_closed_loop(traces_by_expert: dict[str, Sequence[Trace]], spec: FeatureS
     jobs = []
     env_cls = world_class(world)
     specs = {e: spec[e] if isinstance(spec, Mapping) else spec for e in traces_by_expert}
-    extra = sorted(set(k.lower() for k in (expert_configs or {})) - {e.lower() for e in traces_by_expert})
+    by_lower = {k.lower(): v for k, v in (expert_configs or {}).items()}
+    extra = sorted(set(by_lower) - {e.lower() for e in traces_by_expert})
     if extra:
         raise ValueError(f"expert_configs names experts that are not driven: {', '.join(extra)}")
-    by_lower = {k.lower(): v for k, v in (expert_configs or {}).items()}
     for expert, traces in traces_by_expert.items():  # every spec, before any fold's bins are chosen
         if traces:
             check_spec(specs[expert], env_cls(str(traces[0].meta.get("map")), expert, seed=seed))

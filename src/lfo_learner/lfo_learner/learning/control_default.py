@@ -20,6 +20,9 @@ with it sharpen at 0.25 is still the best controller (0.750 and 0.667 on the two
 from __future__ import annotations
 
 POLICIES: tuple[str, ...] = ("argmax", "sample", "sharpen")
+#: LfODBN's ``cpt_state_weights`` values, for the commands' and the node's choices without importing the model
+#: (numba) for ``--help``; ``models/dbn.py`` CPT_STATE_WEIGHTS is the model's own list (a test holds them equal).
+STATE_WEIGHTS: tuple[str, ...] = ("features", "bias")
 DEFAULT_POLICY: tuple[str, float] = ("sharpen", 0.25)
 DEFAULT_GRID_SPEC: str = "vacuum_blocked"
 #: Per expert, the spec ``lfo experiment closed-loop`` drives with on the grid ("*": every other expert), as
@@ -33,4 +36,5 @@ DEFAULT_GRID_SPECS: dict[str, str] = {"*": DEFAULT_GRID_SPEC, "zz": "vacuum_bloc
 #: (docs/feature_cpts.md, "A bias per state"). Table 1 keeps the recommended "features".
 DEFAULT_GRID_STATE_WEIGHTS: dict[str, str] = {"*": "features", "str": "bias"}
 
-__all__ = ["DEFAULT_GRID_SPEC", "DEFAULT_GRID_SPECS", "DEFAULT_GRID_STATE_WEIGHTS", "DEFAULT_POLICY", "POLICIES"]
+__all__ = ["DEFAULT_GRID_SPEC", "DEFAULT_GRID_SPECS", "DEFAULT_GRID_STATE_WEIGHTS", "DEFAULT_POLICY", "POLICIES",
+           "STATE_WEIGHTS"]

@@ -20,7 +20,7 @@ import numpy as np
 
 from lfo_learner.data.errors import FeatureSpecError
 from lfo_learner.data.spec import FeatureSpec
-from lfo_learner.learning.control_default import DEFAULT_POLICY
+from lfo_learner.learning.control_default import DEFAULT_POLICY, STATE_WEIGHTS
 
 
 class ExpertChoice(NamedTuple):
@@ -94,6 +94,13 @@ def specs_for(experts: Sequence[str], base: str, per: Mapping[str, str],
     return {e: per.get(e, base) for e in wanted}
 
 
+def check_state_weights(weights: Sequence[str], what: str) -> None:
+    """ValueError (``what: ...``) unless ``weights`` are LfODBN ``cpt_state_weights`` values, at least one,
+    each once."""
+    if not weights or len(set(weights)) != len(weights) or any(w not in STATE_WEIGHTS for w in weights):
+        raise ValueError(f"{what}: each once, of {', '.join(STATE_WEIGHTS)}")
+
+
 def setting_label(spec: str, state_weights: str) -> str:
     """The name of a (spec, ``cpt_state_weights``) pair in :func:`choose_specs`' table: the spec's own name for
     the recommended "features", ``SPEC+bias`` otherwise."""
@@ -111,13 +118,10 @@ def choose_specs(experts: Sequence[str], specs: Sequence[str], *, seeds: Sequenc
     expert the best setting (the highest share; ties: the lower steps ratio, then the earlier setting, specs
     in the outer loop): its spec in ``best``, its state weights in ``best_state_weights``."""
     from lfo_learner.learning.closed_loop import check_spec, choose_policy, world_class
-    from lfo_learner.models.dbn import CPT_STATE_WEIGHTS
 
     if not specs or not seeds or not experts or not state_weights:
         raise ValueError("choose_specs needs experts, specs, state weights and seeds")
-    bad = [w for w in state_weights if w not in CPT_STATE_WEIGHTS]
-    if bad or len(set(state_weights)) != len(state_weights):
-        raise ValueError(f"state weights {', '.join(state_weights)}: each once, of {', '.join(CPT_STATE_WEIGHTS)}")
+    check_state_weights(state_weights, f"state weights {', '.join(state_weights)}")
     key = candidate[0] if candidate[0] != "sharpen" else f"sharpen@{candidate[1]:g}"
     table: dict[str, dict[str, Any]] = {}
     loaded = [FeatureSpec.load(name) for name in specs]  # every name, and the world's use of it, checked first
@@ -127,10 +131,9 @@ def choose_specs(experts: Sequence[str], specs: Sequence[str], *, seeds: Sequenc
         check_spec(spec, probe)
     settings = [(name, spec, w) for name, spec in zip(specs, loaded) for w in state_weights]
     for name, spec, w in settings:
-        config = None if w == "features" else {"cpt_state_weights": w}
         per_seed = [choose_policy(experts, spec, world=world, n_train=n_train, n_test=n_test, steps=steps,
                                   seed=int(s), candidates=(candidate,), workers=workers,
-                                  config=config)["scores"][key]
+                                  config={"cpt_state_weights": w})["scores"][key]
                     for s in seeds]
         experts_out: dict[str, dict[str, Any]] = {}
         for e in experts:
@@ -157,4 +160,5 @@ def choose_specs(experts: Sequence[str], specs: Sequence[str], *, seeds: Sequenc
             "seeds": [int(s) for s in seeds]}
 
 
-__all__ = ["ExpertChoice", "choose_specs", "parse_expert_specs", "setting_label", "specs_for"]
+__all__ = ["ExpertChoice", "check_state_weights", "choose_specs", "parse_expert_specs", "setting_label",
+           "specs_for"]

@@ -40,7 +40,7 @@ import numpy as np
 from rclpy.node import Node
 
 from lfo_learner.learning.closed_loop import Controller
-from lfo_learner.learning.control_default import DEFAULT_POLICY, POLICIES
+from lfo_learner.learning.control_default import DEFAULT_POLICY, POLICIES, STATE_WEIGHTS
 from lfo_learner.learning.online import OnlineStepper, Outcome, Prediction
 from lfo_msgs_py import codecs
 from lfo_msgs_py import contract as C
@@ -67,7 +67,7 @@ PARAMS: tuple[Param, ...] = (
     Param("states", 0, "hidden states |C| when training (0 = the recommended default)", int_range=(0, 256)),
     Param("cpt_state_weights", "features", "LfODBN's emission rows per hidden state when training: features (the "
           "recommended) or bias (a bias per action, the perception's weights shared by every state: how STR drives "
-          "best, lfo experiment closed-loop)", choices=("features", "bias")),
+          "best, lfo experiment closed-loop)", choices=STATE_WEIGHTS),
     Param("feature_spec", "", "feature spec file or name; empty = the one stored in the model"),
     Param("mode", "predict", "predict: publish predictions of the expert; control: drive the vacuum",
           choices=("predict", "control")),
